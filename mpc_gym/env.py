@@ -1,0 +1,367 @@
+"""TrackFollowEnv: follow a closed track with a delayed actuator, timed per lap."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .delay import DelayLine, delay_steps
+from .laps import LapTimer
+from .rewards import RewardWeights, reward_terms
+from .track import Track
+from .track_library import make_track
+from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
+
+__all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle"]
+
+PHYSICS_DT = 0.01
+"""Physics step, s. Delays and the control period are multiples of it."""
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle to [-pi, pi), rad."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class TrackFollowEnv(gym.Env):
+    """
+    ## Description
+    A full-size car follows the centre line of a closed track. Every command reaches the wheels
+    only after an actuation delay (100 ms by default), as on a real car: the lake-track MPC
+    controllers had to predict the car forward through that latency. Episodes are timed per lap
+    and scored by cross-track error, so model predictive controllers and learned policies can be
+    compared on lap time and tracking on the same car, track and delay.
+
+    ## Action Space
+    `Box(-1, 1, (2,), float32)`:
+
+    | Num | Action   | -1                    | 1                         |
+    |-----|----------|-----------------------|---------------------------|
+    | 0   | steering | 25 deg right (-0.4363 rad) | 25 deg left (+0.4363 rad) |
+    | 1   | throttle | full brake            | full throttle             |
+
+    Out-of-range values are clipped to [-1, 1]. A NaN/inf or an action of the wrong shape raises
+    `ValueError`. Positive steering turns left (counter-clockwise).
+
+    ## Observation Space
+    A `Dict`, in SI units and the world frame, mirroring what the lake-track simulator sent its
+    controller:
+
+    | Key         | Shape  | Meaning                                                         |
+    |-------------|--------|-----------------------------------------------------------------|
+    | `waypoints` | (M, 2) | centre-line points ahead, from the car's projection, m          |
+    | `pose`      | (3,)   | x (m), y (m), psi (rad, heading, counter-clockwise from +x)     |
+    | `speed`     | (1,)   | longitudinal speed, m/s                                         |
+    | `steering`  | (1,)   | steering acting on the car now (after the delay), normalised    |
+    | `throttle`  | (1,)   | throttle acting on the car now (after the delay), normalised    |
+
+    M = `waypoint_count` (20) spaced `waypoint_spacing` (5 m), i.e. 95 m ahead: more than 2 s at
+    the 44.7 m/s top speed. The pose is the model's reference point: rear axle for the kinematic
+    plant, centre of gravity for the dynamic one.
+
+    ## Actuation Delay
+    Commands pass through a FIFO at the physics resolution (0.01 s): a command issued at time t
+    acts from t + `delay` on (separately for steering and throttle when `steer_delay` /
+    `throttle_delay` are given). At reset the line holds the neutral command (0, 0). The
+    observation's `steering`/`throttle` show what acts now, so the commands still in the pipeline
+    are known only to the agent that sent them.
+
+    ## Rewards
+    Named terms in `info["rewards"]` with weights from `RewardWeights`: `progress` (per metre along
+    the centre line), `cte` (minus the squared cross-track error), `action_rate` (minus the
+    squared change of the command) and `off_track` (a one-off penalty). The reward is their sum.
+
+    ## Starting State
+    On the start line (s = 0) at rest, on the centre line, heading along the track. `reset(options=
+    {"s": m, "n": m, "heading": rad (relative to the track), "speed": m/s})` sets any of these;
+    `options={"randomize": True}` draws them from `self.np_random` (anywhere on the track, within
+    a third of the half width, +-0.1 rad, 0-20 m/s).
+
+    ## Episode End
+    Terminated when the car's reference point leaves the track (|cte| beyond the half width at
+    s). Truncated after `laps` completed laps, or at the time limit `max_time` (default
+    60 s + 1 s per 8 m of the laps to drive).
+
+    ## Info
+    `s` (m), `cte` (m, positive left), `epsi` (rad), `speed` (m/s), `lap` (completed laps),
+    `lap_times` (s, from the first start-line crossing, interpolated within the step),
+    `off_track` (bool), `time` (s), `rewards` (dict).
+
+    ## Arguments
+    `track` (built-in name, CSV path, "random:<seed>" or `Track`; default "lakeside"),
+    `plant` ("dynamic" or "kinematic"), `delay` (s, default 0.1), `laps` (3), `render_mode`
+    (None, "human", "rgb_array"), `control_dt` (0.05 s), `steer_delay`/`throttle_delay` (s,
+    default `delay`), `vehicle` (`VehicleParams`), `reward_weights` (`RewardWeights`),
+    `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        track: str | Track = "lakeside",
+        plant: str = "dynamic",
+        delay: float = 0.1,
+        laps: int = 3,
+        render_mode: str | None = None,
+        *,
+        control_dt: float = 0.05,
+        steer_delay: float | None = None,
+        throttle_delay: float | None = None,
+        vehicle: VehicleParams | None = None,
+        reward_weights: RewardWeights | None = None,
+        max_time: float | None = None,
+        waypoint_count: int = 20,
+        waypoint_spacing: float = 5.0,
+        render_size: tuple[int, int] = (800, 600),
+        camera: str = "follow",
+    ) -> None:
+        if plant not in PLANTS:
+            raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if not isinstance(laps, (int, np.integer)) or laps < 1:
+            raise ValueError(f"laps must be a positive integer, got {laps!r}")
+        self.physics_dt = PHYSICS_DT
+        self.substeps = delay_steps(control_dt, PHYSICS_DT, "control_dt")
+        if self.substeps < 1:
+            raise ValueError(f"control_dt must be at least the physics step {PHYSICS_DT} s, got {control_dt!r}")
+        self.control_dt = self.substeps * PHYSICS_DT
+        self.delay = float(delay)
+        self.steer_delay = self.delay if steer_delay is None else float(steer_delay)
+        self.throttle_delay = self.delay if throttle_delay is None else float(throttle_delay)
+        delay_steps(delay, PHYSICS_DT, "delay")
+        self._steer_line = DelayLine(delay_steps(self.steer_delay, PHYSICS_DT, "steer_delay"))
+        self._throttle_line = DelayLine(delay_steps(self.throttle_delay, PHYSICS_DT, "throttle_delay"))
+        if waypoint_count < 4 or waypoint_spacing <= 0:
+            raise ValueError("waypoint_count must be >= 4 and waypoint_spacing > 0 m")
+
+        self.track: Track = make_track(track)
+        self.plant = plant
+        self.vehicle = vehicle if vehicle is not None else VehicleParams()
+        self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
+        self.laps = int(laps)
+        self.max_time = float(max_time) if max_time is not None else 60.0 + self.laps * self.track.length / 8.0
+        self.waypoint_count = int(waypoint_count)
+        self.waypoint_spacing = float(waypoint_spacing)
+        self.render_mode = render_mode
+        self._render_size = tuple(render_size)
+        self._camera = camera
+        self._renderer: Any = None
+        self._step_fn = PLANTS[plant]
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        big = 1e6
+        self.observation_space = spaces.Dict(
+            {
+                "waypoints": spaces.Box(-big, big, shape=(self.waypoint_count, 2), dtype=np.float64),
+                "pose": spaces.Box(-big, big, shape=(3,), dtype=np.float64),
+                "speed": spaces.Box(0.0, 2.0 * self.vehicle.top_speed, shape=(1,), dtype=np.float64),
+                "steering": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
+                "throttle": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
+            }
+        )
+        self._overlays: dict[str, tuple[np.ndarray, tuple[int, int, int]]] = {}
+        self._trail: list[tuple[float, float]] = []
+        self._lap_timer = LapTimer(self.track.length)
+        self._state: tuple = ()
+        self._s = 0.0
+        self._n = 0.0
+        self._track_heading = 0.0
+        self._time = 0.0
+        self._command = (0.0, 0.0)
+        self._applied = (0.0, 0.0)
+
+    # Gymnasium API ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        track = self.track
+        if options.pop("randomize", False):
+            half = min(float(track.width_left(0.0)), float(track.width_right(0.0)))
+            rng = self.np_random
+            defaults = {
+                "s": float(rng.uniform(0.0, track.length)),
+                "n": float(rng.uniform(-half / 3.0, half / 3.0)),
+                "heading": float(rng.uniform(-0.1, 0.1)),
+                "speed": float(rng.uniform(0.0, 20.0)),
+            }
+        else:
+            defaults = {"s": 0.0, "n": 0.0, "heading": 0.0, "speed": 0.0}
+        unknown = set(options) - set(defaults)
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: {sorted(defaults)} and 'randomize'")
+        start = {**defaults, **{k: float(v) for k, v in options.items()}}
+        if start["speed"] < 0:
+            raise ValueError(f"reset option speed must be >= 0 m/s, got {start['speed']}")
+        s0 = start["s"] % track.length
+        x, y = (float(c) for c in track.position(s0, start["n"]))
+        psi = wrap_angle(float(track.heading(s0)) + start["heading"])
+        v = start["speed"]
+        self._state = (x, y, psi, v) if self.plant == "kinematic" else (x, y, psi, v, 0.0, 0.0)
+        self._steer_line.reset()
+        self._throttle_line.reset()
+        self._command = (0.0, 0.0)
+        self._applied = (0.0, 0.0)
+        self._time = 0.0
+        self._s, self._n, self._track_heading = track.project(x, y, s0)
+        self._lap_timer.reset(self._s)
+        self._trail = [(x, y)]
+        self._overlays.clear()
+        zero_rewards = reward_terms(0.0, self._n, 0.0, 0.0, False, self.reward_weights)
+        return self._observation(), self._info(False, zero_rewards)
+
+    def step(self, action):
+        steer_cmd, throttle_cmd = self._validate_action(action)
+        d_steer = steer_cmd - self._command[0]
+        d_throttle = throttle_cmd - self._command[1]
+        self._command = (steer_cmd, throttle_cmd)
+
+        steers = self._steer_line.feed(steer_cmd, self.substeps)
+        throttles = self._throttle_line.feed(throttle_cmd, self.substeps)
+        state = self._state
+        step_fn, p, dt, max_steer = self._step_fn, self.vehicle, self.physics_dt, self.vehicle.max_steer
+        for steer, throttle in zip(steers, throttles):
+            state = step_fn(state, steer * max_steer, throttle, dt, p, SCALAR_OPS)
+        self._state = state
+        self._applied = (steers[-1], throttles[-1])
+
+        t_prev = self._time
+        self._time = t_prev + self.control_dt
+        s_prev = self._s
+        track = self.track
+        self._s, self._n, self._track_heading = track.project(state[0], state[1], s_prev)
+        length = track.length
+        ds = (self._s - s_prev + 0.5 * length) % length - 0.5 * length
+        self._lap_timer.advance(ds, t_prev, self._time)
+        self._trail.append((state[0], state[1]))
+        if len(self._trail) > 400:
+            del self._trail[:100]
+
+        off_track = self._is_off_track()
+        rewards = reward_terms(ds, self._n, d_steer, d_throttle, off_track, self.reward_weights)
+        reward = float(sum(rewards.values()))
+        terminated = off_track
+        truncated = self._lap_timer.laps >= self.laps or self._time >= self.max_time - 1e-9
+        obs = self._observation()
+        info = self._info(off_track, rewards)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'.")
+            return None
+        if self._renderer is None:
+            from .render import TrackRenderer
+
+            self._renderer = TrackRenderer(
+                self.track, self.vehicle, self.render_mode, size=self._render_size,
+                fps=self.metadata["render_fps"], camera=self._camera,
+            )
+        return self._renderer.render(self._render_view())
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # Overlays for agents ---------------------------------------------------------------------
+    def set_overlay(self, name: str, points: np.ndarray, color: tuple[int, int, int] = (0, 200, 0)) -> None:
+        """Draw a world-frame path (P, 2) m on the next frames, e.g. an MPC's predicted path (green)."""
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"overlay points must have shape (P, 2), got {pts.shape}")
+        self._overlays[name] = (pts, tuple(int(c) for c in color))
+
+    def clear_overlays(self) -> None:
+        """Remove every overlay."""
+        self._overlays.clear()
+
+    # Read-only views -------------------------------------------------------------------------
+    @property
+    def state(self) -> tuple:
+        """The plant state (see `mpc_gym.vehicle.STATE_NAMES`), SI units."""
+        return self._state
+
+    @property
+    def speed(self) -> float:
+        """Longitudinal speed, m/s."""
+        return self._state[3]
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset, s."""
+        return self._time
+
+    @property
+    def lap_times(self) -> list[float]:
+        """Completed lap times, s."""
+        return list(self._lap_timer.lap_times)
+
+    # Internals -------------------------------------------------------------------------------
+    def _validate_action(self, action) -> tuple[float, float]:
+        try:
+            a0, a1 = action
+            a0 = float(a0)
+            a1 = float(a1)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"action must be a sequence of 2 numbers [steering, throttle], got {action!r}"
+            ) from None
+        if np.ndim(action) != 1:
+            raise ValueError(f"action must have shape (2,), got shape {np.shape(action)}")
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            raise ValueError(f"action must be finite (no NaN/inf), got {action!r}")
+        return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
+
+    def _is_off_track(self) -> bool:
+        n = self._n
+        if n >= 0.0:
+            return bool(n > self.track.width_left(self._s))
+        return bool(-n > self.track.width_right(self._s))
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        x, y, psi = self._state[0], self._state[1], self._state[2]
+        return {
+            "waypoints": self.track.waypoints_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
+            "pose": np.array((x, y, psi)),
+            "speed": np.array((self._state[3],)),
+            "steering": np.array((self._applied[0],)),
+            "throttle": np.array((self._applied[1],)),
+        }
+
+    def _info(self, off_track: bool, rewards: dict[str, float]) -> dict[str, Any]:
+        return {
+            "s": self._s,
+            "cte": self._n,
+            "epsi": wrap_angle(self._state[2] - self._track_heading),
+            "speed": self._state[3],
+            "lap": self._lap_timer.laps,
+            "lap_times": list(self._lap_timer.lap_times),
+            "off_track": off_track,
+            "time": self._time,
+            "rewards": rewards,
+        }
+
+    def _render_view(self):
+        from .render import RenderView
+
+        x, y, psi = self._state[0], self._state[1], self._state[2]
+        timer = self._lap_timer
+        laps = timer.lap_times
+        return RenderView(
+            x=x, y=y, psi=psi, speed=self._state[3],
+            steering=self._applied[0], throttle=self._applied[1],
+            lap=timer.laps, laps=self.laps, lap_time=timer.current_lap_time(self._time),
+            last_lap_time=laps[-1] if laps else None, best_lap_time=min(laps) if laps else None,
+            cte=self._n, time=self._time, off_track=self._is_off_track(),
+            trail=np.asarray(self._trail),
+            reference=self.track.waypoints_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
+            overlays=dict(self._overlays),
+        )
