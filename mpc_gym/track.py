@@ -1,0 +1,567 @@
+"""Closed tracks: an arc-length parametrised centre line with widths, and fast projection.
+
+A :class:`Track` is built once from waypoints of a closed loop and then queried at every
+environment step, so the work is split accordingly:
+
+* **construction** fits a periodic parametric spline through (or, with ``smoothing``, near)
+  the waypoints, measures its arc length, resamples it every ~0.5 m and fits a periodic cubic
+  spline in arc length ``s`` through those samples. That second spline *is* the track: its
+  per-segment polynomial coefficients are kept as a NumPy array (batched queries) and as a
+  list of Python tuples (the scalar fast path of :meth:`Track.project`).
+* **queries** (``position``, ``heading``, ``curvature``, ``project``...) evaluate those cubics
+  directly; there is no per-call spline object overhead.
+
+Conventions: SI units (m, rad, 1/m). ``s`` is arc length along the direction of travel, wrapped
+modulo :attr:`Track.length`; ``n`` is the signed lateral offset, positive to the *left* of the
+direction of travel; curvature is positive when the centre line turns left (counter-clockwise).
+
+Input rules (a ``ValueError`` says what was wrong and how to fix it, nothing is half-built):
+
+* waypoints ``(N, 2)``, finite; a repeated closing point (last == first) is dropped;
+* exact consecutive duplicates are dropped (surveyed files often repeat a point); if fewer
+  than 4 distinct points remain, or the points are collinear, or the fitted curve has a cusp,
+  the input is rejected as degenerate;
+* widths are scalars or one value per waypoint, finite and strictly positive.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from scipy.interpolate import CubicSpline, splev, splprep
+from scipy.spatial import cKDTree
+
+__all__ = ["Track"]
+
+_TABLE_SPACING = 0.5
+"""Target spacing of the arc-length lookup table / spline knots, m."""
+_NEWTON_TOL = 1e-9
+"""Stop the projection's Newton iterations once the step is below this, m."""
+
+
+def _as_width(value: float | Sequence[float] | np.ndarray, n_points: int, which: str) -> np.ndarray:
+    """Validate a width argument (scalar or one per waypoint) and return it per waypoint, m."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n_points, float(arr))
+    elif arr.shape != (n_points,):
+        raise ValueError(
+            f"{which} must be a scalar or have one value per waypoint ({n_points}), got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{which} contains NaN or inf; give finite widths in metres")
+    if np.any(arr <= 0.0):
+        bad = int(np.flatnonzero(arr <= 0.0)[0])
+        raise ValueError(
+            f"{which} must be strictly positive (m), got {arr[bad]!r} at waypoint {bad}; "
+            "every point of the track needs road on both sides of the centre line"
+        )
+    return arr
+
+
+class Track:
+    """A closed track: smooth centre line parametrised by arc length, with left/right widths.
+
+    Parameters
+    ----------
+    xy:
+        ``(N, 2)`` waypoints of a closed loop in metres, in the direction of travel. A repeated
+        closing point is tolerated; exact consecutive duplicates are dropped.
+    width_left, width_right:
+        Distance from the centre line to the left / right edge, m: a scalar or one value per
+        waypoint (interpolated linearly in ``s`` between waypoints).
+    name:
+        A label (plots, results files).
+    smoothing:
+        RMS distance (m) the curve may deviate from the waypoints. ``0`` interpolates them
+        exactly (hand-placed waypoints); noisy surveyed data (GPS centre lines) need a few
+        decimetres for a usable curvature.
+
+    Attributes
+    ----------
+    name: str
+    length: float
+        Arc length of the closed centre line, m.
+    """
+
+    def __init__(
+        self,
+        xy: np.ndarray | Sequence[Sequence[float]],
+        width_left: float | Sequence[float] | np.ndarray = 5.0,
+        width_right: float | Sequence[float] | np.ndarray = 5.0,
+        *,
+        name: str = "track",
+        smoothing: float = 0.0,
+    ) -> None:
+        pts = np.array(xy, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"track waypoints must have shape (N, 2), got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
+            raise ValueError(f"track waypoint {bad} is not finite ({pts[bad].tolist()}); remove or fix it")
+        n_in = len(pts)
+        wl = _as_width(width_left, n_in, "width_left")
+        wr = _as_width(width_right, n_in, "width_right")
+        smoothing = float(smoothing)
+        if not math.isfinite(smoothing) or smoothing < 0.0:
+            raise ValueError(f"smoothing is an RMS deviation in metres and must be >= 0, got {smoothing!r}")
+
+        # Drop exact consecutive duplicates and a repeated closing point (wrap-around duplicate).
+        if n_in >= 2:
+            keep = np.ones(n_in, dtype=bool)
+            keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
+            pts, wl, wr = pts[keep], wl[keep], wr[keep]
+            while len(pts) > 1 and np.all(pts[-1] == pts[0]):
+                pts, wl, wr = pts[:-1], wl[:-1], wr[:-1]
+        if len(pts) < 4:
+            raise ValueError(
+                f"a closed track needs at least 4 distinct waypoints, got {len(pts)} "
+                f"(from {n_in} given, after dropping repeated points)"
+            )
+        centred = pts - pts.mean(axis=0)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        if sv[-1] <= 1e-9 * sv[0]:
+            raise ValueError("track waypoints are collinear: a closed loop needs points that enclose an area")
+
+        self.name = str(name)
+        self.smoothing = smoothing
+        self._build(pts, wl, wr, smoothing)
+
+    # Construction ---------------------------------------------------------------------------
+    def _build(self, pts: np.ndarray, wl: np.ndarray, wr: np.ndarray, smoothing: float) -> None:
+        n = len(pts)
+        closed = np.vstack([pts, pts[:1]])  # splprep(per=1) wants the closing point repeated
+        chord = np.hypot(*np.diff(closed, axis=0).T)
+        u_in = np.concatenate([[0.0], np.cumsum(chord)])
+        s_fit = n * smoothing**2  # FITPACK's s is a sum of squared residuals
+        try:
+            tck, _ = splprep(closed.T, u=u_in, s=s_fit, per=1, k=3, quiet=2)
+        except Exception as exc:  # FITPACK raises a bare ValueError/TypeError on odd input
+            raise ValueError(f"could not fit a closed spline through the waypoints: {exc}") from exc
+
+        # Arc length of the fitted curve on a fine uniform parameter grid (trapezoid rule).
+        n_fine = int(max(16 * n, u_in[-1] / 0.1, 2048))
+        u_fine = np.linspace(0.0, u_in[-1], n_fine + 1)
+        dx, dy = splev(u_fine, tck, der=1)
+        speed = np.hypot(dx, dy)
+        if not np.all(np.isfinite(speed)) or speed.min() <= 1e-6 * speed.mean():
+            raise ValueError(
+                "the fitted centre line is degenerate (it has a cusp or a zero-length part); "
+                "check the waypoints for points that fold back on themselves"
+            )
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(u_fine))])
+        length = float(cum[-1])
+
+        # Resample uniformly in arc length and fit the track spline in s.
+        m = max(64, int(math.ceil(length / _TABLE_SPACING)))
+        ds = length / m
+        s_grid = np.arange(m + 1) * ds
+        u_of_s = np.interp(s_grid, cum, u_fine)
+        x, y = splev(u_of_s, tck)
+        samples = np.column_stack([x, y])
+        samples[-1] = samples[0]
+        spline = CubicSpline(s_grid, samples, bc_type="periodic")
+
+        # c[k, i, j]: coefficient of (s - s_i)^(3-k) for axis j on segment i.
+        c = spline.c
+        coef = np.empty((m, 7, 2))
+        coef[:, 0] = c[3]  # c0: value
+        coef[:, 1] = c[2]  # c1: first derivative
+        coef[:, 2] = c[1]  # c2
+        coef[:, 3] = c[0]  # c3
+        coef[:, 4] = 2.0 * c[1]
+        coef[:, 5] = 3.0 * c[0]
+        coef[:, 6] = 6.0 * c[0]
+        self._coef = coef
+        self._coef_list = [  # plain-float copy for the scalar fast path
+            (r[0][0], r[1][0], r[2][0], r[3][0], r[0][1], r[1][1], r[2][1], r[3][1]) for r in coef.tolist()
+        ]
+        self.length = length
+        self._m = m
+        self._ds = ds
+        self._inv_ds = 1.0 / ds
+
+        # Widths: waypoint u -> s, then periodic linear interpolation in s.
+        s_pts = np.interp(u_in[:-1], u_fine, cum)
+        order = np.argsort(s_pts)
+        self._w_s = s_pts[order]
+        self._wl_pts = wl[order]
+        self._wr_pts = wr[order]
+        self._const_widths = bool(np.all(wl == wl[0]) and np.all(wr == wr[0]))
+
+        # Dense lookup table at the knots (rendering, plots, global search, reference profile).
+        s_knots = s_grid[:-1]
+        self.table_s = s_knots
+        self.table_xy = samples[:-1].copy()
+        self.table_heading = self.heading(s_knots)
+        self.table_curvature = self.curvature(s_knots)
+        self.table_width_left = self.width_left(s_knots)
+        self.table_width_right = self.width_right(s_knots)
+        self._tree = cKDTree(self.table_xy)
+        self.clearance = self._compute_clearance()
+
+    def _compute_clearance(self) -> float:
+        """Distance from the centre line within which the nearest centre-line point is unique, m.
+
+        The smaller of the minimum radius of curvature and half the narrowest gap between two
+        parts of the loop that are far apart along it (a bottleneck). The projection accepts a
+        warm-started local result only inside this distance; farther out it searches globally.
+        """
+        r_min = 1.0 / max(float(np.max(np.abs(self.table_curvature))), 1e-9)
+        cap = min(r_min, 200.0)
+        step = max(1, int(round(2.0 / self._ds)))  # a coarse 2 m subsample is plenty
+        pts = self.table_xy[::step]
+        s = self.table_s[::step]
+        tree = cKDTree(pts)
+        pairs = tree.query_pairs(2.0 * cap, output_type="ndarray")
+        if len(pairs):
+            d = np.hypot(*(pts[pairs[:, 0]] - pts[pairs[:, 1]]).T)
+            sep = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]])
+            sep = np.minimum(sep, self.length - sep)
+            # Parts of the loop much farther apart along it than in space form a bottleneck.
+            far = sep > 2.0 * d + 4.0
+            if np.any(far):
+                cap = min(cap, 0.5 * float(d[far].min()))
+        return 0.95 * cap
+
+    # Evaluation -----------------------------------------------------------------------------
+    def _locate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Segment index and local offset (m) of arc lengths ``s`` (any real values)."""
+        s = np.mod(s, self.length)
+        idx = np.minimum((s * self._inv_ds).astype(np.intp), self._m - 1)
+        return idx, s - idx * self._ds
+
+    def _derivs(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Point, first and second derivative w.r.t. s, each ``s.shape + (2,)``."""
+        idx, t = self._locate(s)
+        c = self._coef[idx]
+        t = t[..., None]
+        p = ((c[..., 3, :] * t + c[..., 2, :]) * t + c[..., 1, :]) * t + c[..., 0, :]
+        d1 = (c[..., 5, :] * t + c[..., 4, :]) * t + c[..., 1, :]
+        d2 = c[..., 6, :] * t + c[..., 4, :]
+        return p, d1, d2
+
+    def position(self, s: float | np.ndarray, n: float | np.ndarray = 0.0) -> np.ndarray:
+        """Point at arc length ``s`` (m, wrapped) offset ``n`` m to the left, shape ``(..., 2)``."""
+        s_arr, n_arr = np.broadcast_arrays(np.asarray(s, dtype=float), np.asarray(n, dtype=float))
+        p, d1, _ = self._derivs(s_arr)
+        if np.any(n_arr != 0.0):
+            norm = np.hypot(d1[..., 0], d1[..., 1])
+            p = p + (n_arr / norm)[..., None] * np.stack([-d1[..., 1], d1[..., 0]], axis=-1)
+        return p
+
+    def tangent(self, s: float | np.ndarray) -> np.ndarray:
+        """Unit tangent (direction of travel) at ``s``, shape ``(..., 2)``."""
+        _, d1, _ = self._derivs(np.asarray(s, dtype=float))
+        return d1 / np.hypot(d1[..., 0], d1[..., 1])[..., None]
+
+    def heading(self, s: float | np.ndarray) -> float | np.ndarray:
+        """Direction of travel at ``s``, rad in (-pi, pi]."""
+        _, d1, _ = self._derivs(np.asarray(s, dtype=float))
+        out = np.arctan2(d1[..., 1], d1[..., 0])
+        return float(out) if out.ndim == 0 else out
+
+    def curvature(self, s: float | np.ndarray) -> float | np.ndarray:
+        """Signed curvature at ``s``, 1/m, positive when turning left."""
+        _, d1, d2 = self._derivs(np.asarray(s, dtype=float))
+        cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
+        out = cross / np.hypot(d1[..., 0], d1[..., 1]) ** 3
+        return float(out) if out.ndim == 0 else out
+
+    def _width(self, s: float | np.ndarray, values: np.ndarray) -> float | np.ndarray:
+        if self._const_widths:
+            w = float(values[0])
+            return w if np.ndim(s) == 0 else np.full(np.shape(s), w)
+        out = np.interp(np.mod(s, self.length), self._w_s, values, period=self.length)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def width_left(self, s: float | np.ndarray) -> float | np.ndarray:
+        """Distance from the centre line to the left edge at ``s``, m."""
+        return self._width(s, self._wl_pts)
+
+    def width_right(self, s: float | np.ndarray) -> float | np.ndarray:
+        """Distance from the centre line to the right edge at ``s``, m."""
+        return self._width(s, self._wr_pts)
+
+    # Projection -----------------------------------------------------------------------------
+    def _newton(self, x: float, y: float, s: float) -> tuple[float, float, float, bool]:
+        """Local foot-point search from ``s`` with plain floats: (s, n, heading, converged)."""
+        coef = self._coef_list
+        inv_ds, ds, m, length = self._inv_ds, self._ds, self._m, self.length
+        max_step = 4.0 * ds + 2.0
+        for _ in range(30):
+            s %= length
+            i = int(s * inv_ds)
+            if i >= m:
+                i = m - 1
+            t = s - i * ds
+            x0, x1, x2, x3, y0, y1, y2, y3 = coef[i]
+            px = ((x3 * t + x2) * t + x1) * t + x0
+            py = ((y3 * t + y2) * t + y1) * t + y0
+            dx = (3.0 * x3 * t + 2.0 * x2) * t + x1
+            dy = (3.0 * y3 * t + 2.0 * y2) * t + y1
+            ex = px - x
+            ey = py - y
+            g = ex * dx + ey * dy  # derivative of half the squared distance
+            tt = dx * dx + dy * dy
+            h = tt + ex * (6.0 * x3 * t + 2.0 * x2) + ey * (6.0 * y3 * t + 2.0 * y2)
+            # Full Newton while the distance function is convex here, Gauss-Newton otherwise
+            # (points beyond the centre of curvature).
+            step = -g / (h if h > 0.2 * tt else tt)
+            if step > max_step:
+                step = max_step
+            elif step < -max_step:
+                step = -max_step
+            s += step
+            if -_NEWTON_TOL < step < _NEWTON_TOL:
+                norm = math.sqrt(tt)
+                n = (dx * (y - py) - dy * (x - px)) / norm
+                return s % length, n, math.atan2(dy, dx), True
+        return s % length, 0.0, 0.0, False
+
+    def project(self, x: float, y: float, s_guess: float | None = None) -> tuple[float, float, float]:
+        """Nearest centre-line point to ``(x, y)``: ``(s, n, heading)``.
+
+        ``s`` in ``[0, length)`` m, ``n`` signed lateral offset (m, positive left), ``heading``
+        of the centre line at ``s`` (rad). With ``s_guess`` (e.g. the last step's ``s``) a few
+        Newton steps from there suffice; the result is accepted if it lies within
+        :attr:`clearance` of the centre line and close along it to the guess, otherwise (and
+        without a guess) the nearest table point seeds a global search.
+        """
+        x = float(x)
+        y = float(y)
+        if s_guess is not None:
+            s0 = float(s_guess)
+            s, n, head, ok = self._newton(x, y, s0)
+            if ok and -self.clearance < n < self.clearance:
+                moved = abs((s - s0) % self.length)
+                if min(moved, self.length - moved) < 50.0 + self.clearance:
+                    return s, n, head
+        _, i = self._tree.query((x, y))
+        s, n, head, ok = self._newton(x, y, float(self.table_s[i]))
+        if not ok:  # pathological (e.g. exactly at a centre of curvature): use the table point
+            s = float(self.table_s[i])
+            head = float(self.table_heading[i])
+            tx, ty = math.cos(head), math.sin(head)
+            px, py = self.table_xy[i]
+            n = tx * (y - py) - ty * (x - px)
+        return s, n, head
+
+    def _newton_many(self, xy: np.ndarray, s: np.ndarray, iters: int) -> tuple[np.ndarray, ...]:
+        """Batched Newton iterations; returns (s, n, heading, last |step|)."""
+        step = np.zeros_like(s)
+        max_step = 4.0 * self._ds + 2.0
+        for _ in range(iters):
+            p, d1, d2 = self._derivs(s)
+            e = p - xy
+            g = np.einsum("ij,ij->i", e, d1)
+            tt = np.einsum("ij,ij->i", d1, d1)
+            h = tt + np.einsum("ij,ij->i", e, d2)
+            step = np.clip(-g / np.where(h > 0.2 * tt, h, tt), -max_step, max_step)
+            s = s + step
+        s = np.mod(s, self.length)
+        p, d1, _ = self._derivs(s)
+        norm = np.hypot(d1[:, 0], d1[:, 1])
+        n = (d1[:, 0] * (xy[:, 1] - p[:, 1]) - d1[:, 1] * (xy[:, 0] - p[:, 0])) / norm
+        head = np.arctan2(d1[:, 1], d1[:, 0])
+        return s, n, head, np.abs(step)
+
+    def project_many(
+        self, xy: np.ndarray, s_guess: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vectorised :meth:`project` of ``(K, 2)`` points: arrays ``s``, ``n``, ``heading`` (K,)."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        if s_guess is None:
+            _, idx = self._tree.query(xy)
+            s, n, head, step = self._newton_many(xy, self.table_s[idx], 6)
+            bad = step > 1e-6
+        else:
+            s0 = np.asarray(s_guess, dtype=float).reshape(-1)
+            s, n, head, step = self._newton_many(xy, s0, 3)
+            moved = np.mod(s - s0, self.length)
+            moved = np.minimum(moved, self.length - moved)
+            bad = (step > 1e-6) | (np.abs(n) >= self.clearance) | (moved > 50.0 + self.clearance)
+        if np.any(bad):  # rare: redo those points one by one with the scalar global search
+            for k in np.flatnonzero(bad):
+                s[k], n[k], head[k] = self.project(xy[k, 0], xy[k, 1], None if s_guess is None else float(s[k]))
+        return s, n, head
+
+    # Sampling ------------------------------------------------------------------------------
+    def waypoints_ahead(self, s: float, count: int, spacing: float) -> np.ndarray:
+        """``(count, 2)`` centre-line points at ``s + k * spacing``, k = 0..count-1 (m)."""
+        return self.position(float(s) + spacing * np.arange(count))
+
+    def waypoints_ahead_many(self, s: np.ndarray, count: int, spacing: float) -> np.ndarray:
+        """``(K, count, 2)`` centre-line points ahead of each of ``K`` arc lengths ``s`` (m)."""
+        s = np.asarray(s, dtype=float).reshape(-1, 1)
+        return self.position(s + spacing * np.arange(count)[None, :])
+
+    def edges(self, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right edge polylines ``(P, 2)``, closed (the first point repeated last)."""
+        count = max(8, int(math.ceil(self.length / spacing)))
+        s = np.linspace(0.0, self.length, count + 1)
+        s[-1] = 0.0
+        return self.position(s, self.width_left(s)), self.position(s, -np.asarray(self.width_right(s)))
+
+    def min_radius(self) -> float:
+        """Smallest radius of curvature of the centre line, m."""
+        return 1.0 / max(float(np.max(np.abs(self.table_curvature))), 1e-12)
+
+    def is_self_intersecting(self, spacing: float = 2.0) -> bool:
+        """Whether the centre line crosses itself (checked on a polyline every ``spacing`` m)."""
+        count = max(16, int(math.ceil(self.length / spacing)))
+        p = self.position(np.linspace(0.0, self.length, count, endpoint=False))
+        return _polyline_self_intersects(p)
+
+    def __repr__(self) -> str:
+        return f"Track(name={self.name!r}, length={self.length:.1f} m, points={self._m})"
+
+    # Loading -----------------------------------------------------------------------------------
+    @classmethod
+    def from_csv(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        default_width: float = 10.0,
+        smoothing: float | None = None,
+        name: str | None = None,
+    ) -> "Track":
+        """Load a track from a CSV of waypoints.
+
+        Formats: a header ``x,y`` (the lake-track waypoint files), or the TUM racetrack-database
+        header ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` (right and left widths in metres), or no
+        header with 2 (x, y) or 4 (x, y, right, left) columns. Where the file has no widths,
+        the road is ``default_width`` m wide in total, centred on the line.
+
+        ``smoothing`` (RMS deviation, m) defaults to an estimate of the waypoint noise: zero
+        for sparse hand-placed waypoints (they are interpolated), a few decimetres for dense
+        GPS-surveyed centre lines. The track's name defaults to the file stem.
+        """
+        p = Path(path)
+        xy, wr, wl = _read_waypoint_csv(p)
+        if wl is None:
+            dw = float(default_width)
+            if not math.isfinite(dw) or dw <= 0.0:
+                raise ValueError(f"default_width must be a positive number of metres, got {default_width!r}")
+            wl = wr = 0.5 * dw
+        if smoothing is None:
+            smoothing = auto_smoothing(xy)
+        return cls(xy, wl, wr, name=name if name is not None else p.stem, smoothing=smoothing)
+
+
+def auto_smoothing(xy: np.ndarray) -> float:
+    """A smoothing (RMS deviation, m) suited to waypoints ``xy``: 0 if sparse, noise-sized if dense.
+
+    Waypoints farther apart than 8 m are taken as hand-placed and interpolated. Denser ones are
+    taken as a survey: the noise is estimated from the residual of each point against the
+    midpoint of its neighbours (a straight or gently curved road gives ~0 there, GPS jitter
+    does not), and the curve may deviate by about that much.
+    """
+    xy = np.asarray(xy, dtype=float)
+    if len(xy) < 8 or not np.all(np.isfinite(xy)):
+        return 0.0
+    spacing = float(np.median(np.hypot(*np.diff(xy, axis=0).T)))
+    if spacing > 8.0:
+        return 0.0
+    resid = xy[1:-1] - 0.5 * (xy[:-2] + xy[2:])
+    # The residual of pure noise sigma has RMS sigma*sqrt(1.5); median is robust to real corners.
+    sigma = float(np.median(np.hypot(*resid.T))) / math.sqrt(1.5)
+    return float(np.clip(2.0 * sigma, 0.05, 1.0))
+
+
+def _polyline_self_intersects(p: np.ndarray) -> bool:
+    """Whether the closed polyline ``p`` (P, 2) has two non-adjacent segments that cross."""
+    a = p
+    b = np.roll(p, -1, axis=0)
+    count = len(p)
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    tree = cKDTree(0.5 * (a + b))
+    reach = float(np.max(np.hypot(*(b - a).T)))
+    for i, j in tree.query_pairs(reach * 1.01, output_type="ndarray"):
+        if abs(i - j) <= 1 or abs(i - j) == count - 1:
+            continue
+        if np.any(hi[i] < lo[j]) or np.any(hi[j] < lo[i]):
+            continue
+        d1 = _orient(a[j], b[j], a[i])
+        d2 = _orient(a[j], b[j], b[i])
+        d3 = _orient(a[i], b[i], a[j])
+        d4 = _orient(a[i], b[i], b[j])
+        if d1 * d2 < 0.0 and d3 * d4 < 0.0:
+            return True
+    return False
+
+
+def _orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+
+_X_NAMES = ("x", "x_m")
+_Y_NAMES = ("y", "y_m")
+_WR_NAMES = ("w_tr_right_m", "w_right", "width_right", "w_right_m")
+_WL_NAMES = ("w_tr_left_m", "w_left", "width_left", "w_left_m")
+
+
+def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Parse a waypoint CSV: ``(xy, width_right, width_left)``; widths ``None`` if absent."""
+    if not path.is_file():
+        raise ValueError(f"track file {str(path)!r} does not exist or is not a file")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read track file {str(path)!r}: {exc}") from exc
+    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+    if not rows:
+        raise ValueError(f"track file {str(path)!r} is empty; expected 'x,y' waypoints")
+    header: list[str] | None = None
+    first = [c.strip() for c in rows[0]]
+    try:
+        [float(c) for c in first]
+    except ValueError:
+        header = [c.strip().lstrip("#").strip().lower() for c in rows[0]]
+        rows = rows[1:]
+    rows = [r for r in rows if not r[0].lstrip().startswith("#")]
+    if header is None:
+        ncol = len(first)
+        if ncol not in (2, 4):
+            raise ValueError(
+                f"track file {str(path)!r} has no header and {ncol} columns; expected 2 (x, y) "
+                "or 4 (x, y, right width, left width) columns, or a header naming them"
+            )
+        cols = {"x": 0, "y": 1}
+        if ncol == 4:
+            cols.update(wr=2, wl=3)
+    else:
+        cols = {}
+        for key, names in (("x", _X_NAMES), ("y", _Y_NAMES), ("wr", _WR_NAMES), ("wl", _WL_NAMES)):
+            for nm in names:
+                if nm in header:
+                    cols[key] = header.index(nm)
+                    break
+        if "x" not in cols or "y" not in cols:
+            raise ValueError(
+                f"track file {str(path)!r}: header {header} names no x/y columns; use 'x,y' or "
+                "'# x_m,y_m,w_tr_right_m,w_tr_left_m'"
+            )
+        if ("wr" in cols) != ("wl" in cols):
+            raise ValueError(f"track file {str(path)!r}: give both left and right widths or neither")
+    need = max(cols.values()) + 1
+    data = np.empty((len(rows), need))
+    for k, r in enumerate(rows):
+        if len(r) < need:
+            raise ValueError(f"track file {str(path)!r}, data row {k + 1}: expected {need} columns, got {len(r)}")
+        try:
+            data[k] = [float(c) for c in r[:need]]
+        except ValueError as exc:
+            raise ValueError(f"track file {str(path)!r}, data row {k + 1}: not a number ({exc})") from exc
+    if len(data) == 0:
+        raise ValueError(f"track file {str(path)!r} has a header but no waypoints")
+    xy = data[:, [cols["x"], cols["y"]]]
+    if "wr" in cols:
+        return xy, data[:, cols["wr"]], data[:, cols["wl"]]
+    return xy, None, None
