@@ -1,0 +1,26 @@
+"""mpc-gym: a fast Gymnasium track-following environment with injected actuation delay.
+
+``import mpc_gym`` registers ``mpc_gym/TrackFollow-v0``::
+
+    import gymnasium as gym
+    import mpc_gym
+
+    env = gym.make("mpc_gym/TrackFollow-v0", track="lakeside", plant="dynamic", delay=0.1, laps=3)
+"""
+
+from gymnasium.envs.registration import register
+
+from .rewards import RewardWeights
+from .track import Track
+from .vehicle import VehicleParams
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Track",
+    "VehicleParams",
+    "RewardWeights",
+    "__version__",
+]
+
+register(id="mpc_gym/TrackFollow-v0", entry_point="mpc_gym.env:TrackFollowEnv")

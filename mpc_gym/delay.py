@@ -24,7 +24,7 @@ def delay_steps(delay: float, physics_dt: float, name: str = "delay") -> int:
     try:
         value = float(delay)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number of seconds, got {delay!r}") from None
+        raise ValueError(f"{name} must be a number of seconds, a non-negative multiple of the physics step {physics_dt} s, got {delay!r}") from None
     steps = round(value / physics_dt) if math.isfinite(value) else -1
     if value < 0 or not math.isfinite(value) or abs(steps * physics_dt - value) > 1e-9:
         raise ValueError(

@@ -209,7 +209,7 @@ class TrackFollowEnv(gym.Env):
         self._applied = (0.0, 0.0)
         self._time = 0.0
         self._s, self._n, self._track_heading = track.project(x, y, s0)
-        self._lap_timer.reset(self._s)
+        self._lap_timer.reset(s0)  # the requested start: projection round-off must not skip the line
         self._trail = [(x, y)]
         self._overlays.clear()
         zero_rewards = reward_terms(0.0, self._n, 0.0, 0.0, False, self.reward_weights)

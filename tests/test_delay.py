@@ -1,0 +1,73 @@
+"""The actuation delay line and lap timer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc_gym.delay import BatchDelayLine, DelayLine, delay_steps
+from mpc_gym.laps import LapTimer
+
+
+@pytest.mark.parametrize("delay,steps", [(0.0, 0), (0.01, 1), (0.1, 10), (0.25, 25)])
+def test_delay_steps(delay, steps):
+    assert delay_steps(delay, 0.01) == steps
+
+
+@pytest.mark.parametrize("bad", [-0.01, 0.015, float("nan"), "abc", None])
+def test_delay_steps_rejects_non_multiples(bad):
+    with pytest.raises(ValueError, match="multiple of the physics step"):
+        delay_steps(bad, 0.01)
+
+
+def test_delay_line_holds_exactly_the_unapplied_commands():
+    line = DelayLine(10)
+    assert line.feed(1.0, 5) == [0.0] * 5
+    assert line.pending == [0.0] * 5 + [1.0] * 5
+    assert line.feed(2.0, 5) == [0.0] * 5
+    assert line.feed(3.0, 5) == [1.0] * 5
+    assert line.pending == [2.0] * 5 + [3.0] * 5
+    line.reset()
+    assert line.pending == [0.0] * 10
+
+
+def test_zero_delay_applies_at_once():
+    line = DelayLine(0)
+    assert line.feed(0.7, 5) == [0.7] * 5
+
+
+def test_batch_line_matches_scalar_line():
+    rng = np.random.default_rng(1)
+    batch = BatchDelayLine(7, 3)
+    singles = [DelayLine(7) for _ in range(3)]
+    for _ in range(20):
+        cmd = rng.uniform(-1, 1, 3)
+        out = batch.feed(cmd, 5)
+        for i, line in enumerate(singles):
+            np.testing.assert_array_equal(out[:, i], line.feed(float(cmd[i]), 5))
+    batch.reset(np.array([True, False, False]))
+    assert np.all(batch.pending[0] == 0.0)
+    np.testing.assert_array_equal(batch.pending[1], singles[1].pending)
+
+
+def test_lap_timer_interpolates_the_crossing():
+    timer = LapTimer(100.0)
+    timer.reset(0.0)
+    t = 0.0
+    # 10 m/s in 0.3 s steps: the line at 100 m is crossed at exactly 10 s.
+    while timer.laps == 0:
+        timer.advance(3.0, t, t + 0.3)
+        t += 0.3
+    assert timer.lap_times[0] == pytest.approx(10.0, abs=1e-9)
+
+
+def test_lap_timer_mid_track_start_waits_for_the_line_and_ignores_reversing():
+    timer = LapTimer(100.0)
+    timer.reset(50.0)
+    timer.advance(60.0, 0.0, 1.0)   # crosses the line: timing starts, no lap yet
+    assert timer.laps == 0
+    timer.advance(-20.0, 1.0, 2.0)  # back over the line
+    timer.advance(20.0, 2.0, 3.0)   # and forward again: not a lap
+    assert timer.laps == 0
+    timer.advance(100.0, 3.0, 4.0)
+    assert timer.laps == 1
