@@ -224,38 +224,42 @@ def kinematic_rhs(state: Sequence[Any], delta: Any, throttle: Any, p: VehiclePar
 def _magic_formula(alpha: Any, stiffness: float, peak: Any, p: VehicleParams, ops: Any) -> Any:
     """Simplified Pacejka lateral force, N: ``D sin(C atan(B alpha))`` with ``B C D = stiffness``."""
     c = p.pacejka_shape
-    b = stiffness / (c * peak)
+    b = (stiffness / c) / peak
     return peak * ops.sin(c * ops.atan(b * alpha))
 
 
-def dynamic_rhs(state: Sequence[Any], delta: Any, throttle: Any, p: VehicleParams, ops: Any) -> tuple:
-    """Time derivative of the single-track state ``(x, y, psi, vx, vy, r)`` at the centre of gravity.
+def dynamic_body_accel(vx: Any, vy: Any, r: Any, delta: Any, cos_delta: Any, sin_delta: Any,
+                       throttle: Any, p: VehicleParams, ops: Any) -> tuple:
+    """Body-frame accelerations ``(vx', vy', r')`` of the single-track model, m/s^2 and rad/s^2.
 
     Lateral tyre forces saturate at ``mu Fz`` scaled by ``sqrt(1 - (ax / mu g)^2)`` (a friction
-    ellipse: braking or driving hard leaves less grip for cornering).
+    ellipse: braking or driving hard leaves less grip for cornering). ``cos_delta``/``sin_delta``
+    are passed in so a step evaluates the steering trigonometry once.
     """
-    _, _, psi, vx, vy, r = state
     ax = longitudinal_accel(vx, throttle, p, ops)
     # Slip angles; a floor on vx keeps them finite at standstill (the blend takes over there).
     vx_safe = ops.fmax(vx, 1.0)
     alpha_f = delta - ops.atan((vy + p.lf * r) / vx_safe)
-    alpha_r = -ops.atan((vy - p.lr * r) / vx_safe)
-    usage = ops.fmin((ax / p.max_lateral_accel) ** 2, 0.95)
-    grip = ops.sqrt(1.0 - usage)
-    fyf = _magic_formula(alpha_f, p.cornering_stiffness_front, p.mu * p.normal_load_front * grip, p, ops)
-    fyr = _magic_formula(alpha_r, p.cornering_stiffness_rear, p.mu * p.normal_load_rear * grip, p, ops)
-    cos_d = ops.cos(delta)
-    sin_d = ops.sin(delta)
+    alpha_r = ops.atan((p.lr * r - vy) / vx_safe)
+    ratio = ax * (1.0 / p.max_lateral_accel)
+    grip = ops.sqrt(1.0 - ops.fmin(ratio * ratio, 0.95))
+    fyf = _magic_formula(alpha_f, p.cornering_stiffness_front, (p.mu * p.normal_load_front) * grip, p, ops)
+    fyr = _magic_formula(alpha_r, p.cornering_stiffness_rear, (p.mu * p.normal_load_rear) * grip, p, ops)
+    fyf_cos = fyf * cos_delta
+    return (
+        ax - fyf * sin_delta * (1.0 / p.mass) + vy * r,
+        (fyf_cos + fyr) * (1.0 / p.mass) - vx * r,
+        (p.lf * fyf_cos - p.lr * fyr) * (1.0 / p.yaw_inertia),
+    )
+
+
+def dynamic_rhs(state: Sequence[Any], delta: Any, throttle: Any, p: VehicleParams, ops: Any) -> tuple:
+    """Time derivative of the single-track state ``(x, y, psi, vx, vy, r)`` at the centre of gravity."""
+    _, _, psi, vx, vy, r = state
+    dvx, dvy, dr = dynamic_body_accel(vx, vy, r, delta, ops.cos(delta), ops.sin(delta), throttle, p, ops)
     cos_p = ops.cos(psi)
     sin_p = ops.sin(psi)
-    return (
-        vx * cos_p - vy * sin_p,
-        vx * sin_p + vy * cos_p,
-        r,
-        ax - fyf * sin_d / p.mass + vy * r,
-        (fyf * cos_d + fyr) / p.mass - vx * r,
-        (p.lf * fyf * cos_d - p.lr * fyr) / p.yaw_inertia,
-    )
+    return (vx * cos_p - vy * sin_p, vx * sin_p + vy * cos_p, r, dvx, dvy, dr)
 
 
 def rk2_step(rhs: Callable[..., tuple], state: Sequence[Any], delta: Any, throttle: Any,
@@ -277,20 +281,33 @@ def kinematic_step(state: Sequence[Any], delta: Any, throttle: Any, dt: float,
 
 def dynamic_step(state: Sequence[Any], delta: Any, throttle: Any, dt: float,
                  p: VehicleParams, ops: Any) -> tuple:
-    """Advance the dynamic state by ``dt`` s.
+    """Advance the dynamic state by ``dt`` s (semi-implicit Euler).
 
-    After the RK2 step, speed is clamped at zero and, below ``blend_speed_high``, the lateral
-    velocity and yaw rate are blended towards their kinematic values (``r = vx tan(delta)/L``,
-    ``vy = lr r``), fully kinematic below ``blend_speed_low``: tyre slip is ill-defined at walking
-    pace, and this keeps the model well posed from standstill.
+    Velocities and yaw rate take an explicit Euler step of `dynamic_body_accel`; the pose then
+    moves with the new velocities at the mid-step heading, which keeps constant-speed turns on
+    their circle (second order in the pose) at one force evaluation per step: the batched
+    simulation's budget is a few hundred nanoseconds per car and step. Speed is clamped at zero
+    and, below ``blend_speed_high``, the lateral velocity and yaw rate are blended towards their
+    kinematic values (``r = vx tan(delta)/L``, ``vy = lr r``), fully kinematic below
+    ``blend_speed_low``: tyre slip is ill-defined at walking pace, and this keeps the model well
+    posed from standstill.
     """
-    x, y, psi, vx, vy, r = rk2_step(dynamic_rhs, state, delta, throttle, dt, p, ops)
-    vx = ops.fmax(vx, 0.0)
+    x, y, psi, vx, vy, r = state
+    cos_d = ops.cos(delta)
+    sin_d = ops.sin(delta)
+    dvx, dvy, dr = dynamic_body_accel(vx, vy, r, delta, cos_d, sin_d, throttle, p, ops)
+    vx = ops.fmax(vx + dt * dvx, 0.0)
+    vy = vy + dt * dvy
+    r = r + dt * dr
     span = p.blend_speed_high - p.blend_speed_low
-    w = ops.fmin(ops.fmax((vx - p.blend_speed_low) / span, 0.0), 1.0)
-    r_kin = vx * ops.tan(delta) / p.wheelbase
-    vy_kin = p.lr * r_kin
-    return x, y, psi, vx, w * vy + (1.0 - w) * vy_kin, w * r + (1.0 - w) * r_kin
+    w = ops.fmin(ops.fmax((vx - p.blend_speed_low) * (1.0 / span), 0.0), 1.0)
+    r_kin = vx * (sin_d / cos_d) * (1.0 / p.wheelbase)
+    r = r_kin + w * (r - r_kin)
+    vy = p.lr * r_kin + w * (vy - p.lr * r_kin)
+    psi_mid = psi + (0.5 * dt) * r
+    cos_p = ops.cos(psi_mid)
+    sin_p = ops.sin(psi_mid)
+    return (x + dt * (vx * cos_p - vy * sin_p), y + dt * (vx * sin_p + vy * cos_p), psi + dt * r, vx, vy, r)
 
 
 PLANTS: dict[str, Callable[..., tuple]] = {"kinematic": kinematic_step, "dynamic": dynamic_step}

@@ -1,0 +1,287 @@
+"""The batched simulation: many cars in NumPy, the same physics as the single environment.
+
+`BatchedTrackSim` steps ``num_envs`` independent cars at once with the very functions of
+`mpc_gym.vehicle` (evaluated with `NUMPY_OPS` instead of `SCALAR_OPS`), the same delay line
+semantics, projection, rewards and episode ends as `TrackFollowEnv`. Observations are the single
+environment's dictionary with a leading batch axis. Cars may drive different tracks (a pool);
+a car draws a new track from the pool at each reset when ``resample_tracks`` is on.
+
+Resetting is explicit (`reset(mask)`); the Stable-Baselines3 `VecEnv` adapter in
+`mpc_gym.sb3_vec_env` adds the auto-reset and the terminal observations SB3 expects.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from .delay import BatchDelayLine, delay_steps
+from .env import PHYSICS_DT
+from .rewards import RewardWeights, reward_terms
+from .track import Track
+from .track_library import make_track
+from .vehicle import NUMPY_OPS, PLANTS, VehicleParams
+
+__all__ = ["BatchedTrackSim"]
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class BatchedTrackSim:
+    """``num_envs`` cars on a pool of tracks, stepped together.
+
+    Arguments mirror `TrackFollowEnv`; ``tracks`` is one track spec or a sequence of them (each
+    car starts on ``tracks[i % len(tracks)]``), ``randomize_start`` draws start states as the
+    single env's ``reset(options={"randomize": True})`` does.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        tracks: str | Track | Sequence[str | Track] = "lakeside",
+        plant: str = "dynamic",
+        delay: float = 0.1,
+        laps: int = 3,
+        *,
+        control_dt: float = 0.05,
+        steer_delay: float | None = None,
+        throttle_delay: float | None = None,
+        vehicle: VehicleParams | None = None,
+        reward_weights: RewardWeights | None = None,
+        max_time: float | None = None,
+        waypoint_count: int = 20,
+        waypoint_spacing: float = 5.0,
+        randomize_start: bool = True,
+        resample_tracks: bool = False,
+        seed: int | None = None,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if plant not in PLANTS:
+            raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
+        specs = [tracks] if isinstance(tracks, (str, Track)) else list(tracks)
+        if not specs:
+            raise ValueError("tracks must name at least one track")
+        self.tracks: list[Track] = [make_track(t) for t in specs]
+        self.num_envs = int(num_envs)
+        self.plant = plant
+        self.vehicle = vehicle if vehicle is not None else VehicleParams()
+        self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
+        self.physics_dt = PHYSICS_DT
+        self.substeps = delay_steps(control_dt, PHYSICS_DT, "control_dt")
+        if self.substeps < 1:
+            raise ValueError(f"control_dt must be at least {PHYSICS_DT} s")
+        self.control_dt = self.substeps * PHYSICS_DT
+        self.delay = float(delay)
+        self.steer_delay = self.delay if steer_delay is None else float(steer_delay)
+        self.throttle_delay = self.delay if throttle_delay is None else float(throttle_delay)
+        delay_steps(delay, PHYSICS_DT, "delay")
+        self._steer_line = BatchDelayLine(delay_steps(self.steer_delay, PHYSICS_DT, "steer_delay"), num_envs)
+        self._throttle_line = BatchDelayLine(delay_steps(self.throttle_delay, PHYSICS_DT, "throttle_delay"), num_envs)
+        self.laps = int(laps)
+        self._max_time_arg = max_time
+        self.waypoint_count = int(waypoint_count)
+        self.waypoint_spacing = float(waypoint_spacing)
+        self.randomize_start = bool(randomize_start)
+        self.resample_tracks = bool(resample_tracks)
+        self.rng = np.random.default_rng(seed)
+        self._step_fn = PLANTS[plant]
+        n = self.num_envs
+        self.track_index = np.arange(n) % len(self.tracks)
+        self.state: tuple[np.ndarray, ...] = tuple(np.zeros(n) for _ in range(4 if plant == "kinematic" else 6))
+        self.s = np.zeros(n)
+        self.cte = np.zeros(n)
+        self.track_heading = np.zeros(n)
+        self.time = np.zeros(n)
+        self.command = np.zeros((n, 2))
+        self.applied = np.zeros((n, 2))
+        self.distance = np.zeros(n)  # unwrapped arc length since the start, m
+        self.next_line = np.zeros(n)
+        self.lap = np.zeros(n, dtype=np.int64)
+        self.last_crossing = np.full(n, np.nan)
+        self.last_lap_time = np.full(n, np.nan)
+        self._refresh_track_arrays()
+
+    # Track bookkeeping -------------------------------------------------------------------------
+    def _refresh_track_arrays(self) -> None:
+        lengths = np.array([t.length for t in self.tracks])
+        self.track_length = lengths[self.track_index]
+        if self._max_time_arg is not None:
+            self.max_time = np.full(self.num_envs, float(self._max_time_arg))
+        else:
+            self.max_time = 60.0 + self.laps * self.track_length / 8.0
+        self._groups = [(k, np.flatnonzero(self.track_index == k)) for k in range(len(self.tracks))]
+        self._groups = [(k, idx) for k, idx in self._groups if idx.size]
+
+    # API ---------------------------------------------------------------------------------------
+    def reset(self, mask: np.ndarray | None = None, options: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+        """Reset the cars in ``mask`` (bool (num_envs,), all when None); return the full observation.
+
+        ``options`` as `TrackFollowEnv.reset`: "s", "n", "heading", "speed" (scalars or arrays of
+        the masked size) override the start; without them starts are random when
+        ``randomize_start`` else on the start line at rest.
+        """
+        n = self.num_envs
+        idx = np.arange(n) if mask is None else np.flatnonzero(mask)
+        if idx.size == 0:
+            return self.observation()
+        if self.resample_tracks and len(self.tracks) > 1:
+            self.track_index[idx] = self.rng.integers(0, len(self.tracks), size=idx.size)
+            self._refresh_track_arrays()
+        options = dict(options or {})
+        k = idx.size
+        length = self.track_length[idx]
+        if self.randomize_start:
+            s0 = self.rng.uniform(0.0, 1.0, k) * length
+            half = np.array([min(float(self.tracks[t].width_left(s)), float(self.tracks[t].width_right(s)))
+                             for t, s in zip(self.track_index[idx], s0)])
+            n0 = self.rng.uniform(-1.0, 1.0, k) * half / 3.0
+            h0 = self.rng.uniform(-0.1, 0.1, k)
+            v0 = self.rng.uniform(0.0, 20.0, k)
+        else:
+            s0, n0, h0, v0 = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
+        s0 = np.broadcast_to(np.asarray(options.pop("s", s0), float), (k,)) % length
+        n0 = np.broadcast_to(np.asarray(options.pop("n", n0), float), (k,))
+        h0 = np.broadcast_to(np.asarray(options.pop("heading", h0), float), (k,))
+        v0 = np.broadcast_to(np.asarray(options.pop("speed", v0), float), (k,))
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; allowed: s, n, heading, speed")
+        x0, y0, psi0 = np.empty(k), np.empty(k), np.empty(k)
+        for t in np.unique(self.track_index[idx]):
+            sel = self.track_index[idx] == t
+            pos = self.tracks[t].position(s0[sel], n0[sel])
+            x0[sel], y0[sel] = pos[:, 0], pos[:, 1]
+            psi0[sel] = _wrap(self.tracks[t].heading(s0[sel]) + h0[sel])
+        state = [np.array(c) for c in self.state]
+        state[0][idx], state[1][idx], state[2][idx], state[3][idx] = x0, y0, psi0, v0
+        for c in state[4:]:
+            c[idx] = 0.0
+        self.state = tuple(state)
+        reset_mask = np.zeros(n, dtype=bool)
+        reset_mask[idx] = True
+        self._steer_line.reset(reset_mask)
+        self._throttle_line.reset(reset_mask)
+        self.command[idx] = 0.0
+        self.applied[idx] = 0.0
+        self.time[idx] = 0.0
+        self._project(idx_only=idx, s_guess=s0)
+        # Lap timing as LapTimer: a car on the line (s == 0) crosses it at t = 0.
+        s_now = s0  # the requested start, as LapTimer: round-off must not skip the line
+        self.distance[idx] = s_now
+        on_line = s_now == 0.0
+        self.next_line[idx] = np.where(on_line, length, np.ceil(s_now / length) * length)
+        self.last_crossing[idx] = np.where(on_line, 0.0, np.nan)
+        self.lap[idx] = 0
+        self.last_lap_time[idx] = np.nan
+        return self.observation()
+
+    def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Step every car by one control period; returns (obs, reward, terminated, truncated, info).
+
+        ``actions`` (num_envs, 2) normalised [steering, throttle], clipped to [-1, 1]; NaN/inf or a
+        wrong shape raise ValueError. ``info`` holds arrays: s, cte, epsi, speed, lap, last_lap_time,
+        off_track, time and one ``reward_<term>`` per named term.
+        """
+        a = np.asarray(actions, dtype=float)
+        if a.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("actions must be finite (no NaN/inf)")
+        a = np.clip(a, -1.0, 1.0)
+        delta_cmd = a - self.command
+        self.command = a
+        steers = self._steer_line.feed(a[:, 0], self.substeps)
+        throttles = self._throttle_line.feed(a[:, 1], self.substeps)
+        step_fn, p, dt, max_steer = self._step_fn, self.vehicle, self.physics_dt, self.vehicle.max_steer
+        state = self.state
+        for k in range(self.substeps):
+            state = step_fn(state, steers[k] * max_steer, throttles[k], dt, p, NUMPY_OPS)
+        self.state = state
+        self.applied = np.stack([steers[-1], throttles[-1]], axis=1)
+
+        t_prev = self.time
+        self.time = t_prev + self.control_dt
+        s_prev = self.s
+        self._project(s_guess=s_prev)
+        length = self.track_length
+        ds = (self.s - s_prev + 0.5 * length) % length - 0.5 * length
+        self._advance_laps(ds, t_prev)
+
+        off_track = self._off_track()
+        rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
+        reward = rewards["progress"] + rewards["cte"] + rewards["action_rate"] + rewards["off_track"]
+        terminated = off_track
+        truncated = (self.lap >= self.laps) | (self.time >= self.max_time - 1e-9)
+        info = {
+            "s": self.s.copy(), "cte": self.cte.copy(), "epsi": _wrap(state[2] - self.track_heading),
+            "speed": state[3].copy(), "lap": self.lap.copy(), "last_lap_time": self.last_lap_time.copy(),
+            "off_track": off_track, "time": self.time.copy(),
+            **{f"reward_{name}": value for name, value in rewards.items()},
+        }
+        return self.observation(), reward, terminated, truncated, info
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """The single env's observation dictionary with a leading batch axis."""
+        n = self.num_envs
+        waypoints = np.empty((n, self.waypoint_count, 2))
+        for k, idx in self._groups:
+            waypoints[idx] = self.tracks[k].waypoints_ahead_many(self.s[idx], self.waypoint_count, self.waypoint_spacing)
+        st = self.state
+        return {
+            "waypoints": waypoints,
+            "pose": np.stack([st[0], st[1], st[2]], axis=1),
+            "speed": st[3][:, None].copy(),
+            "steering": self.applied[:, :1].copy(),
+            "throttle": self.applied[:, 1:].copy(),
+        }
+
+    @property
+    def pending_commands(self) -> np.ndarray:
+        """Commands issued but not applied yet (num_envs, steps, 2), oldest first (equal delays only)."""
+        return np.stack([self._steer_line.pending, self._throttle_line.pending], axis=2)
+
+    # Internals ---------------------------------------------------------------------------------
+    def _project(self, s_guess: np.ndarray, idx_only: np.ndarray | None = None) -> None:
+        x, y = self.state[0], self.state[1]
+        if idx_only is None:
+            s_new = np.empty(self.num_envs)
+            n_new = np.empty(self.num_envs)
+            h_new = np.empty(self.num_envs)
+            for k, idx in self._groups:
+                xy = np.stack([x[idx], y[idx]], axis=1)
+                s_new[idx], n_new[idx], h_new[idx] = self.tracks[k].project_many(xy, s_guess[idx])
+            self.s, self.cte, self.track_heading = s_new, n_new, h_new
+            return
+        guess = np.asarray(s_guess, float)
+        for t in np.unique(self.track_index[idx_only]):
+            sel = self.track_index[idx_only] == t
+            rows = idx_only[sel]
+            xy = np.stack([x[rows], y[rows]], axis=1)
+            s_k, n_k, h_k = self.tracks[t].project_many(xy, guess[sel])
+            self.s[rows], self.cte[rows], self.track_heading[rows] = s_k, n_k, h_k
+
+    def _advance_laps(self, ds: np.ndarray, t_prev: np.ndarray) -> None:
+        before = self.distance
+        self.distance = before + ds
+        crossed = self.distance >= self.next_line
+        if not crossed.any():
+            return
+        # At most one crossing per step: a lap takes far longer than a control period.
+        frac = np.where(ds > 0, (self.next_line - before) / np.where(ds > 0, ds, 1.0), 1.0)
+        t_cross = t_prev + frac * self.control_dt
+        timed = crossed & ~np.isnan(self.last_crossing)
+        self.last_lap_time = np.where(timed, t_cross - self.last_crossing, self.last_lap_time)
+        self.lap = self.lap + timed
+        self.last_crossing = np.where(crossed, t_cross, self.last_crossing)
+        self.next_line = np.where(crossed, self.next_line + self.track_length, self.next_line)
+
+    def _off_track(self) -> np.ndarray:
+        off = np.zeros(self.num_envs, dtype=bool)
+        for k, idx in self._groups:
+            s, n = self.s[idx], self.cte[idx]
+            track = self.tracks[k]
+            off[idx] = np.where(n >= 0.0, n > track.width_left(s), -n > track.width_right(s))
+        return off

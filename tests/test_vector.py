@@ -1,0 +1,80 @@
+"""The batched simulation is the single environment's physics, step for step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpc_gym.env import TrackFollowEnv
+from mpc_gym.vector import BatchedTrackSim
+
+STARTS = {"s": np.array([0.0, 120.0, 400.0]), "n": np.array([0.0, 1.5, -2.0]),
+          "heading": np.array([0.0, 0.05, -0.08]), "speed": np.array([0.0, 12.0, 16.0])}
+
+
+def follow(obs: dict[str, np.ndarray], k: int) -> np.ndarray:
+    """A crude closed-loop driver (steer at a waypoint ahead, weave the throttle) for long drives."""
+    target = obs["waypoints"][:, 3]
+    x, y, psi = obs["pose"].T
+    bearing = np.arctan2(target[:, 1] - y, target[:, 0] - x) - psi
+    bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+    steer = np.clip(2.0 * bearing, -1, 1)
+    throttle = 0.1 + 0.25 * np.sin(0.05 * k + np.arange(len(x)))
+    return np.stack([steer, throttle], axis=1).astype(np.float32)  # the action space is float32
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "dynamic"])
+def test_batched_matches_single_env_over_a_long_rollout(plant):
+    cars, steps = 3, 400
+    sim = BatchedTrackSim(cars, "lakeside", plant=plant, delay=0.1, randomize_start=False)
+    obs_b = sim.reset(options=STARTS)
+    singles = [TrackFollowEnv("lakeside", plant=plant, delay=0.1) for _ in range(cars)]
+    obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
+    alive = np.ones(cars, dtype=bool)
+    for k in range(steps):
+        for i in np.flatnonzero(alive):
+            for key in obs_s[i]:
+                np.testing.assert_allclose(obs_b[key][i], obs_s[i][key], rtol=0, atol=1e-9, err_msg=f"{key} step {k}")
+        actions = follow(obs_b, k)
+        obs_b, rew_b, term_b, trunc_b, info_b = sim.step(actions)
+        for i in np.flatnonzero(alive):
+            obs_s[i], rew, term, trunc, info = singles[i].step(actions[i])
+            assert rew_b[i] == pytest.approx(rew, abs=1e-9)
+            assert term_b[i] == term and trunc_b[i] == trunc
+            assert info_b["cte"][i] == pytest.approx(info["cte"], abs=1e-9)
+            assert info_b["lap"][i] == info["lap"]
+            if term or trunc:
+                alive[i] = False
+    assert alive.all(), "the test drives should stay on the track for the whole rollout"
+
+
+def test_partial_reset_only_touches_masked_cars():
+    sim = BatchedTrackSim(4, "circle", plant="dynamic", seed=0)
+    sim.reset()
+    for _ in range(10):
+        sim.step(np.tile([0.05, 0.5], (4, 1)))
+    before = [c.copy() for c in sim.state]
+    mask = np.array([False, True, False, False])
+    sim.reset(mask)
+    for c_before, c_after in zip(before, sim.state):
+        np.testing.assert_array_equal(c_before[~mask], c_after[~mask])
+    assert sim.time[1] == 0.0 and sim.time[0] > 0.0
+    assert np.all(sim.pending_commands[1] == 0.0)
+
+
+def test_track_pool_and_resampling():
+    sim = BatchedTrackSim(6, ["circle", "oval", "random:3"], resample_tracks=True, seed=1)
+    obs = sim.reset()
+    assert set(sim.track_index) <= {0, 1, 2}
+    assert obs["waypoints"].shape == (6, sim.waypoint_count, 2)
+    _, reward, *_ = sim.step(np.zeros((6, 2)))
+    assert reward.shape == (6,)
+
+
+def test_bad_batched_actions():
+    sim = BatchedTrackSim(2, "circle")
+    sim.reset()
+    with pytest.raises(ValueError, match="shape"):
+        sim.step(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        sim.step(np.array([[0.0, np.nan], [0.0, 0.0]]))
