@@ -167,20 +167,16 @@ class Track:
         samples[-1] = samples[0]
         spline = CubicSpline(s_grid, samples, bc_type="periodic")
 
-        # c[k, i, j]: coefficient of (s - s_i)^(3-k) for axis j on segment i.
-        c = spline.c
-        coef = np.empty((m, 7, 2))
-        coef[:, 0] = c[3]  # c0: value
-        coef[:, 1] = c[2]  # c1: first derivative
-        coef[:, 2] = c[1]  # c2
-        coef[:, 3] = c[0]  # c3
-        coef[:, 4] = 2.0 * c[1]
-        coef[:, 5] = 3.0 * c[0]
-        coef[:, 6] = 6.0 * c[0]
-        self._coef = coef
-        self._coef_list = [  # plain-float copy for the scalar fast path
-            (r[0][0], r[1][0], r[2][0], r[3][0], r[0][1], r[1][1], r[2][1], r[3][1]) for r in coef.tolist()
-        ]
+        # Columns: x0, x1, x2, x3, y0, y1, y2, y3 (value, d/ds, ... on each segment, local
+        # offset in m), then 2 x2, 2 y2, 3 x3, 3 y3, 6 x3, 6 y3 so derivatives cost fewer operations.
+        c = spline.c  # c[k, i, j]: coefficient of (s - s_i)^(3 - k), axis j, segment i
+        cx, cy = c[::-1, :, 0].T, c[::-1, :, 1].T
+        self._coef = np.ascontiguousarray(np.concatenate(
+            [cx, cy, 2.0 * cx[:, 2:3], 2.0 * cy[:, 2:3], 3.0 * cx[:, 3:4], 3.0 * cy[:, 3:4],
+             6.0 * cx[:, 3:4], 6.0 * cy[:, 3:4]], axis=1))
+        # Plain-float rows (x0, x1, x2, x3, y0, y1, y2, y3) for the scalar fast path.
+        self._coef_list = self._coef[:, :8].tolist()
+        self._coef_t = np.ascontiguousarray(self._coef.T)  # rows gather into contiguous arrays
         self.length = length
         self._m = m
         self._ds = ds
@@ -204,6 +200,8 @@ class Track:
         self.table_width_right = self.width_right(s_knots)
         self._tree = cKDTree(self.table_xy)
         self.clearance = self._compute_clearance()
+        self._max_step = 4.0 * ds + 2.0  # Newton step clamp, m
+        self._max_move = 50.0 + self.clearance  # farther from the guess than this: search globally
 
     def _compute_clearance(self) -> float:
         """Distance from the centre line within which the nearest centre-line point is unique, m.
@@ -213,7 +211,7 @@ class Track:
         warm-started local result only inside this distance; farther out it searches globally.
         """
         r_min = 1.0 / max(float(np.max(np.abs(self.table_curvature))), 1e-9)
-        cap = min(r_min, 200.0)
+        cap = min(r_min, 50.0)  # enough to accept any on-track point
         step = max(1, int(round(2.0 / self._ds)))  # a coarse 2 m subsample is plenty
         pts = self.table_xy[::step]
         s = self.table_s[::step]
@@ -241,9 +239,10 @@ class Track:
         idx, t = self._locate(s)
         c = self._coef[idx]
         t = t[..., None]
-        p = ((c[..., 3, :] * t + c[..., 2, :]) * t + c[..., 1, :]) * t + c[..., 0, :]
-        d1 = (c[..., 5, :] * t + c[..., 4, :]) * t + c[..., 1, :]
-        d2 = c[..., 6, :] * t + c[..., 4, :]
+        c0, c1, c2, c3 = c[..., 0:8:4], c[..., 1:8:4], c[..., 2:8:4], c[..., 3:8:4]
+        p = ((c3 * t + c2) * t + c1) * t + c0
+        d1 = (3.0 * c3 * t + 2.0 * c2) * t + c1
+        d2 = 6.0 * c3 * t + 2.0 * c2
         return p, d1, d2
 
     def position(self, s: float | np.ndarray, n: float | np.ndarray = 0.0) -> np.ndarray:
@@ -289,12 +288,12 @@ class Track:
         return self._width(s, self._wr_pts)
 
     # Projection -----------------------------------------------------------------------------
-    def _newton(self, x: float, y: float, s: float) -> tuple[float, float, float, bool]:
+    def _newton(self, x: float, y: float, s: float, max_iter: int) -> tuple[float, float, float, bool]:
         """Local foot-point search from ``s`` with plain floats: (s, n, heading, converged)."""
         coef = self._coef_list
         inv_ds, ds, m, length = self._inv_ds, self._ds, self._m, self.length
-        max_step = 4.0 * ds + 2.0
-        for _ in range(30):
+        max_step = self._max_step
+        for _ in range(max_iter):
             s %= length
             i = int(s * inv_ds)
             if i >= m:
@@ -319,8 +318,8 @@ class Track:
                 step = -max_step
             s += step
             if -_NEWTON_TOL < step < _NEWTON_TOL:
-                norm = math.sqrt(tt)
-                n = (dx * (y - py) - dy * (x - px)) / norm
+                # The last step was tiny: (px, py) and (dx, dy) are the foot point to ~1e-18 m.
+                n = (dx * (y - py) - dy * (x - px)) / math.sqrt(tt)
                 return s % length, n, math.atan2(dy, dx), True
         return s % length, 0.0, 0.0, False
 
@@ -330,65 +329,89 @@ class Track:
         ``s`` in ``[0, length)`` m, ``n`` signed lateral offset (m, positive left), ``heading``
         of the centre line at ``s`` (rad). With ``s_guess`` (e.g. the last step's ``s``) a few
         Newton steps from there suffice; the result is accepted if it lies within
-        :attr:`clearance` of the centre line and close along it to the guess, otherwise (and
-        without a guess) the nearest table point seeds a global search.
+        :attr:`clearance` of the centre line and within 50 m (plus the clearance) of the guess
+        along it, otherwise (and without a guess) the nearest table point seeds the search.
         """
         x = float(x)
         y = float(y)
         if s_guess is not None:
             s0 = float(s_guess)
-            s, n, head, ok = self._newton(x, y, s0)
+            s, n, head, ok = self._newton(x, y, s0, 8)
             if ok and -self.clearance < n < self.clearance:
-                moved = abs((s - s0) % self.length)
-                if min(moved, self.length - moved) < 50.0 + self.clearance:
+                moved = abs(s - s0 % self.length)
+                if min(moved, self.length - moved) < self._max_move:
                     return s, n, head
+        return self._project_global(x, y)
+
+    def _project_global(self, x: float, y: float) -> tuple[float, float, float]:
+        """Projection seeded by the nearest table point (correct wherever the car is)."""
         _, i = self._tree.query((x, y))
-        s, n, head, ok = self._newton(x, y, float(self.table_s[i]))
+        s, n, head, ok = self._newton(x, y, float(self.table_s[i]), 40)
         if not ok:  # pathological (e.g. exactly at a centre of curvature): use the table point
             s = float(self.table_s[i])
             head = float(self.table_heading[i])
-            tx, ty = math.cos(head), math.sin(head)
             px, py = self.table_xy[i]
-            n = tx * (y - py) - ty * (x - px)
+            n = math.cos(head) * (y - py) - math.sin(head) * (x - px)
         return s, n, head
 
-    def _newton_many(self, xy: np.ndarray, s: np.ndarray, iters: int) -> tuple[np.ndarray, ...]:
-        """Batched Newton iterations; returns (s, n, heading, last |step|)."""
-        step = np.zeros_like(s)
-        max_step = 4.0 * self._ds + 2.0
-        for _ in range(iters):
-            p, d1, d2 = self._derivs(s)
-            e = p - xy
-            g = np.einsum("ij,ij->i", e, d1)
-            tt = np.einsum("ij,ij->i", d1, d1)
-            h = tt + np.einsum("ij,ij->i", e, d2)
-            step = np.clip(-g / np.where(h > 0.2 * tt, h, tt), -max_step, max_step)
-            s = s + step
-        s = np.mod(s, self.length)
-        p, d1, _ = self._derivs(s)
-        norm = np.hypot(d1[:, 0], d1[:, 1])
-        n = (d1[:, 0] * (xy[:, 1] - p[:, 1]) - d1[:, 1] * (xy[:, 0] - p[:, 0])) / norm
-        head = np.arctan2(d1[:, 1], d1[:, 0])
-        return s, n, head, np.abs(step)
+    def _newton_many(self, x: np.ndarray, y: np.ndarray, s: np.ndarray,
+                     max_iter: int) -> tuple[np.ndarray, ...]:
+        """Batched Newton iterations: (s, n, heading, |last step|), all shape (K,).
+
+        Stops once every step is below 1e-5 m: Newton converges quadratically, so ``s`` is
+        then good to ~1e-10 m; ``n`` and ``heading`` come from the last evaluation (errors of
+        second order in that step, ~1e-10 m and ~1e-7 rad), which saves one evaluation.
+        """
+        c = self._coef_t
+        inv_ds, ds, m = self._inv_ds, self._ds, self._m
+        for _ in range(max_iter):
+            q = np.floor(s * inv_ds)
+            t = s - q * ds
+            i = q.astype(np.intp)
+            i %= m
+            x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5, x6, y6 = c.take(i, axis=1)
+            ex = ((x3 * t + x2) * t + x1) * t + x0 - x
+            ey = ((y3 * t + y2) * t + y1) * t + y0 - y
+            dx = (x5 * t + x4) * t + x1
+            dy = (y5 * t + y4) * t + y1
+            tt = dx * dx + dy * dy
+            h = tt + ex * (x6 * t + x4) + ey * (y6 * t + y4)
+            # Newton, falling back to a Gauss-Newton-like step where the distance is not convex.
+            step = (ex * dx + ey * dy) / np.maximum(h, 0.5 * tt)
+            s = s - step
+            step = np.abs(step)
+            if step.max() < 1e-5:
+                break
+        n = (ey * dx - ex * dy) / np.sqrt(tt)
+        return np.mod(s, self.length), n, np.arctan2(dy, dx), step
 
     def project_many(
         self, xy: np.ndarray, s_guess: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Vectorised :meth:`project` of ``(K, 2)`` points: arrays ``s``, ``n``, ``heading`` (K,)."""
+        """Vectorised :meth:`project` of ``(K, 2)`` points: arrays ``s``, ``n``, ``heading`` (K,).
+
+        With guesses, three batched Newton steps; points that have not converged, lie beyond
+        :attr:`clearance` or moved too far from their guess are redone from the nearest table point.
+        """
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        x = np.ascontiguousarray(xy[:, 0])
+        y = np.ascontiguousarray(xy[:, 1])
         if s_guess is None:
-            _, idx = self._tree.query(xy)
-            s, n, head, step = self._newton_many(xy, self.table_s[idx], 6)
-            bad = step > 1e-6
-        else:
-            s0 = np.asarray(s_guess, dtype=float).reshape(-1)
-            s, n, head, step = self._newton_many(xy, s0, 3)
-            moved = np.mod(s - s0, self.length)
-            moved = np.minimum(moved, self.length - moved)
-            bad = (step > 1e-6) | (np.abs(n) >= self.clearance) | (moved > 50.0 + self.clearance)
-        if np.any(bad):  # rare: redo those points one by one with the scalar global search
-            for k in np.flatnonzero(bad):
-                s[k], n[k], head[k] = self.project(xy[k, 0], xy[k, 1], None if s_guess is None else float(s[k]))
+            return self._project_many_global(x, y)
+        s0 = np.mod(np.asarray(s_guess, dtype=float).reshape(-1), self.length)
+        s, n, head, step = self._newton_many(x, y, s0, 4)
+        moved = np.abs(s - s0)
+        bad = (step > 1e-5) | (np.abs(n) >= self.clearance) | (np.minimum(moved, self.length - moved) > self._max_move)
+        if bad.any():
+            k = np.flatnonzero(bad)
+            s[k], n[k], head[k] = self._project_many_global(x[k], y[k])
+        return s, n, head
+
+    def _project_many_global(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        _, idx = self._tree.query(np.column_stack([x, y]))
+        s, n, head, step = self._newton_many(x, y, self.table_s[idx], 8)
+        for k in np.flatnonzero(step > 1e-5):  # rare: finish those one by one
+            s[k], n[k], head[k] = self._project_global(float(x[k]), float(y[k]))
         return s, n, head
 
     # Sampling ------------------------------------------------------------------------------

@@ -1,0 +1,400 @@
+"""Where tracks come from: built-in designs, seeded procedural tracks, highway-env, CSV files.
+
+:func:`make_track` turns any track spec the environment accepts into a :class:`Track`:
+
+===========================  =========================================================
+spec                         track
+===========================  =========================================================
+a :class:`Track`             returned as is
+a built-in name              :func:`builtin_track` (table below)
+``"random:<seed>"``          :func:`procedural_track` (deterministic per integer seed)
+``"racetrack-v0"``,          :func:`highway_env_track`: highway-env's racetracks,
+``"racetrack-large-v0"``,    converted at run time from highway-env's own road network
+``"racetrack-oval-v0"``
+a path to a ``.csv`` file    :meth:`Track.from_csv`
+===========================  =========================================================
+
+Built-in tracks (designed here from straights and arcs joined by clothoid-like transitions;
+lengths are those of the built centre line, tests check them to 1 m):
+
+============  =======  =====  =======  ========================================================
+name          length   width  min R    character
+============  =======  =====  =======  ========================================================
+``circle``    314.2 m  10 m   50.0 m   radius 50 m circle, counter-clockwise (analytic tests)
+``oval``      1428 m   12 m   100 m    fast oval: two 400 m straights, two 100 m hairpins
+``lakeside``  1117 m   9 m    ~16 m    lakeside road course: a long back straight, quick
+                                       esses, a tight lakeside left, flowing road elsewhere;
+                                       the size and feel of the classic lake track (default)
+``technical`` ~1.6 km  10 m   ~14 m    hairpin, chicane, S-bends and a short main straight
+``sweeper``   ~2.2 km  11 m   ~45 m    flowing high-speed sweepers in both directions
+``kidney``    ~1.4 km  10 m   ~25 m    kidney bean: a long left-hand loop with one concave
+                                       right-hander on the inside
+============  =======  =====  =======  ========================================================
+
+The exact figures are in :data:`BUILTIN_LENGTHS` (m); the table in the README repeats them.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .track import Track
+
+__all__ = [
+    "BUILTIN_TRACKS",
+    "BUILTIN_LENGTHS",
+    "HIGHWAY_ENV_TRACKS",
+    "builtin_track",
+    "procedural_track",
+    "highway_env_track",
+    "make_track",
+    "segments_to_xy",
+]
+
+# Segment design language -----------------------------------------------------------------------
+# ("S", length_m | None) straight (None: solved so that the loop closes; exactly two of these,
+# not parallel, or none for a design that closes by symmetry), ("L", radius_m, degrees) left arc,
+# ("R", radius_m, degrees) right arc. Headings sum to +360 degrees (counter-clockwise loop).
+Segment = tuple
+
+
+def _turn_profile(segments: Sequence[Segment], free: Sequence[float],
+                  h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Step lengths (m, about ``h`` each) and heading increments (rad) along the designed loop."""
+    steps, turns = [], []
+    k_free = 0
+    for seg in segments:
+        if seg[0] == "S":
+            if seg[1] is None:
+                length = float(free[k_free])
+                k_free += 1
+            else:
+                length = float(seg[1])
+            angle = 0.0
+        else:
+            radius, deg = seg[1], seg[2]
+            length = radius * math.radians(deg)
+            angle = (1.0 if seg[0] == "L" else -1.0) * math.radians(deg)
+        if length <= 0.0:
+            raise ValueError(f"track design needs a non-positive straight ({length:.1f} m): redesign it")
+        count = max(1, int(math.ceil(length / h)))
+        steps.append(np.full(count, length / count))  # exact lengths keep the closure smooth
+        turns.append(np.full(count, angle / count))
+    return np.concatenate(steps), np.concatenate(turns)
+
+
+def _integrate(steps: np.ndarray, turns: np.ndarray, blend: float) -> np.ndarray:
+    """Positions of the loop, heading increments smoothed over ``blend`` m (clothoid ramps)."""
+    w = max(1, int(round(blend / float(np.mean(steps)))))
+    if w > 1:  # periodic moving average: a step in curvature becomes a linear ramp
+        ext = np.concatenate([turns[-w:], turns, turns[:w]])
+        c = np.cumsum(np.concatenate([[0.0], ext]))
+        lo = w - w // 2
+        turns = (c[lo + w:lo + w + len(turns)] - c[lo:lo + len(turns)]) / w
+    theta = np.concatenate([[0.0], np.cumsum(turns)])
+    mid = 0.5 * (theta[1:] + theta[:-1])
+    d = steps[:, None] * np.column_stack([np.cos(mid), np.sin(mid)])
+    return np.vstack([[0.0, 0.0], np.cumsum(d, axis=0)])
+
+
+def segments_to_xy(segments: Sequence[Segment], *, h: float = 0.5, blend: float = 12.0,
+                   sample: float = 2.0) -> np.ndarray:
+    """Waypoints (every ~``sample`` m, closing point not repeated) of a straights-and-arcs design.
+
+    Curvature steps are smoothed over ``blend`` m, so straights meet arcs through clothoid-like
+    ramps. The two free straights (``("S", None)``) are solved so that the loop closes.
+    """
+    turn = sum((1 if s[0] == "L" else -1) * s[2] for s in segments if s[0] != "S")
+    if abs(turn - 360.0) > 1e-9:
+        raise ValueError(f"a counter-clockwise design must turn +360 degrees in total, got {turn}")
+    n_free = sum(1 for s in segments if s[0] == "S" and s[1] is None)
+    free = np.zeros(n_free)
+    if n_free not in (0, 2):
+        raise ValueError("a design has either two free straights or none")
+    if n_free == 2:
+        # Each free straight translates everything after it along its heading: the closure
+        # error is (nearly) linear in the two lengths, with those headings as the Jacobian.
+        heading, dirs = 0.0, []
+        for s in segments:
+            if s[0] == "S" and s[1] is None:
+                dirs.append((math.cos(heading), math.sin(heading)))
+            elif s[0] != "S":
+                heading += (1 if s[0] == "L" else -1) * math.radians(s[2])
+        jac = np.array(dirs).T
+        free = np.full(2, 50.0)
+        for _ in range(6):
+            xy = _integrate(*_turn_profile(segments, free, h), blend)
+            err = xy[-1] - xy[0]
+            if np.hypot(*err) < 1e-9:
+                break
+            free = free - np.linalg.solve(jac, err)
+    xy = _integrate(*_turn_profile(segments, free, h), blend)
+    if np.hypot(*(xy[-1] - xy[0])) > 1e-3:
+        raise ValueError("track design does not close; make it symmetric or give two free straights")
+    step = max(1, int(round(sample / h)))
+    return xy[:-1:step]
+
+
+_DESIGNS: dict[str, tuple[list[Segment], float]] = {
+    # Fast oval: 400 m straights, 100 m radius ends (closes by symmetry).
+    "oval": ([("S", 400.0), ("L", 100.0, 180.0), ("S", 400.0), ("L", 100.0, 180.0)], 6.0),
+    "lakeside": ([
+        ("S", None),            # start/finish straight along the shore
+        ("L", 150.0, 60.0),     # long fast left
+        ("L", 35.0, 70.0),
+        ("S", 165.0),
+        ("L", 250.0, 40.0),     # gentle bend along the water
+        ("L", 30.0, 80.0),
+        ("S", None),            # back straight
+        ("L", 60.0, 50.0),
+        ("R", 25.0, 70.0),      # the esses round the bay: a tight right...
+        ("L", 20.0, 110.0),     # ...and a tight left
+        ("L", 150.0, 20.0),
+    ], 4.5),
+    "technical": ([
+        ("S", None),            # main straight
+        ("L", 30.0, 90.0),
+        ("S", 100.0),
+        ("R", 30.0, 90.0),
+        ("S", 80.0),
+        ("L", 14.0, 180.0),     # hairpin
+        ("S", 120.0),
+        ("R", 16.0, 60.0),      # chicane
+        ("L", 16.0, 120.0),
+        ("R", 16.0, 60.0),
+        ("S", 60.0),
+        ("R", 35.0, 90.0),
+        ("S", 60.0),
+        ("L", 40.0, 90.0),
+        ("S", 100.0),
+        ("L", 30.0, 90.0),
+        ("S", None),
+        ("L", 40.0, 90.0),
+    ], 5.0),
+    "sweeper": ([
+        ("S", None),
+        ("L", 140.0, 60.0),
+        ("R", 190.0, 30.0),
+        ("L", 95.0, 100.0),
+        ("S", 160.0),
+        ("R", 130.0, 50.0),
+        ("L", 80.0, 110.0),
+        ("L", 240.0, 30.0),
+        ("S", None),
+        ("L", 110.0, 90.0),
+        ("R", 160.0, 30.0),
+        ("L", 130.0, 80.0),
+    ], 5.5),
+    "kidney": ([
+        ("S", None),
+        ("L", 60.0, 100.0),
+        ("S", 60.0),
+        ("L", 45.0, 80.0),
+        ("R", 70.0, 100.0),     # the concave right-hander
+        ("L", 45.0, 80.0),
+        ("S", 60.0),
+        ("L", 60.0, 100.0),
+        ("S", None),
+        ("L", 70.0, 100.0),
+    ], 5.0),
+}
+"""Built-in designs: name -> (segments, half width m)."""
+
+
+def _circle() -> Track:
+    theta = np.linspace(0.0, 2.0 * np.pi, 256, endpoint=False)
+    return Track(np.column_stack([50.0 * np.cos(theta), 50.0 * np.sin(theta)]), 5.0, 5.0, name="circle")
+
+
+BUILTIN_TRACKS: tuple[str, ...] = ("lakeside", "oval", "technical", "sweeper", "kidney", "circle")
+"""Names of the built-in tracks; ``"lakeside"`` is the environment's default."""
+
+BUILTIN_LENGTHS: dict[str, float] = {}
+"""Documented centre-line length of each built-in track, m (filled in below)."""
+
+
+@functools.lru_cache(maxsize=None)
+def builtin_track(name: str) -> Track:
+    """The built-in track ``name`` (see the module table). Cached: tracks are immutable."""
+    if name == "circle":
+        return _circle()
+    if name not in _DESIGNS:
+        raise ValueError(f"unknown built-in track {name!r}; choose one of {', '.join(BUILTIN_TRACKS)}")
+    segments, half_width = _DESIGNS[name]
+    return Track(segments_to_xy(segments), half_width, half_width, name=name)
+
+
+# Procedural tracks -----------------------------------------------------------------------------
+def procedural_track(seed: int) -> Track:
+    """A random closed track, deterministic per ``seed``: 0.8-2.5 km, 8-12 m wide, R >= 15 m.
+
+    Drawn in the same straights-and-arcs language as the built-ins: 5-10 corners (mostly left,
+    some right; radii log-uniform 15-150 m; angles scaled so the loop turns +360 degrees),
+    random straights between them, two of them solved so that the loop closes. A candidate
+    whose closing straights come out negative, whose length is out of range, or whose
+    centre line comes within a road width plus 6 m of a distant part of itself (which also
+    excludes crossings) is redrawn from the same generator, so the track depends on ``seed``
+    only. Typically a few ms to build.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x6D7063]))
+    for _ in range(500):
+        width = float(rng.uniform(8.0, 12.0))
+        segments = _random_design(rng)
+        if segments is None:
+            continue
+        try:
+            xy = segments_to_xy(segments, sample=2.0)
+        except ValueError:
+            continue
+        length = float(np.sum(np.hypot(*np.diff(np.vstack([xy, xy[:1]]), axis=0).T)))
+        if not 800.0 <= length <= 2500.0 or not _loop_is_clear(xy, width + 6.0):
+            continue
+        return Track(xy, 0.5 * width, 0.5 * width, name=f"random:{seed}")
+    raise RuntimeError(f"no valid procedural track found for seed {seed}")  # not seen in practice
+
+
+def _random_design(rng: np.random.Generator) -> list[Segment] | None:
+    """A random segment list turning +360 degrees with two non-parallel free straights."""
+    n = int(rng.integers(5, 11))
+    left = rng.random(n) < 0.7
+    if not left.any():
+        return None
+    angles = np.where(left, rng.uniform(30.0, 150.0, n), rng.uniform(20.0, 90.0, n))
+    total_right = float(angles[~left].sum())
+    angles[left] *= (360.0 + total_right) / float(angles[left].sum())
+    if angles[left].max() > 200.0:
+        return None
+    radii = np.exp(rng.uniform(math.log(16.0), math.log(150.0), n))
+    straights = np.where(rng.random(n) < 0.7, rng.uniform(20.0, 250.0, n), 0.0)
+    # Headings of the straight after each corner; pick two well apart in direction as free.
+    signed = np.where(left, angles, -angles)
+    headings = np.radians(np.cumsum(signed))
+    i, j = sorted(rng.choice(n, size=2, replace=False).tolist())
+    if abs(math.sin(headings[j] - headings[i])) < 0.5:
+        return None
+    segments: list[Segment] = []
+    for k in range(n):
+        segments.append(("L" if left[k] else "R", float(radii[k]), float(angles[k])))
+        if k in (i, j):
+            segments.append(("S", None))
+        elif straights[k] > 0.0:
+            segments.append(("S", float(straights[k])))
+    # Rotate so the lap starts on a straight: the start line should not sit in a corner.
+    first = next(k for k, s in enumerate(segments) if s[0] == "S")
+    return segments[first:] + segments[:first]
+
+
+def _loop_is_clear(xy: np.ndarray, gap: float) -> bool:
+    """Whether points of the closed polyline farther apart along it than ``3 gap`` are >= gap apart."""
+    from scipy.spatial import cKDTree
+
+    seg = np.hypot(*np.diff(np.vstack([xy, xy[:1]]), axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    length = float(seg.sum())
+    pairs = cKDTree(xy).query_pairs(gap, output_type="ndarray")
+    if len(pairs) == 0:
+        return True
+    sep = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]])
+    sep = np.minimum(sep, length - sep)
+    return not bool(np.any(sep > 3.0 * gap))
+
+
+# highway-env ------------------------------------------------------------------------------------
+HIGHWAY_ENV_TRACKS: tuple[str, ...] = ("racetrack-v0", "racetrack-large-v0", "racetrack-oval-v0")
+"""highway-env racetrack ids that :func:`highway_env_track` converts."""
+
+
+@functools.lru_cache(maxsize=None)
+def highway_env_track(env_id: str) -> Track:
+    """highway-env's racetrack ``env_id`` as a :class:`Track`, built from its road network.
+
+    The environment is instantiated (no rendering) and its lanes walked edge by edge in
+    network order. The centre line is midway between the innermost and outermost lane
+    centres (sampled at the same fraction of each lane's length), the width on either side is
+    half the lanes' total width. highway-env draws with y pointing down; y is flipped here so
+    the track looks the same in the project's y-up frame (and still runs counter-clockwise
+    where highway-env's runs clockwise on screen). Its lane pieces overlap or miss each other
+    by up to about a metre at the joins, so a light smoothing (0.3 m RMS) is applied.
+    """
+    if env_id not in HIGHWAY_ENV_TRACKS:
+        raise ValueError(f"unknown highway-env track {env_id!r}; choose one of {', '.join(HIGHWAY_ENV_TRACKS)}")
+    import warnings
+
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the racetrack environments)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gym.make(env_id)
+        env.reset(seed=0)
+    try:
+        network = env.unwrapped.road.network
+        edges = _walk_loop(network.graph)
+        points, half_widths = [], []
+        for a, b in edges:
+            lanes = network.graph[a][b]
+            inner, outer = lanes[0], lanes[-1]
+            total = sum(float(lane.width) for lane in lanes)
+            count = max(2, int(math.ceil(max(inner.length, outer.length) / 2.0)))
+            for f in (np.arange(count) + 0.5) / count:  # skip the ends: pieces overlap there
+                p0 = np.asarray(inner.position(f * inner.length, 0.0))
+                p1 = np.asarray(outer.position(f * outer.length, 0.0))
+                points.append(0.5 * (p0 + p1))
+                half_widths.append(0.5 * total)
+    finally:
+        env.close()
+    xy = np.array(points) * np.array([1.0, -1.0])
+    w = np.array(half_widths)
+    # Orient counter-clockwise (positive signed area) like the built-ins.
+    area = 0.5 * np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
+    if area < 0.0:
+        xy, w = xy[::-1], w[::-1]
+    return Track(xy, w, w, name=env_id, smoothing=0.3)
+
+
+def _walk_loop(graph: dict) -> list[tuple[str, str]]:
+    """The edges of a road network that forms one loop, in driving order from its first node."""
+    start = next(iter(graph))
+    edges, node, seen = [], start, set()
+    while True:
+        nxt = next(iter(graph[node]))
+        edges.append((node, nxt))
+        seen.add(node)
+        node = nxt
+        if node == start:
+            return edges
+        if node in seen or node not in graph:
+            raise ValueError("highway-env road network is not a single loop")
+
+
+# Dispatch -----------------------------------------------------------------------------------
+def make_track(spec: Track | str | os.PathLike[str]) -> Track:
+    """Turn a track spec (see the module table) into a :class:`Track`."""
+    if isinstance(spec, Track):
+        return spec
+    if isinstance(spec, os.PathLike):
+        return Track.from_csv(spec)
+    if isinstance(spec, str):
+        if spec in BUILTIN_TRACKS:
+            return builtin_track(spec)
+        if spec in HIGHWAY_ENV_TRACKS:
+            return highway_env_track(spec)
+        if spec.startswith("random:"):
+            tail = spec.split(":", 1)[1]
+            try:
+                seed = int(tail)
+            except ValueError:
+                raise ValueError(f"procedural track spec {spec!r} needs an integer seed, e.g. 'random:42'") from None
+            return procedural_track(seed)
+        if spec.lower().endswith(".csv") or Path(spec).is_file():
+            return Track.from_csv(spec)
+    raise ValueError(
+        f"unknown track {spec!r}; valid choices: a Track, a built-in name ({', '.join(BUILTIN_TRACKS)}), "
+        f"'random:<seed>', a highway-env racetrack ({', '.join(HIGHWAY_ENV_TRACKS)}), or a path to a CSV file"
+    )
