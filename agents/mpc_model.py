@@ -1,0 +1,252 @@
+"""The MPC's optimal control problem, built symbolically once from :mod:`mpc_gym.vehicle`.
+
+The problem is *condensed*: the only decision variables are the N normalised controls
+``u_k = (steer_k, throttle_k)`` in [-1, 1]^2; the predicted states are explicit functions of the
+controls (a forward simulation of the vehicle model). The objective is a sum of squares
+``0.5 |r(u, p)|^2`` (so Gauss-Newton applies), and the only general constraints are the optional
+lateral-acceleration limits ``|v_k^2 tan(delta_k) / L| <= a_lat_max``.
+
+All quantities are in the *car frame* at the time the solve starts: origin at the rear axle,
+x forward, y left, heading 0. Units: metres, seconds, radians, m/s.
+
+Parameter vector ``p`` (see :class:`ProblemLayout`)::
+
+    x0 (4)        initial state (x, y, psi, v) after latency compensation
+    u_prev (2)    last normalised command sent (for the rate penalty)
+    poly (4)      cubic y = c0 + c1 x + c2 x^2 + c3 x^3 (reference "poly3")
+    xr, yr, psir  per-stage reference points and headings (reference "path"), N each
+    vref (N)      per-stage reference speeds, m/s
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import casadi as ca
+
+from mpc_gym.vehicle import (CASADI_OPS, VehicleParams, dynamic_step, kinematic_rhs, longitudinal_accel,
+                             rk2_step)
+
+__all__ = ["ProblemLayout", "Problem", "build_problem", "model_step_function"]
+
+NX = 4
+"""Kinematic model state dimension: x, y, psi, v."""
+NX_DYNAMIC = 6
+"""Dynamic model state dimension: x, y, psi, vx, vy, r."""
+
+
+def state_size(cfg: Any) -> int:
+    """State dimension of the model selected by ``cfg.model``."""
+    return NX_DYNAMIC if cfg.model == "dynamic" else NX
+NU = 2
+"""Control dimension: normalised steering, throttle."""
+
+
+@dataclass(frozen=True)
+class ProblemLayout:
+    """Offsets of the parameter vector for horizon ``n``."""
+
+    n: int
+    nx: int = 4
+
+    @property
+    def x0(self) -> slice:
+        return slice(0, self.nx)
+
+    @property
+    def u_prev(self) -> slice:
+        return slice(self.nx, self.nx + 2)
+
+    @property
+    def poly(self) -> slice:
+        return slice(self.nx + 2, self.nx + 6)
+
+    def _block(self, i: int) -> slice:
+        start = self.nx + 6 + i * self.n
+        return slice(start, start + self.n)
+
+    @property
+    def xr(self) -> slice:
+        return self._block(0)
+
+    @property
+    def yr(self) -> slice:
+        return self._block(1)
+
+    @property
+    def psir(self) -> slice:
+        return self._block(2)
+
+    @property
+    def vref(self) -> slice:
+        return self._block(3)
+
+    @property
+    def size(self) -> int:
+        return self.nx + 6 + 4 * self.n
+
+
+@dataclass
+class Problem:
+    """Symbolic pieces of the condensed problem (CasADi SX).
+
+    ``u`` (2N) decision variables, ``p`` parameters, ``residual`` r(u, p) with objective
+    ``0.5 |r|^2``, ``g`` general constraints with bounds ``lbg``/``ubg``, ``states`` the predicted
+    trajectory (4, N+1), and the control bounds ``lbu``/``ubu`` (2N lists).
+    """
+
+    u: ca.SX
+    p: ca.SX
+    residual: ca.SX
+    g: ca.SX
+    lbg: list[float]
+    ubg: list[float]
+    lbu: list[float]
+    ubu: list[float]
+    states: ca.SX
+    layout: ProblemLayout
+
+
+def _ops(small_angle: bool) -> Any:
+    """CasADi math namespace; ``small_angle`` replaces tan(delta) by delta (the classic model)."""
+    if not small_angle:
+        return CASADI_OPS
+    names = ("sin", "cos", "atan", "atan2", "sqrt", "tanh", "fabs", "fmax", "fmin")
+    ns = SimpleNamespace(**{k: getattr(CASADI_OPS, k) for k in names})
+    ns.tan = lambda a: a
+    return ns
+
+
+def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
+    """One model step ``(state, u normalised (2)) -> state`` over ``cfg.dt`` seconds (SX).
+
+    With ``cfg.model == "dynamic"``: the plant's own single-track step
+    :func:`mpc_gym.vehicle.dynamic_step` (state at the centre of gravity, tyre saturation, the
+    low-speed blend), ``cfg.substeps`` steps per stage. Otherwise:
+
+    Kinematic bicycle at the rear axle from :func:`mpc_gym.vehicle.kinematic_rhs`, integrated with
+    the plant's own :func:`~mpc_gym.vehicle.rk2_step` (``cfg.substeps`` steps). With
+    ``cfg.longitudinal == "throttle_map"`` the speed follows the environment's throttle map
+    (:func:`~mpc_gym.vehicle.longitudinal_accel`); with ``"classic"`` it is ``v' = accel_gain *
+    throttle`` as in the lake-track controller.
+    """
+    ops = _ops(cfg.small_angle)
+    x = ca.SX.sym("x", state_size(cfg))
+    u = ca.SX.sym("u", NU)
+    delta = u[0] * vehicle.max_steer
+    throttle = u[1]
+    h = cfg.dt / cfg.substeps
+    if cfg.model == "dynamic":
+        state = tuple(x[i] for i in range(NX_DYNAMIC))
+        for _ in range(cfg.substeps):
+            state = dynamic_step(state, delta, throttle, h, vehicle, CASADI_OPS)
+        return ca.Function("model_step", [x, u], [ca.vertcat(*state)], ["x", "u"], ["x_next"])
+
+    def rhs(state, d, thr, p, o):
+        out = kinematic_rhs(state, d, thr, p, o)
+        if cfg.longitudinal == "classic":
+            return out[:3] + (cfg.accel_gain * thr,)
+        return out
+
+    state = tuple(x[i] for i in range(NX))
+    for _ in range(cfg.substeps):
+        state = rk2_step(rhs, state, delta, throttle, h, vehicle, ops)
+    return ca.Function("model_step", [x, u], [ca.vertcat(*state)], ["x", "u"], ["x_next"])
+
+
+def longitudinal_model(cfg: Any, vehicle: VehicleParams, v: Any, throttle: Any, ops: Any) -> Any:
+    """Model acceleration, m/s^2, for speed ``v`` and normalised ``throttle`` (any namespace)."""
+    if cfg.longitudinal == "classic":
+        return cfg.accel_gain * throttle
+    return longitudinal_accel(v, throttle, vehicle, ops)
+
+
+def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
+    """Build the condensed least-squares problem for configuration ``cfg`` (an ``MPCConfig``).
+
+    Residual terms per stage k = 0..N-1 (state k+1), each multiplied by the square root of its
+    weight: lateral error (m), heading error (rad), speed error (m/s), steering (rad), throttle
+    (normalised), steering rate (rad per step) and throttle rate (per step). The rates of the
+    first control are taken against ``u_prev``, the last command sent.
+    """
+    n = cfg.N
+    lay = ProblemLayout(n, state_size(cfg))
+    u = ca.SX.sym("u", NU * n)
+    p = ca.SX.sym("p", lay.size)
+    step = model_step_function(cfg, vehicle)
+    w = cfg.weights
+    L = vehicle.wheelbase
+    ops = _ops(cfg.small_angle)
+
+    x0 = p[lay.x0]
+    u_prev = p[lay.u_prev]
+    c = p[lay.poly]
+    xr, yr, psir, vref = p[lay.xr], p[lay.yr], p[lay.psir], p[lay.vref]
+
+    def poly(xx):
+        return c[0] + xx * (c[1] + xx * (c[2] + xx * c[3]))
+
+    def dpoly(xx):
+        return c[1] + xx * (2.0 * c[2] + xx * 3.0 * c[3])
+
+    states = [x0]
+    res: list[ca.SX] = []
+    g: list[ca.SX] = []
+    off = cfg.reference_point_offset
+    xk = x0
+    # Classic error states (the lake-track controller integrates cte and epsi).
+    cte = poly(x0[0]) - x0[1]
+    epsi = x0[2] - ca.atan(dpoly(x0[0]))
+    prev = u_prev
+    sq = ca.sqrt
+    for k in range(n):
+        uk = u[NU * k: NU * (k + 1)]
+        delta = uk[0] * vehicle.max_steer
+        if cfg.lateral_accel_limit:
+            if cfg.model == "dynamic":
+                g.append(xk[3] * xk[5])  # a_y ~ vx r
+            else:
+                g.append(xk[3] ** 2 * ops.tan(delta) / L)
+        x_next = step(xk, uk)
+        if cfg.reference == "poly3":
+            v_ = xk[3]
+            cte = (poly(xk[0]) - xk[1]) + v_ * ca.sin(epsi) * cfg.dt
+            epsi = (xk[2] - ca.atan(dpoly(xk[0]))) + v_ / L * delta * cfg.dt
+            e_lat, e_psi = cte, epsi
+        else:
+            px = x_next[0] + off * ca.cos(x_next[2])
+            py = x_next[1] + off * ca.sin(x_next[2])
+            e_lat = -(px - xr[k]) * ca.sin(psir[k]) + (py - yr[k]) * ca.cos(psir[k])
+            e_psi = x_next[2] - psir[k]
+        res += [
+            sq(w.cte) * e_lat,
+            sq(w.epsi) * e_psi,
+            sq(w.v) * (x_next[3] - vref[k]),
+            sq(w.steer) * delta,
+            sq(w.throttle) * uk[1],
+            sq(w.steer_rate) * (uk[0] - prev[0]) * vehicle.max_steer,
+            sq(w.throttle_rate) * (uk[1] - prev[1]),
+        ]
+        prev = uk
+        states.append(x_next)
+        xk = x_next
+    a_lat = cfg.a_lat_max
+    lbg = [-a_lat] * len(g)
+    ubg = [a_lat] * len(g)
+    sb, tb = cfg.steer_bound, cfg.throttle_bounds
+    lbu = [-sb, tb[0]] * n
+    ubu = [sb, tb[1]] * n
+    return Problem(
+        u=u,
+        p=p,
+        residual=ca.vertcat(*res),
+        g=ca.vertcat(*g) if g else ca.SX(0, 1),
+        lbg=lbg,
+        ubg=ubg,
+        lbu=lbu,
+        ubu=ubu,
+        states=ca.horzcat(*states),
+        layout=lay,
+    )

@@ -1,0 +1,315 @@
+"""Solvers for the condensed MPC problem of :mod:`agents.mpc_model`.
+
+Variants (``MPCConfig.solver``):
+
+``"ipopt"``
+    CasADi ``nlpsol`` + IPOPT on the same problem (SX expressions): the reference, and the
+    fallback where no C compiler is available.
+``"sqp"``
+    Gauss-Newton SQP on the condensed problem, evaluated by CasADi's virtual machine (no
+    compiler needed). Each iteration builds the QP ``min 0.5 d'(J'J)d + (J'r)'d`` subject to the
+    bounds and the linearised constraints and solves it with a small dense QP solver from the
+    casadi wheel (``qp_solver``: ``"daqp"`` or ``"qrqp"``).
+``"sqp_c"`` (default)
+    The very same SQP (all iterations, with an early exit once the step is below ``tol``)
+    generated as C by ``casadi.CodeGenerator``, compiled once with the system C compiler and
+    cached under ``~/.cache/mpc_gym/<hash>/`` (``MPC_GYM_CACHE`` overrides), loaded through
+    ``casadi.external``. Without a compiler it warns once and uses ``"sqp"``.
+
+Gauss-Newton converges to a KKT point of the true problem (the gradient ``J'r`` is exact; only
+the Hessian is approximated), so every variant agrees with IPOPT at convergence.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .mpc_model import NU, Problem
+
+__all__ = ["SolveResult", "IpoptSolver", "SQPSolver", "make_solver", "cache_dir", "compiler"]
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(key: str, message: str) -> None:
+    if key not in _WARNED:
+        _WARNED.add(key)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
+def cache_dir() -> Path:
+    """Folder for compiled solvers (outside the repository): ``$MPC_GYM_CACHE`` or ~/.cache/mpc_gym."""
+    env = os.environ.get("MPC_GYM_CACHE")
+    base = Path(env) if env else Path.home() / ".cache" / "mpc_gym"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        return base
+    except OSError:
+        fallback = Path(tempfile.gettempdir()) / "mpc_gym_cache"
+        fallback.mkdir(parents=True, exist_ok=True)
+        return fallback
+
+
+def compiler() -> str | None:
+    """The system C compiler (``$CC``, gcc, cc or clang), or None."""
+    for name in (os.environ.get("CC"), "gcc", "cc", "clang"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+@dataclass
+class SolveResult:
+    """Outcome of one solve: controls ``u`` (N, 2) normalised, ``states`` (N+1, 4) car frame,
+    ``iterations``, ``status`` ("ok", "max_iter", "failed"), ``step_norm`` (inf-norm of the last
+    SQP step) and ``success`` (usable solution)."""
+
+    u: np.ndarray
+    states: np.ndarray
+    iterations: int
+    status: str
+    step_norm: float
+    success: bool
+
+
+def _qp_options(qp_solver: str) -> dict[str, Any]:
+    if qp_solver == "qrqp":
+        return {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
+    if qp_solver == "daqp":
+        return {"error_on_fail": False}
+    raise ValueError(f"unknown qp_solver {qp_solver!r}; use 'daqp' or 'qrqp'")
+
+
+class IpoptSolver:
+    """IPOPT on the condensed problem; ``tol`` is IPOPT's (tight by default: a reference)."""
+
+    name = "ipopt"
+
+    def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 200) -> None:
+        self.problem = problem
+        nlp = {"x": problem.u, "p": problem.p, "f": 0.5 * ca.sumsqr(problem.residual), "g": problem.g}
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": tol,
+            "ipopt.acceptable_tol": tol,
+            "ipopt.max_iter": max_iter,
+            "ipopt.mu_strategy": "adaptive",
+            "error_on_fail": False,
+        }
+        self._solver = ca.nlpsol("mpc_ipopt", "ipopt", nlp, opts)
+        self._states = ca.Function("states", [problem.u, problem.p], [problem.states])
+        self._lbu, self._ubu = np.array(problem.lbu), np.array(problem.ubu)
+        self._lbg, self._ubg = np.array(problem.lbg), np.array(problem.ubg)
+
+    def solve(self, p: np.ndarray, u_init: np.ndarray) -> SolveResult:
+        """Solve for parameters ``p`` from the warm start ``u_init`` (2N,)."""
+        sol = self._solver(x0=u_init, p=p, lbx=self._lbu, ubx=self._ubu, lbg=self._lbg, ubg=self._ubg)
+        stats = self._solver.stats()
+        u = np.asarray(sol["x"]).ravel()
+        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(u)))
+        states = np.asarray(self._states(u, p)).T
+        return SolveResult(u.reshape(-1, NU), states, int(stats.get("iter_count", 0)),
+                           "ok" if ok else str(stats.get("return_status", "failed")), 0.0, ok)
+
+
+def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: float,
+                       regularisation: float = 1e-9) -> ca.Function:
+    """The whole SQP as one CasADi function ``(u0, p) -> (u, states, iterations, step_norm)``.
+
+    Iterations are unrolled ``max_iter`` times; each is a ``Function.conditional`` that skips the
+    QP once the previous step's inf-norm is below ``tol``, so converged solves cost little.
+    """
+    u, p = problem.u, problem.p
+    nu = u.numel()
+    r = problem.residual
+    jac = ca.jacobian(r, u)
+    hess = ca.mtimes(jac.T, jac) + regularisation * ca.SX.eye(nu)
+    grad = ca.mtimes(jac.T, r)
+    g = problem.g
+    ng = g.numel()
+    lbu, ubu = ca.DM(problem.lbu), ca.DM(problem.ubu)
+    lbg, ubg = ca.DM(problem.lbg), ca.DM(problem.ubg)
+    outs = [ca.densify(hess), ca.densify(grad), lbu - u, ubu - u]
+    names = ["H", "g", "lbx", "ubx"]
+    if ng:
+        outs += [ca.densify(ca.jacobian(g, u)), lbg - g, ubg - g]
+        names += ["A", "lba", "uba"]
+    qp_data = ca.Function("qp_data", [u, p], outs, ["u", "p"], names)
+
+    qp_struct = {"h": ca.Sparsity.dense(nu, nu), "a": ca.Sparsity.dense(max(ng, 0), nu)}
+    qp = ca.conic("mpc_qp", qp_solver, qp_struct, _qp_options(qp_solver))
+
+    um = ca.MX.sym("u", nu)
+    pm = ca.MX.sym("p", p.numel())
+    dn = ca.MX.sym("dn")
+    data = qp_data(um, pm)
+    args = dict(zip(names, data))
+    qp_args = {"h": args["H"], "g": args["g"], "lbx": args["lbx"], "ubx": args["ubx"]}
+    if ng:
+        qp_args.update(a=args["A"], lba=args["lba"], uba=args["uba"])
+    d = qp(**qp_args)["x"]
+    step = ca.Function("sqp_step", [um, pm, dn], [um + d, ca.norm_inf(d), ca.MX(1)])
+    skip = ca.Function("sqp_skip", [um, pm, dn], [um, dn, ca.MX(0)])
+    cond = ca.Function.conditional("sqp_iter", [skip], step)
+
+    u0 = ca.MX.sym("u0", nu)
+    pp = ca.MX.sym("p", p.numel())
+    uk, dk, iters = u0, ca.MX(np.inf), ca.MX(0)
+    for _ in range(max_iter):
+        idx = ca.if_else(dk < tol, 0, 1)
+        uk, dk, inc = cond(idx, uk, pp, dk)
+        iters = iters + inc
+    states_f = ca.Function("states", [u, p], [problem.states])
+    return ca.Function("mpc_sqp", [u0, pp], [uk, states_f(uk, pp), iters, dk],
+                       ["u0", "p"], ["u", "states", "iterations", "step_norm"])
+
+
+def _compile(fun: ca.Function, qp_solver: str) -> Path | None:
+    """Generate C for ``fun``, compile it once and cache it by hash; None without a compiler."""
+    cc = compiler()
+    if cc is None:
+        _warn_once("no-cc", "agents.mpc: no C compiler found; using the uncompiled SQP (slower)")
+        return None
+    casadi_dir = Path(ca.__file__).parent
+    tmp = Path(tempfile.mkdtemp(prefix="mpc_gym_cg_"))
+    try:
+        cg = ca.CodeGenerator("mpc_sqp.c", {"with_header": False})
+        cg.add(fun)
+        cg.generate(str(tmp) + os.sep)
+        source = (tmp / "mpc_sqp.c").read_bytes()
+        flags = ["-O3", "-fPIC", "-shared", "-march=native", "-fno-math-errno"]
+        libs: list[str] = []
+        if qp_solver == "daqp":
+            flags += ["-I" + str(casadi_dir / "include")]
+            libs = [str(casadi_dir / "libdaqpstat.a"), "-lm"]
+        key = hashlib.sha256(source + " ".join(flags + libs).encode() + ca.__version__.encode()).hexdigest()[:16]
+        out_dir = cache_dir() / key
+        lib = out_dir / "mpc_sqp.so"
+        if lib.exists():
+            return lib
+        out_dir.mkdir(parents=True, exist_ok=True)
+        partial = out_dir / f"mpc_sqp.{os.getpid()}.so"
+        cmd = [cc, *flags, str(tmp / "mpc_sqp.c"), "-o", str(partial), *libs]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            _warn_once("cc-fail", f"agents.mpc: compiling the SQP failed ({proc.stderr[-300:]}); "
+                                  "using the uncompiled SQP")
+            return None
+        os.replace(partial, lib)
+        return lib
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+class _CtypesCall:
+    """Call a compiled CasADi function directly through ctypes (a few microseconds of overhead).
+
+    Uses the standard entry points of CasADi-generated code: ``<name>(arg, res, iw, w, mem)``
+    and ``<name>_work``.
+    """
+
+    def __init__(self, lib_path: Path, name: str, n_in: list[int], n_out: list[int]) -> None:
+        self._lib = ctypes.CDLL(str(lib_path))
+        dbl_p = ctypes.POINTER(ctypes.c_double)
+        ll = ctypes.c_longlong
+        work = getattr(self._lib, name + "_work")
+        work.argtypes = [ctypes.POINTER(ll)] * 4
+        work.restype = ctypes.c_int
+        sz = [ll() for _ in range(4)]
+        if work(*[ctypes.byref(s) for s in sz]) != 0:
+            raise RuntimeError("casadi work query failed")
+        sz_arg, sz_res, sz_iw, sz_w = (s.value for s in sz)
+        self._fn = getattr(self._lib, name)
+        self._fn.argtypes = [ctypes.POINTER(dbl_p), ctypes.POINTER(dbl_p), ctypes.POINTER(ll), dbl_p, ctypes.c_int]
+        self._fn.restype = ctypes.c_int
+        for hook in ("incref", "checkout"):
+            f = getattr(self._lib, f"{name}_{hook}", None)
+            if f is not None:
+                f.restype = ctypes.c_int
+                f()
+        self.inputs = [np.zeros(n) for n in n_in]
+        self.outputs = [np.zeros(n) for n in n_out]
+        self._arg = (dbl_p * max(sz_arg, len(n_in)))()
+        self._res = (dbl_p * max(sz_res, len(n_out)))()
+        for i, a in enumerate(self.inputs):
+            self._arg[i] = a.ctypes.data_as(dbl_p)
+        for i, a in enumerate(self.outputs):
+            self._res[i] = a.ctypes.data_as(dbl_p)
+        self._iw = (ll * max(sz_iw, 1))()
+        self._w = (ctypes.c_double * max(sz_w, 1))()
+
+    def __call__(self) -> int:
+        return int(self._fn(self._arg, self._res, self._iw, self._w, 0))
+
+
+class SQPSolver:
+    """Gauss-Newton SQP on the condensed problem, uncompiled (``compiled=False``) or as C."""
+
+    def __init__(self, problem: Problem, qp_solver: str = "daqp", max_iter: int = 15, tol: float = 1e-9,
+                 compiled: bool = True) -> None:
+        self.problem = problem
+        self.max_iter = max_iter
+        self.tol = tol
+        self._n = problem.u.numel() // NU
+        self._nx = problem.states.size1()
+        self._fun = build_sqp_function(problem, qp_solver, max_iter, tol)
+        self.compiled = False
+        self._c: _CtypesCall | None = None
+        if compiled:
+            lib = _compile(self._fun, qp_solver)
+            if lib is not None:
+                n_in = [problem.u.numel(), problem.p.numel()]
+                n_out = [problem.u.numel(), self._nx * (self._n + 1), 1, 1]
+                self._c = _CtypesCall(lib, "mpc_sqp", n_in, n_out)
+                self.compiled = True
+        self.name = ("sqp_c" if self.compiled else "sqp") + f"/{qp_solver}"
+
+    def solve(self, p: np.ndarray, u_init: np.ndarray) -> SolveResult:
+        """Solve for parameters ``p`` from the warm start ``u_init`` (2N,)."""
+        if self._c is not None:
+            self._c.inputs[0][:] = u_init
+            self._c.inputs[1][:] = p
+            flag = self._c()
+            u, states, it, dn = (o.copy() for o in self._c.outputs)
+            if flag != 0:
+                return SolveResult(u.reshape(-1, NU), states.reshape(-1, self._nx), int(it[0]), "failed", np.inf, False)
+        else:
+            out = self._fun(u_init, p)
+            u = np.asarray(out[0]).ravel()
+            states = np.asarray(out[1]).T.ravel()
+            it, dn = np.asarray(out[2]).ravel(), np.asarray(out[3]).ravel()
+        step_norm = float(dn[0])
+        finite = bool(np.all(np.isfinite(u)) and np.all(np.isfinite(states)))
+        if not finite:
+            status = "failed"
+        elif step_norm <= self.tol:
+            status = "ok"
+        else:
+            status = "max_iter"
+        success = finite and step_norm <= max(1e3 * self.tol, 1e-4)
+        return SolveResult(u.reshape(-1, NU), states.reshape(-1, self._nx), int(it[0]), status, step_norm, success)
+
+
+def make_solver(problem: Problem, name: str, qp_solver: str = "daqp", max_iter: int = 15,
+                tol: float = 1e-9) -> IpoptSolver | SQPSolver:
+    """Solver variant ``name`` ("sqp_c", "sqp" or "ipopt") for ``problem``."""
+    if name == "ipopt":
+        return IpoptSolver(problem)
+    if name in ("sqp", "sqp_c"):
+        return SQPSolver(problem, qp_solver=qp_solver, max_iter=max_iter, tol=tol, compiled=name == "sqp_c")
+    raise ValueError(f"unknown solver {name!r}; use 'sqp_c', 'sqp' or 'ipopt'")

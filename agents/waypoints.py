@@ -1,0 +1,170 @@
+"""Waypoint geometry for the MPC: car-frame transform, cubic fit, path sampling, speed profile.
+
+Everything here is plain NumPy and tolerant of degenerate input (fewer than four points,
+duplicates, points behind the car, a path that turns past vertical in the car frame): it returns
+something sensible instead of raising, because it runs in the middle of an episode.
+Units: metres, radians, m/s, m/s^2.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "to_car_frame",
+    "to_world_frame",
+    "clean_polyline",
+    "Path",
+    "fit_poly3",
+    "speed_profile",
+]
+
+
+def to_car_frame(points: np.ndarray, x: float, y: float, psi: float) -> np.ndarray:
+    """World points (M, 2) into the frame at (x, y) with heading psi: x forward, y left."""
+    c, s = math.cos(psi), math.sin(psi)
+    d = np.asarray(points, dtype=float) - (x, y)
+    return np.column_stack((c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]))
+
+
+def to_world_frame(points: np.ndarray, x: float, y: float, psi: float) -> np.ndarray:
+    """Inverse of :func:`to_car_frame`."""
+    c, s = math.cos(psi), math.sin(psi)
+    p = np.asarray(points, dtype=float)
+    return np.column_stack((x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]))
+
+
+def clean_polyline(points: np.ndarray, min_step: float = 1e-3) -> np.ndarray:
+    """Drop non-finite rows and points closer than ``min_step`` m to their predecessor."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0:
+        return p
+    keep = [0]
+    for i in range(1, len(p)):
+        if np.hypot(*(p[i] - p[keep[-1]])) >= min_step:
+            keep.append(i)
+    return p[keep]
+
+
+class Path:
+    """A polyline in the car frame parametrised by arc length ``s`` (m, 0 at its first point).
+
+    With fewer than two usable points it is the straight line ahead of the car. Beyond its ends
+    it continues straight along the end headings.
+    """
+
+    def __init__(self, points: np.ndarray) -> None:
+        p = clean_polyline(points)
+        if len(p) < 2:
+            start = p[0] if len(p) else np.zeros(2)
+            p = np.vstack((start, start + (10.0, 0.0)))
+        seg = np.diff(p, axis=0)
+        ds = np.hypot(seg[:, 0], seg[:, 1])
+        self.points = p
+        self.s = np.concatenate(([0.0], np.cumsum(ds)))
+        head = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        # Keep the car-frame headings near zero at the start (the car looks along +x).
+        head -= 2.0 * math.pi * round(head[0] / (2.0 * math.pi))
+        self.segment_heading = head
+        # Heading at the points: average of the adjacent segments.
+        node = np.empty(len(p))
+        node[0], node[-1] = head[0], head[-1]
+        node[1:-1] = 0.5 * (head[:-1] + head[1:])
+        self.heading = node
+        self.length = float(self.s[-1])
+
+    def sample(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (x, y) and heading at arc lengths ``s`` (extrapolated straight at the ends)."""
+        s = np.asarray(s, dtype=float)
+        x = np.interp(s, self.s, self.points[:, 0])
+        y = np.interp(s, self.s, self.points[:, 1])
+        h = np.interp(s, self.s, self.heading)
+        before = s < 0.0
+        after = s > self.length
+        if np.any(before):
+            d = s[before]
+            x[before] = self.points[0, 0] + d * math.cos(self.heading[0])
+            y[before] = self.points[0, 1] + d * math.sin(self.heading[0])
+        if np.any(after):
+            d = s[after] - self.length
+            x[after] = self.points[-1, 0] + d * math.cos(self.heading[-1])
+            y[after] = self.points[-1, 1] + d * math.sin(self.heading[-1])
+        return x, y, h
+
+    def project(self, x: float, y: float) -> float:
+        """Arc length of the point of the polyline nearest to (x, y) (segments and extensions)."""
+        a = self.points[:-1]
+        seg = np.diff(self.points, axis=0)
+        l2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12)
+        t = np.einsum("ij,ij->i", (x, y) - a, seg) / l2
+        t_in = np.clip(t, 0.0, 1.0)
+        # Allow extension before the first and after the last segment.
+        t_in[0] = min(t[0], 1.0)
+        t_in[-1] = max(t[-1], 0.0) if len(t) > 1 else t[-1]
+        foot = a + t_in[:, None] * seg
+        d2 = np.einsum("ij,ij->i", foot - (x, y), foot - (x, y))
+        i = int(np.argmin(d2))
+        return float(self.s[i] + t_in[i] * math.sqrt(l2[i]))
+
+    def curvature(self) -> np.ndarray:
+        """Curvature at the points, 1/m (heading change over the adjacent arc, lightly smoothed)."""
+        n = len(self.points)
+        if n < 3:
+            return np.zeros(n)
+        kappa = np.zeros(n)
+        dh = np.diff(self.segment_heading)
+        ds = 0.5 * (np.diff(self.s)[:-1] + np.diff(self.s)[1:])
+        kappa[1:-1] = dh / np.maximum(ds, 1e-6)
+        kappa[0], kappa[-1] = kappa[1], kappa[-2]
+        if n >= 5:
+            kernel = np.array([0.25, 0.5, 0.25])
+            inner = np.convolve(kappa, kernel, mode="same")
+            kappa[1:-1] = inner[1:-1]
+        return kappa
+
+
+def fit_poly3(points: np.ndarray) -> np.ndarray:
+    """Least-squares cubic ``y = c0 + c1 x + c2 x^2 + c3 x^3`` to car-frame points, (4,) low first.
+
+    Uses the leading part of the path that still runs forward (x increasing), so a hairpin or a
+    path past vertical does not wreck the fit; with fewer than four such points the degree drops
+    (a line through two points, a constant through one, y = 0 with none).
+    """
+    p = clean_polyline(points)
+    coeffs = np.zeros(4)
+    if len(p) == 0:
+        return coeffs
+    # Leading monotone part.
+    end = 1
+    while end < len(p) and p[end, 0] > p[end - 1, 0] + 1e-6:
+        end += 1
+    p = p[:end]
+    deg = min(3, len(p) - 1)
+    if deg <= 0:
+        coeffs[0] = p[0, 1]
+        return coeffs
+    scale = max(float(np.max(np.abs(p[:, 0]))), 1.0)
+    xs = p[:, 0] / scale
+    try:
+        c = np.polynomial.polynomial.polyfit(xs, p[:, 1], deg)
+    except (np.linalg.LinAlgError, ValueError):
+        coeffs[0] = float(np.mean(p[:, 1]))
+        return coeffs
+    coeffs[: deg + 1] = c / scale ** np.arange(deg + 1)
+    if not np.all(np.isfinite(coeffs)):
+        return np.zeros(4)
+    return coeffs
+
+
+def speed_profile(path: Path, v_max: float, a_lat: float, a_brake: float) -> np.ndarray:
+    """Speed limit at the path's points, m/s: ``min(v_max, sqrt(a_lat / |kappa|))`` with a
+    backward pass so that braking at ``a_brake`` m/s^2 reaches every later limit in time."""
+    kappa = np.abs(path.curvature())
+    v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
+    ds = np.diff(path.s)
+    for i in range(len(v) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * a_brake * ds[i]))
+    return v
