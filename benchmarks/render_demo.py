@@ -1,0 +1,135 @@
+"""Write a screenshot of the environment: a short drive, the reference ahead and a predicted path.
+
+    python benchmarks/render_demo.py                      # docs/screenshot.png on "lakeside"
+    python benchmarks/render_demo.py --track technical --camera track --out /tmp/shot.png
+    python benchmarks/render_demo.py --time               # ms per rgb_array frame, both cameras
+
+The car is driven by a small pure-pursuit controller (no MPC needed for a picture); the green
+"prediction" overlay is the kinematic model rolled forward 1.5 s under the current command, fed
+through the same ``set_overlay`` API an MPC agent uses for its predicted trajectory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless: no window is ever opened
+
+
+def pure_pursuit(obs: dict[str, np.ndarray], wheelbase: float, max_steer: float, target_speed: float) -> np.ndarray:
+    """Normalised [steering, throttle] that steer towards a waypoint ~0.8 s ahead (m, m/s)."""
+    x, y, psi = obs["pose"]
+    v = float(obs["speed"][0])
+    rel = obs["waypoints"] - np.array([x, y])
+    local = rel @ np.array([[math.cos(psi), -math.sin(psi)], [math.sin(psi), math.cos(psi)]])
+    dist = np.hypot(local[:, 0], local[:, 1])
+    lookahead = max(8.0, 0.8 * v)
+    ahead = np.flatnonzero((dist >= lookahead) & (local[:, 0] > 0))
+    tx, ty = local[ahead[0]] if len(ahead) else local[-1]
+    delta = math.atan2(2.0 * wheelbase * ty, tx * tx + ty * ty)
+    throttle = float(np.clip(0.3 * (target_speed - v), -1.0, 1.0))
+    return np.array([np.clip(delta / max_steer, -1.0, 1.0), throttle], dtype=np.float32)
+
+
+def predicted_path(obs: dict[str, np.ndarray], action: np.ndarray, vehicle: Any, horizon: float = 1.5) -> np.ndarray:
+    """(P, 2) kinematic rollout of ``action`` held for ``horizon`` s from the observed pose, m."""
+    from mpc_gym.vehicle import SCALAR_OPS, kinematic_step
+
+    state = (*(float(c) for c in obs["pose"]), float(obs["speed"][0]))
+    dt = 0.1
+    points = [state[:2]]
+    for _ in range(int(round(horizon / dt))):
+        state = kinematic_step(state, float(action[0]) * vehicle.max_steer, float(action[1]), dt, vehicle, SCALAR_OPS)
+        points.append(state[:2])
+    return np.asarray(points, dtype=float)
+
+
+def write_screenshot(
+    out: str | Path = "docs/screenshot.png",
+    *,
+    track: Any = "lakeside",
+    steps: int = 380,
+    camera: str = "follow",
+    size: tuple[int, int] = (800, 600),
+    target_speed: float = 20.0,
+) -> Path:
+    """Drive ``steps`` control steps (0.05 s each) and save the last frame as a PNG; returns its path."""
+    import gymnasium as gym
+    import pygame
+
+    import mpc_gym  # noqa: F401  (registers the environment)
+
+    env = gym.make("mpc_gym/TrackFollow-v0", track=track, render_mode="rgb_array", render_size=size, camera=camera)
+    base = env.unwrapped
+    vehicle = base.vehicle
+    obs, _ = env.reset(seed=0)
+    for _ in range(steps):
+        action = pure_pursuit(obs, vehicle.wheelbase, vehicle.max_steer, target_speed)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
+    frame = env.render()
+    env.close()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pygame.image.save(pygame.image.frombuffer(frame.tobytes(), (frame.shape[1], frame.shape[0]), "RGB"), str(out))
+    return out
+
+
+def time_frames(track: Any = "lakeside", frames: int = 400, size: tuple[int, int] = (800, 600)) -> dict[str, float]:
+    """Mean milliseconds per ``env.render()`` (``rgb_array``) frame of each camera on a drive.
+
+    Frames of a real drive (trail, 20 reference points, a 16-point prediction overlay); only the
+    ``render`` calls are timed, the first ones (which build the tile cache) included.
+    """
+    import time
+
+    import gymnasium as gym
+
+    import mpc_gym  # noqa: F401
+
+    result = {}
+    for camera in ("follow", "track"):
+        env = gym.make("mpc_gym/TrackFollow-v0", track=track, render_mode="rgb_array", render_size=size, camera=camera)
+        base = env.unwrapped
+        vehicle = base.vehicle
+        obs, _ = env.reset(seed=0)
+        elapsed = 0.0
+        for _ in range(frames):
+            action = pure_pursuit(obs, vehicle.wheelbase, vehicle.max_steer, 15.0)
+            obs, _, terminated, truncated, _ = env.step(action)
+            base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
+            start = time.perf_counter()
+            env.render()
+            elapsed += time.perf_counter() - start
+            if terminated or truncated:
+                obs, _ = env.reset()
+        env.close()
+        result[camera] = elapsed / frames * 1e3
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="docs/screenshot.png", help="PNG to write")
+    parser.add_argument("--track", default="lakeside", help="built-in name or CSV path")
+    parser.add_argument("--steps", type=int, default=380, help="control steps to drive first (0.05 s each)")
+    parser.add_argument("--camera", choices=("follow", "track"), default="follow")
+    parser.add_argument("--time", action="store_true", help="print ms per rgb_array frame instead")
+    args = parser.parse_args()
+    if args.time:
+        for camera, ms in time_frames(args.track).items():
+            print(f"{camera:>6} camera: {ms:.2f} ms per 800x600 rgb_array frame")
+        return
+    print(write_screenshot(args.out, track=args.track, steps=args.steps, camera=args.camera))
+
+
+if __name__ == "__main__":
+    main()
