@@ -87,7 +87,9 @@ def test_green_overlay_drawn_where_it_should_and_not_when_absent(renderer: Track
     # 2 m right of the car = 12 px; 30 m ahead = 180 px up.
     column = with_overlay[300 - 170 : 300 + 50, 400 + 8 : 400 + 17]
     assert count(column, GREEN) > 150
-    assert count(with_overlay[:520, :380], GREEN) == 0  # nothing on the other side (legend: bottom left)
+    assert count(with_overlay[220:, :380], GREEN) == 0  # nothing on the other side (legend: in the HUD)
+    hud = with_overlay[10:220, 10:250]
+    assert count(hud, GREEN) > 20  # the legend names the overlay in its colour
 
 
 def test_yellow_reference_drawn_where_it_should_and_not_when_absent(renderer: TrackRenderer) -> None:
@@ -125,13 +127,13 @@ def test_track_camera_shows_the_whole_track(circle: Track) -> None:
     img = r.render(on_circle(0.0))
     r.close()
     rows, cols = np.nonzero(np.all(img == np.asarray(ASPHALT, np.uint8), axis=-1))
-    # The fitted circle spans (almost) the full height, centred in the frame.
-    assert rows.max() - rows.min() > 0.85 * 600
-    assert abs(0.5 * (rows.max() + rows.min()) - 300) < 20
-    assert abs(0.5 * (cols.max() + cols.min()) - 400) < 20
-    # The far side of the circle (x = -60 m, left of the frame centre) is on screen, which the
-    # follow camera (133 m across, centred on the car at x = +60 m) cannot show.
-    assert np.any(cols < 200)
+    # The whole circle (130 m across, more than the follow camera's 100 m of height) is inside
+    # the frame with a margin, and big: fitted, not shown at the follow camera's scale.
+    assert rows.min() > 5 and rows.max() < 595 and cols.min() > 5 and cols.max() < 795
+    assert rows.max() - rows.min() > 0.75 * 600
+    assert cols.max() - cols.min() > 0.75 * 600
+    # The HUD panel (top left) does not hide it: a square track fits beside the panel.
+    assert cols.min() > 250
 
 
 def test_follow_camera_is_car_centred_at_fixed_scale(circle: Track) -> None:
