@@ -306,16 +306,17 @@ class TrackFollowEnv(gym.Env):
 
     # Internals -------------------------------------------------------------------------------
     def _validate_action(self, action) -> tuple[float, float]:
-        try:
-            a0, a1 = action
-            a0 = float(a0)
-            a1 = float(a1)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"action must be a sequence of 2 numbers [steering, throttle], got {action!r}"
-            ) from None
-        if np.ndim(action) != 1:
-            raise ValueError(f"action must have shape (2,), got shape {np.shape(action)}")
+        if type(action) is np.ndarray and action.shape == (2,):  # the common case, fast
+            a0, a1 = float(action[0]), float(action[1])
+        else:
+            if np.ndim(action) != 1 or np.size(action) != 2:
+                raise ValueError(
+                    f"action must have shape (2,) = [steering, throttle], got {action!r} of shape {np.shape(action)}"
+                )
+            try:
+                a0, a1 = (float(v) for v in action)
+            except (TypeError, ValueError):
+                raise ValueError(f"action must be 2 numbers [steering, throttle], got {action!r}") from None
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite (no NaN/inf), got {action!r}")
         return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
