@@ -9,7 +9,8 @@ adds, each behind its own switch:
   polyline at the predicted progress, instead of a cubic ``y(x)`` (hairpins, long horizons);
 * ``speed_profile=True``: a curvature-aware reference speed ``min(ref_v, sqrt(a_lat/|kappa|))``
   with a braking backward pass along the visible waypoints;
-* ``lateral_accel_limit=True``: the friction constraint ``|v^2 tan(delta) / L| <= a_lat_max``;
+* ``lateral_accel_limit=True``: the friction limit ``v^2 |kappa| <= a_lat_max`` on the curvature
+  of the reference at every stage (a stiff soft constraint, weight ``weights.speed_limit``);
 * ``longitudinal="throttle_map"``: the environment's own throttle/brake/drag map
   (:func:`mpc_gym.vehicle.longitudinal_accel`) instead of ``v' = throttle``;
 * ``small_angle=False``: ``psi' = v tan(delta) / L`` exactly as the plant;
@@ -36,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, kinematic_rhs, rk2_step
+from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, rk2_step
 
-from .mpc_model import NU, NX, build_problem, longitudinal_model
+from .mpc_model import NU, build_problem, make_rhs, slip_model
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
 from .waypoints import Path, fit_poly3, speed_profile, to_car_frame, to_world_frame
 
@@ -70,6 +71,8 @@ class MPCWeights:
     """Steering change between stages, per rad^2."""
     throttle_rate: float = 10.0
     """Throttle change between stages, per unit^2."""
+    speed_limit: float = 1000.0
+    """Excess over the lateral-acceleration speed limit, per (m/s)^2 (soft constraint)."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -119,11 +122,13 @@ class MPCConfig:
     """Control period of the environment, s."""
     physics_dt: float = 0.01
     """Step used to predict through the delay, s."""
-    model: str = "kinematic"
-    """Prediction model: "kinematic" (rear-axle bicycle) or "dynamic" (the plant's single-track
-    model; slow to solve, kept for comparison)."""
     reference: str = "path"
     """"path" (points along the waypoints at the predicted progress) or "poly3" (classic cubic)."""
+    tyre_slip: bool = True
+    """Correct the kinematic model with the dynamic plant's steady-state tyre slip: the rear axle
+    travels at the slip angle, the heading error is measured on the direction of travel, and the
+    steering command adds the understeer angle for the planned lateral acceleration
+    (:class:`agents.mpc_model.SlipModel`)."""
     small_angle: bool = False
     """Model ``psi' = v delta / L`` (classic) instead of ``v tan(delta) / L``."""
     longitudinal: str = "throttle_map"
@@ -137,7 +142,7 @@ class MPCConfig:
     a_brake_ref: float = 6.0
     """Braking deceleration assumed by the profile's backward pass, m/s^2."""
     lateral_accel_limit: bool = True
-    """Constrain ``|v^2 tan(delta) / L| <= a_lat_max`` at every stage."""
+    """Limit ``v^2 |kappa_ref| <= a_lat_max`` at every stage (soft, ``weights.speed_limit``)."""
     a_lat_max: float = 9.0
     """Lateral acceleration limit of that constraint, m/s^2."""
     reference_point_offset: float = 0.0
@@ -177,7 +182,7 @@ class MPCConfig:
         if not (-1 <= self.brake_fallback <= 0):
             bad("brake_fallback", "must be in [-1, 0]")
         choices = {"solver": ("sqp_c", "sqp", "ipopt"), "qp_solver": ("daqp", "qrqp"),
-                   "reference": ("path", "poly3"), "model": ("kinematic", "dynamic"), "longitudinal": ("throttle_map", "classic")}
+                   "reference": ("path", "poly3"), "longitudinal": ("throttle_map", "classic")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {allowed}")
@@ -204,6 +209,7 @@ class MPCConfig:
             accel_gain=1.0,
             speed_profile=False,
             lateral_accel_limit=False,
+            tyre_slip=False,
             ref_v=40 * MPH,
         )
         return replace(base, **overrides)
@@ -213,7 +219,8 @@ class MPCConfig:
 @dataclass
 class _History:
     commands: list[tuple[float, float]] = field(default_factory=list)
-    """Commands sent, oldest first (normalised steering, throttle)."""
+    """Model inputs of the commands sent, oldest first (normalised kinematic steering, throttle);
+    equal to the commands themselves unless ``tyre_slip`` adds the understeer angle."""
 
 
 class MPCAgent:
@@ -235,6 +242,9 @@ class MPCAgent:
         self.solver: IpoptSolver | SQPSolver = make_solver(self.problem, cfg.solver, cfg.qp_solver,
                                                             cfg.max_iter, cfg.tol)
         self._p = np.zeros(self.layout.size)
+        self._slip = slip_model(self.vehicle) if cfg.tyre_slip else None
+        self._v_apply = 0.0
+        self._kappa_apply = 0.0
         self.reset()
 
     @classmethod
@@ -254,6 +264,8 @@ class MPCAgent:
             physics_dt=float(getattr(base, "physics_dt", 0.01)),
             reference_point_offset=vehicle.lr if plant == "dynamic" else 0.0,
         )
+        if plant != "dynamic" and cfg.tyre_slip and config is None:
+            cfg = replace(cfg, tyre_slip=False)  # the kinematic plant does not slip
         agent = cls(cfg, vehicle)
         agent._env = base
         return agent
@@ -322,12 +334,19 @@ class MPCAgent:
         else:
             obs = observation
         try:
-            action = self._act(obs)
+            model_u = self._act(obs)
         except Exception:  # noqa: BLE001 - never raise mid-episode; count and fall back
             self._statuses.append("exception")
-            action = self._fallback()
-        action = np.clip(np.nan_to_num(np.asarray(action, dtype=np.float64), nan=0.0), -1.0, 1.0)
-        self._history.commands.append((float(action[0]), float(action[1])))
+            model_u = self._fallback()
+        model_u = np.clip(np.nan_to_num(np.asarray(model_u, dtype=np.float64), nan=0.0), -1.0, 1.0)
+        action = model_u.copy()
+        if self._slip is not None:
+            # Feedforward: the understeer angle for the reference's lateral acceleration.
+            a_y = self._v_apply ** 2 * self._kappa_apply
+            a_y = max(-self._slip.a_max, min(self._slip.a_max, a_y))
+            action[0] = model_u[0] + self._slip.understeer(a_y) / self.vehicle.max_steer
+        action = np.clip(np.nan_to_num(action, nan=0.0), -1.0, 1.0)
+        self._history.commands.append((float(model_u[0]), float(model_u[1])))
         if len(self._history.commands) > 64:
             del self._history.commands[:-32]
         out = action.astype(np.float32)
@@ -346,18 +365,27 @@ class MPCAgent:
         xr, yr = x - off * math.cos(psi), y - off * math.sin(psi)
         wps = np.asarray(obs.get("waypoints", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
         local = to_car_frame(wps, xr, yr, psi) if len(wps) else np.zeros((0, 2))
-        x0 = self._latency_state(v)
+        path = Path(local)
+        kappa_path = path.curvature()
+        self._kappa_apply = 0.0
+        x0 = self._latency_state(v, float(np.interp(0.0, path.s, kappa_path)))
+        self._v_apply = float(x0[3])
         p = self._p
         p[:] = 0.0
         p[lay.x0] = x0
         last = self._history.commands[-1] if self._history.commands else (0.0, 0.0)
         p[lay.u_prev] = last
-        path = Path(local)
         s_stage = self._stage_progress(path, x0)
+        kappa_stage = np.interp(s_stage, path.s, kappa_path)
+        p[lay.kappa] = kappa_stage
+        self._kappa_apply = float(np.interp(s_stage[0] - self._v_apply * cfg.dt, path.s, kappa_path))
         if cfg.reference == "poly3":
             p[lay.poly] = fit_poly3(local)
         px, py, ph = path.sample(s_stage)
         p[lay.xr], p[lay.yr], p[lay.psir] = px, py, ph
+        if cfg.lateral_accel_limit:
+            kappa = np.abs(kappa_stage)
+            p[lay.vmax] = np.minimum(np.sqrt(cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
         if cfg.speed_profile:
             prof = speed_profile(path, cfg.ref_v, cfg.a_lat_ref, cfg.a_brake_ref)
             p[lay.vref] = np.interp(s_stage, path.s, prof)
@@ -378,7 +406,7 @@ class MPCAgent:
         self._update_overlays(result.states, path, local, xr, yr, psi)
         return self._plan[0].copy()
 
-    def _latency_state(self, v: float) -> np.ndarray:
+    def _latency_state(self, v: float, kappa: float = 0.0) -> np.ndarray:
         """Car-frame state (rear axle) when the next command takes effect.
 
         Rolls the model forward through the delay at ``physics_dt`` with the commands still in the
@@ -405,12 +433,7 @@ class MPCAgent:
                 return 0.0  # the line starts with the neutral command
             return cmds[-j][idx]
 
-        def rhs(st, d, thr, p, o):
-            out = kinematic_rhs(st, d, thr, p, o)
-            if cfg.longitudinal == "classic":
-                return out[:3] + (longitudinal_model(cfg, p, st[3], thr, o),)
-            return out
-
+        rhs = make_rhs(cfg, veh, kappa)
         for i in range(steps):
             tau = i * cfg.physics_dt
             steer = sent_before(tau, cfg.delay, 0) if tau < cfg.delay else (cmds[-1][0] if cmds else 0.0)

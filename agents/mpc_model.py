@@ -16,6 +16,8 @@ Parameter vector ``p`` (see :class:`ProblemLayout`)::
     poly (4)      cubic y = c0 + c1 x + c2 x^2 + c3 x^3 (reference "poly3")
     xr, yr, psir  per-stage reference points and headings (reference "path"), N each
     vref (N)      per-stage reference speeds, m/s
+    vmax (N)      per-stage speed limits from the lateral-acceleration limit, m/s
+    kappa (N)     per-stage reference curvature (signed, 1/m) for the tyre-slip correction
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ NX_DYNAMIC = 6
 
 def state_size(cfg: Any) -> int:
     """State dimension of the model selected by ``cfg.model``."""
-    return NX_DYNAMIC if cfg.model == "dynamic" else NX
+    return NX_DYNAMIC if getattr(cfg, "model", "kinematic") == "dynamic" else NX
 NU = 2
 """Control dimension: normalised steering, throttle."""
 
@@ -84,8 +86,16 @@ class ProblemLayout:
         return self._block(3)
 
     @property
+    def vmax(self) -> slice:
+        return self._block(4)
+
+    @property
+    def kappa(self) -> slice:
+        return self._block(5)
+
+    @property
     def size(self) -> int:
-        return self.nx + 6 + 4 * self.n
+        return self.nx + 6 + 6 * self.n
 
 
 @dataclass
@@ -120,7 +130,9 @@ def _ops(small_angle: bool) -> Any:
 
 
 def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
-    """One model step ``(state, u normalised (2)) -> state`` over ``cfg.dt`` seconds (SX).
+    """One model step ``(state, u normalised (2), kappa) -> state`` over ``cfg.dt`` seconds (SX).
+
+    ``kappa`` is the reference curvature (1/m) the tyre-slip correction uses (ignored without it).
 
     With ``cfg.model == "dynamic"``: the plant's own single-track step
     :func:`mpc_gym.vehicle.dynamic_step` (state at the centre of gravity, tyre saturation, the
@@ -138,22 +150,118 @@ def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
     delta = u[0] * vehicle.max_steer
     throttle = u[1]
     h = cfg.dt / cfg.substeps
-    if cfg.model == "dynamic":
+    if getattr(cfg, "model", "kinematic") == "dynamic":
         state = tuple(x[i] for i in range(NX_DYNAMIC))
         for _ in range(cfg.substeps):
             state = dynamic_step(state, delta, throttle, h, vehicle, CASADI_OPS)
         return ca.Function("model_step", [x, u], [ca.vertcat(*state)], ["x", "u"], ["x_next"])
 
+    kappa = ca.SX.sym("kappa")
+    rhs = make_rhs(cfg, vehicle, kappa)
+    state = tuple(x[i] for i in range(NX))
+    for _ in range(cfg.substeps):
+        state = rk2_step(rhs, state, delta, throttle, h, vehicle, ops)
+    return ca.Function("model_step", [x, u, kappa], [ca.vertcat(*state)], ["x", "u", "kappa"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class SlipModel:
+    """Steady-state tyre slip of the dynamic plant as odd polynomials of the lateral acceleration.
+
+    Computed once from :func:`mpc_gym.vehicle.dynamic_rhs` (steady cornering: lateral and yaw
+    accelerations zero) on a grid of lateral accelerations ``a_y`` (m/s^2), then fitted:
+
+    * ``understeer(a_y)``: steering angle beyond the kinematic ``atan(L kappa)``, rad;
+    * ``rear_slip(a_y)``: angle of the rear axle's velocity to the body heading, rad (negative
+      when turning left: the tail steps out, the nose points into the corner).
+
+    Coefficients are for odd powers a_y, a_y^3, ...; valid for |a_y| <= ``a_max``.
+    """
+
+    understeer_coeffs: tuple[float, ...]
+    rear_slip_coeffs: tuple[float, ...]
+    a_max: float
+
+    @staticmethod
+    def _eval(coeffs: tuple[float, ...], a: Any) -> Any:
+        a2 = a * a
+        acc = 0.0 * a
+        for c in reversed(coeffs):
+            acc = acc * a2 + c
+        return acc * a
+
+    def understeer(self, a_y: Any) -> Any:
+        """Extra steering needed at lateral acceleration ``a_y``, rad (any math namespace)."""
+        return self._eval(self.understeer_coeffs, a_y)
+
+    def rear_slip(self, a_y: Any) -> Any:
+        """Rear-axle slip angle at lateral acceleration ``a_y``, rad (any math namespace)."""
+        return self._eval(self.rear_slip_coeffs, a_y)
+
+
+_SLIP_CACHE: dict[VehicleParams, SlipModel] = {}
+
+
+def slip_model(vehicle: VehicleParams, degree: int = 4) -> SlipModel:
+    """Fit :class:`SlipModel` to steady-state cornering of the dynamic plant (cached)."""
+    if vehicle in _SLIP_CACHE:
+        return _SLIP_CACHE[vehicle]
+    import numpy as np
+    from scipy.optimize import fsolve
+
+    from mpc_gym.vehicle import SCALAR_OPS, dynamic_rhs
+
+    L = vehicle.wheelbase
+    v = 20.0
+    a_max = 0.97 * vehicle.max_lateral_accel
+    grid = np.linspace(0.05, a_max, 40)
+    thr = (vehicle.drag_coefficient * v * v + vehicle.rolling_resistance) / vehicle.max_drive_accel
+    under, slip = [], []
+    guess = np.array([0.0, 0.0])
+    for a in grid:
+        r = a / v
+
+        def residual(z: np.ndarray) -> list[float]:
+            out = dynamic_rhs((0.0, 0.0, 0.0, v, z[1], r), z[0], thr, vehicle, SCALAR_OPS)
+            return [out[4], out[5]]
+
+        guess = fsolve(residual, guess + (r * L / v, 0.0) if not under else guess, xtol=1e-12)
+        delta, vy = guess
+        under.append(delta - np.arctan(L * r / v))
+        slip.append(np.arctan2(vy - vehicle.lr * r, v))
+    grid_all = np.concatenate((-grid[::-1], grid))
+    under_all = np.concatenate((-np.array(under)[::-1], under))
+    slip_all = np.concatenate((-np.array(slip)[::-1], slip))
+    powers = np.column_stack([grid_all ** (2 * i + 1) for i in range(degree)])
+    cu = np.linalg.lstsq(powers, under_all, rcond=None)[0]
+    cs = np.linalg.lstsq(powers, slip_all, rcond=None)[0]
+    model = SlipModel(tuple(float(c) for c in cu), tuple(float(c) for c in cs), float(a_max))
+    _SLIP_CACHE[vehicle] = model
+    return model
+
+
+def make_rhs(cfg: Any, vehicle: VehicleParams, kappa: Any = 0.0) -> Any:
+    """Model right-hand side ``(state (x, y, psi, v), delta, throttle, params, ops) -> derivative``.
+
+    :func:`mpc_gym.vehicle.kinematic_rhs` with, per configuration: the classic ``v' = accel_gain *
+    throttle``; and with ``cfg.tyre_slip`` the rear axle moving at the steady-state slip angle of
+    the dynamic plant (the kinematic function evaluated at heading ``psi + rear_slip(a_y)`` for the
+    velocity, ``a_y = v^2 kappa`` on the reference curvature ``kappa``, 1/m: a feedforward that
+    keeps the problem nearly linear in the steering). ``delta`` is the kinematic steering, rad.
+    """
+    slip = slip_model(vehicle) if getattr(cfg, "tyre_slip", False) else None
+    L = vehicle.wheelbase
+
     def rhs(state, d, thr, p, o):
-        out = kinematic_rhs(state, d, thr, p, o)
+        x, y, psi, v = state
+        if slip is not None:
+            psi = psi + slip.rear_slip(v * v * kappa)
+        out = kinematic_rhs((x, y, psi, v), d, thr, p, o)
         if cfg.longitudinal == "classic":
             return out[:3] + (cfg.accel_gain * thr,)
         return out
 
-    state = tuple(x[i] for i in range(NX))
-    for _ in range(cfg.substeps):
-        state = rk2_step(rhs, state, delta, throttle, h, vehicle, ops)
-    return ca.Function("model_step", [x, u], [ca.vertcat(*state)], ["x", "u"], ["x_next"])
+    return rhs
 
 
 def longitudinal_model(cfg: Any, vehicle: VehicleParams, v: Any, throttle: Any, ops: Any) -> Any:
@@ -179,11 +287,12 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     w = cfg.weights
     L = vehicle.wheelbase
     ops = _ops(cfg.small_angle)
+    slip = slip_model(vehicle) if getattr(cfg, "tyre_slip", False) else None
 
     x0 = p[lay.x0]
     u_prev = p[lay.u_prev]
     c = p[lay.poly]
-    xr, yr, psir, vref = p[lay.xr], p[lay.yr], p[lay.psir], p[lay.vref]
+    xr, yr, psir, vref, vmax = p[lay.xr], p[lay.yr], p[lay.psir], p[lay.vref], p[lay.vmax]
 
     def poly(xx):
         return c[0] + xx * (c[1] + xx * (c[2] + xx * c[3]))
@@ -204,12 +313,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     for k in range(n):
         uk = u[NU * k: NU * (k + 1)]
         delta = uk[0] * vehicle.max_steer
-        if cfg.lateral_accel_limit:
-            if cfg.model == "dynamic":
-                g.append(xk[3] * xk[5])  # a_y ~ vx r
-            else:
-                g.append(xk[3] ** 2 * ops.tan(delta) / L)
-        x_next = step(xk, uk)
+        x_next = step(xk, uk, p[lay.kappa][k])
         if cfg.reference == "poly3":
             v_ = xk[3]
             cte = (poly(xk[0]) - xk[1]) + v_ * ca.sin(epsi) * cfg.dt
@@ -220,6 +324,10 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             py = x_next[1] + off * ca.sin(x_next[2])
             e_lat = -(px - xr[k]) * ca.sin(psir[k]) + (py - yr[k]) * ca.cos(psir[k])
             e_psi = x_next[2] - psir[k]
+            if getattr(cfg, "tyre_slip", False):
+                # Direction of travel of the pose point rather than the body heading.
+                kap = p[lay.kappa][k]
+                e_psi = e_psi + slip.rear_slip(x_next[3] ** 2 * kap) + off * kap
         res += [
             sq(w.cte) * e_lat,
             sq(w.epsi) * e_psi,
@@ -229,6 +337,8 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             sq(w.steer_rate) * (uk[0] - prev[0]) * vehicle.max_steer,
             sq(w.throttle_rate) * (uk[1] - prev[1]),
         ]
+        if cfg.lateral_accel_limit:
+            res.append(sq(w.speed_limit) * ca.fmax(x_next[3] - vmax[k], 0.0))
         prev = uk
         states.append(x_next)
         xk = x_next
