@@ -172,6 +172,7 @@ class _TrackGeometry:
         self.start = self.centre[0]
         self.start_heading = float(track.heading(np.array([0.0])).reshape(-1)[0])
         self.start_widths = (float(wl[0]), float(wr[0]))
+        self.mean_width = float(np.mean(wl + wr))
         outer = np.concatenate([self.left_outer, self.right_outer])
         self.lo = outer.min(axis=0)
         self.hi = outer.max(axis=0)
@@ -245,6 +246,7 @@ class TrackRenderer:
         self.track_name = str(getattr(track, "name", "") or "")
 
         self._canvas = pygame.Surface(self.size)
+        self._export: Any = None  # 24-bit RGB surface for fast frame export (False: unavailable)
         self._window: Any = None
         self._clock: Any = None
         self._closed = False
@@ -311,6 +313,18 @@ class TrackRenderer:
 
         def to_px(p: np.ndarray) -> np.ndarray:
             return np.stack([p[..., 0] * scale + ox, oy - p[..., 1] * scale], axis=-1)
+
+        road_px = g.mean_width * scale
+        if road_px < 8.0:
+            # Zoomed far out (a long circuit fitted to the frame): edges and kerbs would merge
+            # into a white smear, so the road is a plain grey band with a white start tick.
+            pg.draw.lines(surface, ASPHALT, True, to_px(g.centre[i]), max(3, round(road_px)))
+            t = np.array([math.cos(g.start_heading), math.sin(g.start_heading)])
+            half = 0.5 * max(road_px, 3.0) + 3.0
+            p = to_px(g.start)
+            nrm = np.array([t[1], t[0]])  # screen normal (y flipped)
+            pg.draw.line(surface, (255, 255, 255), p - half * nrm, p + half * nrm, 2)
+            return
 
         lo, lo_, ro = to_px(g.left), to_px(g.left_outer), to_px(g.right_outer)
         ri = to_px(g.right)
@@ -632,10 +646,39 @@ class TrackRenderer:
             self._draw_minimap(view, scale, ox, oy)
 
         if self.render_mode == "rgb_array":
-            data = bytearray(pg.image.tobytes(self._canvas, "RGB"))
-            return np.frombuffer(data, dtype=np.uint8).reshape(self.size[1], self.size[0], 3)
+            return self._frame()
         self._show()
         return None
+
+    def _frame(self) -> np.ndarray:
+        """The canvas as a fresh (H, W, 3) uint8 array.
+
+        One blit into a 24-bit surface whose bytes are laid out R, G, B, then a memory copy:
+        about 4x cheaper than ``pygame.image.tobytes`` of the 32-bit canvas.
+        """
+        pg = self._pg
+        w, h = self.size
+        if self._export is None:
+            export = pg.Surface(self.size, 0, 24, (0xFF, 0xFF00, 0xFF0000, 0))
+            export.fill((1, 2, 3))
+            # Byte order is platform dependent: use the fast path only where it is verified.
+            self._export = export if self._grab(export)[0, 0].tolist() == [1, 2, 3] else False
+        if self._export is False:
+            data = bytearray(pg.image.tobytes(self._canvas, "RGB"))
+            return np.frombuffer(data, dtype=np.uint8).reshape(h, w, 3)
+        self._export.blit(self._canvas, (0, 0))
+        return self._grab(self._export)
+
+    @staticmethod
+    def _grab(surface: Any) -> np.ndarray:
+        """Copy of a 24-bit surface's pixel bytes as (H, W, 3) uint8 (rows may be padded)."""
+        w, h = surface.get_size()
+        buf = surface.get_buffer()  # locks the surface until released below
+        try:
+            rows = np.frombuffer(buf, dtype=np.uint8).reshape(h, surface.get_pitch())
+            return rows[:, : 3 * w].reshape(h, w, 3).copy()
+        finally:
+            del buf
 
     def _show(self) -> None:
         """Put the canvas on the human window, keep it responsive and pace it at ``fps``."""
@@ -672,6 +715,7 @@ class TrackRenderer:
         self._drop_window()
         self._tiles.clear()
         self._text_cache.clear()
+        self._export = None
 
     def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order is arbitrary
         try:

@@ -53,7 +53,7 @@ def count(img: np.ndarray, colour: tuple[int, int, int]) -> int:
 
 
 def test_frame_shape_dtype_and_size(circle: Track) -> None:
-    for size in ((800, 600), (320, 240)):
+    for size in ((800, 600), (320, 240), (321, 241)):  # odd width: padded pixel rows
         r = TrackRenderer(circle, None, "rgb_array", size=size)
         img = r.render(on_circle(0.0))
         r.close()
@@ -61,6 +61,15 @@ def test_frame_shape_dtype_and_size(circle: Track) -> None:
         assert img.shape == (size[1], size[0], 3)
         assert img.dtype == np.uint8
         img[0, 0] = 0  # a fresh, writeable array
+
+
+def test_frame_matches_the_drawn_canvas(renderer: TrackRenderer) -> None:
+    import pygame
+
+    img = renderer.render(on_circle(0.3, reference=[[RADIUS, 0.0], [RADIUS, 20.0]]))
+    # The fast export path must give exactly pygame's own RGB bytes of the canvas.
+    expected = np.frombuffer(pygame.image.tobytes(renderer._canvas, "RGB"), np.uint8).reshape(img.shape)
+    np.testing.assert_array_equal(img, expected)
 
 
 def test_frame_is_not_blank_and_shows_asphalt_round_the_car(renderer: TrackRenderer) -> None:
