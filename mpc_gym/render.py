@@ -33,7 +33,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RenderView", "TrackRenderer", "RENDER_MODES", "CAMERAS"]
+__all__ = [
+    "RenderView",
+    "TrackRenderer",
+    "RENDER_MODES",
+    "CAMERAS",
+    "REFERENCE_COLOUR",
+    "PREDICTION_COLOUR",
+    "format_time",
+]
 
 RENDER_MODES = ("human", "rgb_array")
 CAMERAS = ("follow", "track")
@@ -48,7 +56,7 @@ EDGE_LINE: RGB = (236, 236, 236)
 KERB_RED: RGB = (196, 38, 34)
 KERB_WHITE: RGB = (238, 238, 238)
 REFERENCE_COLOUR: RGB = (255, 214, 0)
-PREDICTION_COLOUR: RGB = (0, 230, 64)
+PREDICTION_COLOUR: RGB = (0, 230, 64)  # the suggested colour of an agent's predicted path
 TRAIL_COLOUR: RGB = (120, 190, 255)
 CAR_BODY: RGB = (34, 110, 230)
 CAR_OUTLINE: RGB = (12, 30, 70)
@@ -136,7 +144,7 @@ def format_time(t: float | None) -> str:
     """Lap-time text ``m:ss.ss`` (``-:--.--`` for None)."""
     if t is None or not math.isfinite(t):
         return "-:--.--"
-    minutes, seconds = divmod(max(float(t), 0.0), 60.0)
+    minutes, seconds = divmod(round(max(float(t), 0.0), 2), 60.0)  # round first: no "0:60.00"
     return f"{int(minutes)}:{seconds:05.2f}"
 
 
@@ -197,12 +205,12 @@ class TrackRenderer:
         fps: frame rate of the human window, frames/s.
         camera: ``"follow"`` (car-centred, fixed scale) or ``"track"`` (whole track fitted).
         pixels_per_metre: scale of the follow camera, px/m (default 6).
+        hud: draw the HUD panel, the off-track banner and the minimap (off for small frames
+            used as pixel observations).
 
     In human mode the window's events are pumped at every frame so it stays responsive; if the
     user closes it, rendering stops (the episode goes on) until :meth:`close` and a new frame.
     """
-
-    metadata = {"render_modes": list(RENDER_MODES), "cameras": list(CAMERAS)}
 
     def __init__(
         self,
@@ -214,6 +222,7 @@ class TrackRenderer:
         fps: int = 20,
         camera: str = "follow",
         pixels_per_metre: float = FOLLOW_SCALE,
+        hud: bool = True,
     ) -> None:
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
@@ -242,6 +251,7 @@ class TrackRenderer:
         self.camera = camera
         self.size = (width, height)
         self.fps = int(fps)
+        self.hud = bool(hud)
         self.geometry = _TrackGeometry(track)
         self.track_name = str(getattr(track, "name", "") or "")
 
@@ -263,13 +273,15 @@ class TrackRenderer:
             self._background = pygame.Surface(self.size)
             self._draw_static(self._background, *self._origin, self.scale, pattern=False)
         # The track camera shows the whole track already: no minimap there.
-        self._minimap = self._build_minimap() if camera == "follow" else None
+        self._minimap = self._build_minimap() if camera == "follow" and self.hud else None
         self._panels: dict[int, Any] = {}
 
     # Static world ------------------------------------------------------------------------------
     @staticmethod
-    def _fit(lo: np.ndarray, hi: np.ndarray, region: tuple[int, int, int, int], margin: int) -> tuple[float, tuple[float, float]]:
-        """Scale (px/m) and origin (ox, oy) that fit the box lo..hi (m) centred in ``region`` (x, y, w, h px)."""
+    def _fit(
+        lo: np.ndarray, hi: np.ndarray, region: tuple[int, int, int, int], margin: int
+    ) -> tuple[float, tuple[float, float]]:
+        """Scale (px/m) and origin (ox, oy) fitting the box lo..hi (m) in ``region`` (x, y, w, h px)."""
         rx, ry, rw, rh = region
         span = np.maximum(hi - lo, 1e-6)
         scale = float(max(1e-6, min((rw - 2 * margin) / span[0], (rh - 2 * margin) / span[1])))
@@ -282,7 +294,10 @@ class TrackRenderer:
         lo, hi = self.geometry.lo, self.geometry.hi
         hud_w, hud_h = _HUD_WIDTH + 20, self._panel_height(1) + 20
         full = self._fit(lo, hi, (0, 0, w, h), 20)
-        beside = [self._fit(lo, hi, r, 20) for r in ((hud_w, 0, w - hud_w, h), (0, hud_h, w, h - hud_h)) if min(r[2:]) > 100]
+        if not self.hud:
+            return full
+        regions = ((hud_w, 0, w - hud_w, h), (0, hud_h, w, h - hud_h))
+        beside = [self._fit(lo, hi, r, 20) for r in regions if min(r[2:]) > 100]
         best = max(beside, key=lambda f: f[0], default=None)
         return best if best is not None and best[0] >= 0.85 * full[0] else full
 
@@ -305,7 +320,8 @@ class TrackRenderer:
                     if (i + j) % 2:
                         px = i * cell + ox
                         py = oy - (j + 1) * cell
-                        pg.draw.rect(surface, GRASS_ALT, pg.Rect(round(px), round(py), math.ceil(cell), math.ceil(cell)))
+                        side = math.ceil(cell)
+                        pg.draw.rect(surface, GRASS_ALT, pg.Rect(round(px), round(py), side, side))
 
         # Coarser sampling when zoomed out: a segment of at least ~2 px.
         stride = max(1, int(2.0 / (scale * g.length / len(g.s))))
@@ -456,7 +472,9 @@ class TrackRenderer:
             for j in range(j0, j1 + 1):
                 canvas.blit(self._tile((i, j)), (int(i * _TILE + ox), int(oy - (j + 1) * _TILE)))
 
-    def _polyline(self, points: Any, colour: RGB, width: int, scale: float, ox: float, oy: float, dots: int = 0) -> None:
+    def _polyline(
+        self, points: Any, colour: RGB, width: int, scale: float, ox: float, oy: float, dots: int = 0
+    ) -> None:
         """Draw a world path (m) as a polyline, with optional dots of radius ``dots`` px."""
         path = _as_path(points)
         if len(path) == 0:
@@ -515,7 +533,8 @@ class TrackRenderer:
                 pg.draw.polygon(self._canvas, TYRE, place(tyre, angle, (ax, side * track_half)))
         bw = half_w - 0.15
         body = np.array(
-            [[-half_l, -bw], [half_l - 0.55, -bw], [half_l, -bw + 0.3], [half_l, bw - 0.3], [half_l - 0.55, bw], [-half_l, bw]]
+            [[-half_l, -bw], [half_l - 0.55, -bw], [half_l, -bw + 0.3],
+             [half_l, bw - 0.3], [half_l - 0.55, bw], [-half_l, bw]]
         )
         body_px = place(body)
         pg.draw.polygon(self._canvas, CAR_BODY, body_px)
@@ -526,7 +545,9 @@ class TrackRenderer:
         pg.draw.polygon(self._canvas, CAR_GLASS, place(front))
         pg.draw.polygon(self._canvas, CAR_GLASS, place(rear))
 
-    def _bar(self, x: int, y: int, label: str, value: float, colour_pos: RGB, colour_neg: RGB, leftward: bool = False) -> None:
+    def _bar(
+        self, x: int, y: int, label: str, value: float, colour_pos: RGB, colour_neg: RGB, leftward: bool = False
+    ) -> None:
         """A centred bar for a normalised actuator value in [-1, 1]; ``leftward``: positive grows left."""
         pg = self._pg
         canvas = self._canvas
@@ -550,7 +571,7 @@ class TrackRenderer:
         w, h = self.size
         x0, y0 = 10, 10
         # Legend of the drawn paths inside the panel, laid out first: it sets the panel height.
-        items = [("reference", REFERENCE_COLOUR)] if len(view.reference) else []
+        items = [("reference", REFERENCE_COLOUR)] if len(_as_path(view.reference)) else []
         items += [(name, tuple(int(c) for c in colour)) for name, (_, colour) in view.overlays.items()]
         legend: list[tuple[int, int, Any, RGB]] = []
         lx, row = 0, 0
@@ -607,7 +628,8 @@ class TrackRenderer:
         w, h = self.size
         # The world rectangle in view, in minimap pixels.
         vx0, vy1 = -ox / scale, oy / scale
-        rect = pg.Rect(round(mx + vx0 * s + mox), round(my + moy - vy1 * s), max(2, round(w / scale * s)), max(2, round(h / scale * s)))
+        left, top = round(mx + vx0 * s + mox), round(my + moy - vy1 * s)
+        rect = pg.Rect(left, top, max(2, round(w / scale * s)), max(2, round(h / scale * s)))
         clipped = rect.clip(pg.Rect(mx, my, *surface.get_size()))
         if clipped.width and clipped.height:
             pg.draw.rect(canvas, (150, 150, 160), clipped, 1)
@@ -635,13 +657,14 @@ class TrackRenderer:
         scale, ox, oy = self._camera(view)
         self._draw_world(ox, oy)
         self._draw_trail(view.trail, scale, ox, oy)
-        if len(view.reference):
+        if view.reference is not None:
             self._polyline(view.reference, REFERENCE_COLOUR, 3, scale, ox, oy, dots=2)
         for path, colour in view.overlays.values():
             self._polyline(path, tuple(int(c) for c in colour), 3, scale, ox, oy, dots=2)
         if math.isfinite(view.psi):
             self._draw_car(view, scale, ox, oy)
-        self._draw_hud(view)
+        if self.hud:
+            self._draw_hud(view)
         if self._minimap is not None:
             self._draw_minimap(view, scale, ox, oy)
 

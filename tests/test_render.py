@@ -131,6 +131,17 @@ def test_hud_changes_with_speed_lap_and_actuators(renderer: TrackRenderer) -> No
     assert np.any(faster[:200, :260] != base[:200, :260])
 
 
+def test_hud_can_be_turned_off_for_pixel_observations(circle: Track) -> None:
+    r = TrackRenderer(circle, None, "rgb_array", size=(96, 96), hud=False)
+    img = r.render(on_circle(0.0, off_track=True, lap_time=12.0))
+    r.close()
+    assert img.shape == (96, 96, 3)
+    assert count(img, OFF_TRACK_COLOUR) == 0
+    # Only the world and the car: the asphalt band through the centre, grass at the corners.
+    assert tuple(img[48, 48 - 18]) == ASPHALT
+    assert img[:5, :5].reshape(-1, 3)[:, 1].min() > 100  # green grass, no dark panel
+
+
 def test_track_camera_shows_the_whole_track(circle: Track) -> None:
     r = TrackRenderer(circle, None, "rgb_array", camera="track")
     img = r.render(on_circle(0.0))
