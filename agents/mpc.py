@@ -53,8 +53,10 @@ MPH = 0.44704
 class MPCWeights:
     """Cost weights (each multiplies a squared term summed over the horizon).
 
-    The classic lake-track controller's common practice: errors in the thousands, the steering
-    rate in the hundreds, the rest small.
+    The field defaults are the classic lake-track controller's common practice (errors in the
+    thousands, the steering rate in the hundreds, the rest small), used by
+    :meth:`MPCConfig.udacity`; :meth:`tuned` raises the steering-rate weight to 10,000, which
+    removes the weave the classic weights start at 20 m/s on the dynamic plant with 100 ms delay.
     """
 
     cte: float = 2000.0
@@ -80,6 +82,11 @@ class MPCWeights:
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ValueError(f"MPCWeights.{f.name} must be a finite number >= 0, got {value!r}")
 
+    @classmethod
+    def tuned(cls) -> "MPCWeights":
+        """The default configuration's weights (classic ones with steer_rate = 10,000)."""
+        return cls(steer_rate=10_000.0)
+
 
 @dataclass(frozen=True)
 class MPCConfig:
@@ -98,7 +105,7 @@ class MPCConfig:
     """RK2 steps per stage in the model."""
     ref_v: float = 44.0
     """Reference (maximum) speed, m/s."""
-    weights: MPCWeights = field(default_factory=MPCWeights)
+    weights: MPCWeights = field(default_factory=MPCWeights.tuned)
     """Cost weights."""
     steer_bound: float = 1.0
     """Steering bound, normalised (1.0 = the 25 degree lock)."""
@@ -210,12 +217,28 @@ class MPCConfig:
             speed_profile=False,
             lateral_accel_limit=False,
             tyre_slip=False,
+            weights=MPCWeights(),
             ref_v=40 * MPH,
         )
         return replace(base, **overrides)
 
 
-# The last command sent before this one acts from t + delay; older ones are already acting.
+_RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, delay=0.0, throttle_delay=None, control_dt=1.0,
+                      physics_dt=1.0, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, a_lat_max=1.0,
+                      brake_fallback=0.0)
+"""Configuration fields that only change parameter values, not the compiled problem."""
+_BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}
+
+
+def _build(cfg: MPCConfig, vehicle: VehicleParams) -> tuple[Any, IpoptSolver | SQPSolver]:
+    """Problem and solver for ``cfg`` (shared between agents with the same structure)."""
+    key = (replace(cfg, **_RUNTIME_FIELDS), vehicle)
+    if key not in _BUILT:
+        problem = build_problem(cfg, vehicle)
+        _BUILT[key] = (problem, make_solver(problem, cfg.solver, cfg.qp_solver, cfg.max_iter, cfg.tol))
+    return _BUILT[key]
+
+
 @dataclass
 class _History:
     commands: list[tuple[float, float]] = field(default_factory=list)
@@ -237,10 +260,8 @@ class MPCAgent:
             raise ValueError(f"config must be an MPCConfig, got {type(self.config).__name__}")
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         cfg = self.config
-        self.problem = build_problem(cfg, self.vehicle)
+        self.problem, self.solver = _build(cfg, self.vehicle)
         self.layout = self.problem.layout
-        self.solver: IpoptSolver | SQPSolver = make_solver(self.problem, cfg.solver, cfg.qp_solver,
-                                                            cfg.max_iter, cfg.tol)
         self._p = np.zeros(self.layout.size)
         self._slip = slip_model(self.vehicle) if cfg.tyre_slip else None
         self._v_apply = 0.0

@@ -1,0 +1,96 @@
+"""Solve-time benchmark of the MPC solver variants against the IPOPT reference.
+
+    python benchmarks/mpc_speed.py             # N = 10 and N = 25, all variants
+    python benchmarks/mpc_speed.py --N 10 --steps 600
+
+The problems are the ones the agent solves while driving: the default configuration drives the
+dynamic plant around the lakeside track with the compiled solver, and every ``--record``-th
+parameter vector and warm start is kept. Each variant then re-solves exactly those problems;
+wall time is measured from Python around the solver call, and the first control is compared
+with a tight-tolerance IPOPT solution (tol 1e-10) of the same problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+
+import mpc_gym  # noqa: F401
+from agents.mpc import MPCAgent, MPCConfig
+from agents.mpc_solvers import IpoptSolver, SQPSolver
+
+
+def record_problems(N: int, steps: int, track: str = "lakeside") -> tuple[MPCAgent, list[tuple[np.ndarray, np.ndarray]]]:
+    """Drive ``steps`` control steps with the default agent at horizon ``N``; returns the agent and
+    the (parameters, warm start) pairs it solved."""
+    env = gym.make("mpc_gym/TrackFollow-v0", track=track, plant="dynamic", delay=0.1, laps=3)
+    agent = MPCAgent.for_env(env, MPCConfig.default(N=N))
+    obs, _ = env.reset(seed=0)
+    problems = []
+    for _ in range(steps):
+        u_init = agent._warm_start()
+        action, _ = agent.predict(obs)
+        problems.append((agent._p.copy(), u_init))
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset()
+            agent.reset()
+    env.close()
+    return agent, problems
+
+
+def time_solver(solver, problems, repeats: int = 1) -> tuple[np.ndarray, list]:
+    """Wall times (s) and results of ``solver`` on ``problems``."""
+    times, results = [], []
+    for p, u0 in problems:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r = solver.solve(p, u0)
+            times.append(time.perf_counter() - t0)
+        results.append(r)
+    return np.asarray(times), results
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--N", type=int, nargs="*", default=[10, 25])
+    ap.add_argument("--steps", type=int, default=1200, help="control steps driven to record problems")
+    ap.add_argument("--ipopt-problems", type=int, default=300, help="problems solved by IPOPT (slow)")
+    args = ap.parse_args(argv)
+    print("| N | solver | median ms | p99 ms | max ms | mean iters | max |u0 - u0_ipopt| | speed-up vs IPOPT (median) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for N in args.N:
+        agent, problems = record_problems(N, args.steps)
+        problem = agent.problem
+        cfg = agent.config
+        ipopt = IpoptSolver(problem, tol=1e-10)
+        sub = problems[:: max(1, len(problems) // args.ipopt_problems)]
+        t_ip, r_ip = time_solver(ipopt, sub)
+        ref_u0 = [r.u[0] for r in r_ip]
+        med_ip = float(np.median(t_ip))
+        rows = [("ipopt (tol 1e-10)", t_ip, r_ip, sub)]
+        variants = [
+            ("sqp_c/daqp (default)", SQPSolver(problem, "daqp", cfg.max_iter, cfg.tol, compiled=True)),
+            ("sqp_c/qrqp", SQPSolver(problem, "qrqp", cfg.max_iter, cfg.tol, compiled=True)),
+            ("sqp/daqp (uncompiled)", SQPSolver(problem, "daqp", cfg.max_iter, cfg.tol, compiled=False)),
+        ]
+        for name, solver in variants:
+            t, _ = time_solver(solver, problems)
+            _, r_sub = time_solver(solver, sub)
+            rows.append((name, t, r_sub, sub))
+        for name, t, results, _ in rows:
+            dev = max(float(np.max(np.abs(r.u[0] - u))) for r, u in zip(results, ref_u0))
+            iters = np.mean([r.iterations for r in results])
+            med = float(np.median(t))
+            print(f"| {N} | {name} | {med * 1e3:.4f} | {np.percentile(t, 99) * 1e3:.4f} | {np.max(t) * 1e3:.4f} | "
+                  f"{iters:.1f} | {dev:.2e} | {med_ip / med:.1f}x |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
