@@ -113,6 +113,22 @@ def test_yellow_reference_drawn_where_it_should_and_not_when_absent(renderer: Tr
     assert count(with_ref[310:, 420:], REFERENCE_COLOUR) == 0  # not behind the car
 
 
+def test_trail_behind_the_car_and_steered_front_wheels_are_drawn(circle: Track) -> None:
+    r = TrackRenderer(circle, None, "rgb_array", pixels_per_metre=20.0)
+    trail = np.stack([np.full(30, RADIUS), np.linspace(-12.0, 0.0, 30)], axis=1)  # 12 m behind
+    plain = r.render(on_circle(0.0))
+    trailed = r.render(on_circle(0.0, trail=trail))
+    steered = r.render(on_circle(0.0, steering=1.0))
+    r.close()
+    behind = np.any(trailed != plain, axis=-1)[300 + 60 : 300 + 240, 395:406]  # 3-12 m behind
+    assert behind.any(axis=1).mean() > 0.9
+    assert not np.any(trailed[:290] != plain[:290])  # nothing ahead of the car
+    # Front axle 1.3 m = 27 px ahead (up); the wheels turn, the rear ones do not.
+    changed = np.any(steered != plain, axis=-1)
+    assert changed[300 - 40 : 300 - 14, 370:430].sum() > 20
+    assert changed[300 + 14 : 300 + 40, 370:430].sum() == 0
+
+
 def test_off_track_state_changes_the_image(renderer: TrackRenderer) -> None:
     on = renderer.render(on_circle(0.0, off_track=False))
     off = renderer.render(on_circle(0.0, off_track=True))
