@@ -1,0 +1,60 @@
+# PPO for mpc_gym/TrackFollow-v0, rl-baselines3-zoo style.
+# `default` holds every key; a task entry overrides some of them (deep merge); the command line
+# overrides last (see `python -m agents.train_ppo --help`). Three sections:
+#   run:    everything about the run that is not a PPO argument (budget, envs, tracks, eval)
+#   ppo:    keyword arguments of stable_baselines3.PPO (numbers only; schedules by name)
+#   policy: policy_kwargs (net_arch, activation by name, log_std_init)
+default:
+  run:
+    total_timesteps: 12_000_000
+    seed: 0
+    n_envs: 256
+    vec_env: batched            # batched | dummy | subproc
+    plant: dynamic
+    delay: 0.1                  # s, actuation delay of every training car
+    laps: 3                     # episode truncated after this many laps (and a time limit)
+    train_tracks: [lakeside, oval, technical, sweeper, kidney, circle]
+    procedural: 8               # "random:<seed>" tracks in the rolling pool
+    refresh_every: 40           # steps between replacing one procedural track (0: fixed pool)
+    reward_weights: {progress: 0.1, cte: 0.04, action_rate: 0.05, off_track: 20.0}
+    normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+    eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11"]
+    eval_laps: 2
+    eval_freq: 1_000_000        # env steps between deterministic evaluations
+    torch_threads: 1
+  ppo:
+    n_steps: 64                 # per env: 256 x 64 = 16384 samples per update
+    batch_size: 4096
+    n_epochs: 4
+    learning_rate: 3.0e-4
+    lr_schedule: linear         # constant | linear (decays to 0 at the end)
+    gamma: 0.99
+    gae_lambda: 0.95
+    clip_range: 0.2
+    ent_coef: 0.0
+    vf_coef: 0.5
+    max_grad_norm: 0.5
+  policy:
+    net_arch: {pi: [64, 64], vf: [64, 64]}
+    activation_fn: tanh         # tanh | relu | elu
+    log_std_init: -1.0
+    ortho_init: true
+
+dynamic: {}
+
+kinematic:
+  run: {plant: kinematic}
+
+# A few hundred steps with a tiny network (tests, CI).
+smoke:
+  run:
+    total_timesteps: 512
+    n_envs: 8
+    procedural: 1
+    refresh_every: 0
+    train_tracks: [circle]
+    eval_tracks: [circle]
+    eval_laps: 1
+    eval_freq: 256
+  ppo: {n_steps: 32, batch_size: 64, n_epochs: 1}
+  policy: {net_arch: {pi: [8], vf: [8]}}

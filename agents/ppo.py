@@ -1,0 +1,217 @@
+"""The trained PPO policy as an agent: ``PPOAgent.load(folder).predict(obs)``.
+
+The agent takes the environment's raw ``Dict`` observation, exactly like the MPC agent, and keeps
+its own pending-command history (:class:`mpc_gym.wrappers.CommandHistory`) to build the
+:func:`mpc_gym.wrappers.delay_features` vector the policy was trained on; the observation is
+normalised with the run's saved ``VecNormalize`` statistics (``training=False``).
+
+A policy folder holds ``model.zip`` (SB3 PPO), ``vecnormalize.pkl`` and ``config.yaml`` (the
+resolved training config: plant, delay, control period, waypoints, pending slots)::
+
+    env = gymnasium.make("mpc_gym/TrackFollow-v0", track="lakeside")
+    agent = PPOAgent.load("agents/policies/ppo_dynamic", env=env)
+    obs, info = env.reset(seed=0)
+    action, _ = agent.predict(obs)
+
+:func:`evaluate_batched` drives many tracks at once on the batched simulation (same physics) and
+returns per-track laps, best lap, mean |cte| and off-track, for training-time evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import yaml
+
+from mpc_gym.wrappers import CommandHistory, delay_features, feature_size, pending_slots
+
+__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "evaluate_batched"]
+
+POLICY_DIR = Path(__file__).resolve().parent / "policies"
+"""Where shipped policies live."""
+DEFAULT_POLICY = POLICY_DIR / "ppo_dynamic"
+"""The shipped policy for the default task (dynamic plant, 100 ms delay)."""
+
+MODEL_FILE = "model.zip"
+NORM_FILE = "vecnormalize.pkl"
+CONFIG_FILE = "config.yaml"
+
+
+class PPOAgent:
+    """A trained SB3 PPO policy acting on the raw ``Dict`` observation of ``TrackFollow-v0``."""
+
+    def __init__(self, model: Any, obs_rms: Any, config: dict[str, Any], clip_obs: float = 10.0,
+                 epsilon: float = 1e-8, batch: int = 1) -> None:
+        self.model = model
+        self.obs_rms = obs_rms
+        self.config = config
+        self.clip_obs = float(clip_obs)
+        self.epsilon = float(epsilon)
+        wrap = config["wrapper"]
+        self.waypoint_count = int(wrap["waypoint_count"])
+        self.slots = int(wrap["slots"])
+        self.history = CommandHistory(batch, self.slots)
+
+    # Loading ----------------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | Path = DEFAULT_POLICY, env: Any = None, batch: int = 1) -> "PPOAgent":
+        """Load a policy folder (or a ``model.zip`` inside one); check it against ``env`` if given.
+
+        Raises FileNotFoundError naming the missing file, ValueError when the policy's observation
+        or action space does not match its config or ``env`` (waypoints, delay, action shape).
+        """
+        import torch
+        from stable_baselines3 import PPO
+
+        torch.set_num_threads(1)
+        folder = Path(path)
+        if folder.suffix == ".zip":
+            folder = folder.parent
+        if not folder.is_dir():
+            raise FileNotFoundError(f"policy folder {folder} does not exist; train one with `python -m agents.train_ppo`")
+        for name in (MODEL_FILE, NORM_FILE, CONFIG_FILE):
+            if not (folder / name).is_file():
+                raise FileNotFoundError(f"policy folder {folder} lacks {name} (expected {MODEL_FILE}, {NORM_FILE}, {CONFIG_FILE})")
+        config = yaml.safe_load((folder / CONFIG_FILE).read_text())
+        if not isinstance(config, dict) or "wrapper" not in config:
+            raise ValueError(f"{folder / CONFIG_FILE} is not a resolved PPO run config (no 'wrapper' section)")
+        model = PPO.load(folder / MODEL_FILE, device="cpu")
+        with open(folder / NORM_FILE, "rb") as fh:
+            vecnorm = pickle.load(fh)
+        wrap = config["wrapper"]
+        expected = feature_size(int(wrap["waypoint_count"]), int(wrap["slots"]))
+        shape = tuple(model.observation_space.shape or ())
+        if shape != (expected,):
+            raise ValueError(f"policy observation space {shape} does not match the wrapper config "
+                             f"({expected} features for {wrap['waypoint_count']} waypoints, {wrap['slots']} slots)")
+        if tuple(model.action_space.shape or ()) != (2,):
+            raise ValueError(f"policy action space {model.action_space} is not Box(-1, 1, (2,))")
+        if tuple(vecnorm.obs_rms.mean.shape) != (expected,):
+            raise ValueError(f"{NORM_FILE} statistics have shape {vecnorm.obs_rms.mean.shape}, the policy expects ({expected},)")
+        agent = cls(model, vecnorm.obs_rms, config, clip_obs=vecnorm.clip_obs, epsilon=vecnorm.epsilon, batch=batch)
+        if env is not None:
+            agent.check_env(env)
+        return agent
+
+    def check_env(self, env: Any) -> None:
+        """ValueError unless ``env`` has this policy's observation layout, delay and action space."""
+        base = env.unwrapped if hasattr(env, "unwrapped") else env
+        wp = env.observation_space["waypoints"].shape
+        if wp[0] != self.waypoint_count:
+            raise ValueError(f"env gives {wp[0]} waypoints, the policy was trained with {self.waypoint_count}; "
+                             f"make the env with waypoint_count={self.waypoint_count}")
+        spacing = float(self.config["wrapper"].get("waypoint_spacing", 5.0))
+        if abs(float(getattr(base, "waypoint_spacing", spacing)) - spacing) > 1e-9:
+            raise ValueError(f"env waypoint_spacing {base.waypoint_spacing} m, policy trained with {spacing} m")
+        need = pending_slots(max(base.delay, getattr(base, "steer_delay", 0.0), getattr(base, "throttle_delay", 0.0)),
+                             base.control_dt)
+        if need > self.slots:
+            raise ValueError(f"env delay {base.delay} s needs {need} pending commands; the policy holds {self.slots}")
+        if abs(base.control_dt - float(self.config["wrapper"]["control_dt"])) > 1e-9:
+            raise ValueError(f"env control_dt {base.control_dt} s, policy trained at {self.config['wrapper']['control_dt']} s")
+        act = env.action_space
+        if tuple(act.shape) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
+            raise ValueError(f"env action space {act} is not the policy's Box(-1, 1, (2,))")
+
+    # Acting -----------------------------------------------------------------------------------
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the pending commands (call at every env reset)."""
+        self.history.reset(mask)
+
+    def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Normalised policy input for a batched observation dict, (batch, features) float32."""
+        f = delay_features(obs, self.history.commands)
+        z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def act_batch(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+        """Actions (batch, 2) for a batched observation; records them as pending commands."""
+        action, _ = self.model.predict(self.features(obs), deterministic=deterministic)
+        action = np.clip(np.asarray(action, dtype=np.float32).reshape(-1, 2), -1.0, 1.0)
+        if action.shape[0] != self.history.batch:
+            raise ValueError(f"agent built for batch {self.history.batch}, got {action.shape[0]} observations")
+        self.history.push(action)
+        return action
+
+    def predict(self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """Action (2,) float32 for one raw observation (SB3 / MPC-agent signature).
+
+        ``episode_start`` True (or an array holding True) clears the pending-command history first,
+        as ``reset()`` does.
+        """
+        if episode_start is not None and np.any(episode_start):
+            self.reset()
+        batch = {k: np.asarray(v, dtype=float)[None] for k, v in observation.items()}
+        return self.act_batch(batch, deterministic)[0], state
+
+
+def evaluate_batched(
+    act: Callable[[dict[str, np.ndarray]], np.ndarray],
+    reset: Callable[[], None],
+    tracks: Sequence[Any],
+    *,
+    plant: str = "dynamic",
+    delay: float = 0.1,
+    laps: int = 3,
+    max_steps: int | None = None,
+    reward_weights: Any = None,
+) -> list[dict[str, Any]]:
+    """Drive one car per track from the start line at rest until ``laps`` laps or off track.
+
+    ``act`` maps a batched observation dict to actions (n, 2) (e.g. ``PPOAgent.act_batch``),
+    ``reset`` clears its history. Returns per track: laps, lap_times (s), best_lap (s), mean_cte
+    and max_cte (m, |cte| over the drive), off_track (bool), progress (fraction of the laps
+    driven), time (s).
+    """
+    from mpc_gym.vector import BatchedTrackSim
+
+    n = len(tracks)
+    sim = BatchedTrackSim(n, list(tracks), plant=plant, delay=delay, laps=laps, randomize_start=False,
+                          resample_tracks=False, reward_weights=reward_weights)
+    obs = sim.reset()
+    reset()
+    alive = np.ones(n, dtype=bool)
+    off = np.zeros(n, dtype=bool)
+    abs_cte_sum = np.zeros(n)
+    max_cte = np.zeros(n)
+    count = np.zeros(n)
+    lap_times: list[list[float]] = [[] for _ in range(n)]
+    last_lap = np.zeros(n, dtype=np.int64)
+    limit = max_steps if max_steps is not None else int(math.ceil(float(np.max(sim.max_time)) / sim.control_dt)) + 1
+    final_time = np.zeros(n)
+    final_dist = np.zeros(n)
+    for _ in range(limit):
+        actions = act(obs)
+        obs, _, terminated, truncated, info = sim.step(np.where(alive[:, None], actions, 0.0))
+        c = np.abs(info["cte"])
+        abs_cte_sum += np.where(alive, c, 0.0)
+        max_cte = np.where(alive, np.maximum(max_cte, c), max_cte)
+        count += alive
+        for i in np.flatnonzero(alive & (info["lap"] > last_lap)):
+            lap_times[i].append(float(info["last_lap_time"][i]))
+        last_lap = np.where(alive, info["lap"], last_lap)
+        off |= alive & terminated
+        final_time = np.where(alive, info["time"], final_time)
+        final_dist = np.where(alive, sim.distance, final_dist)
+        alive &= ~(terminated | truncated)
+        if not alive.any():
+            break
+    results = []
+    for i in range(n):
+        results.append({
+            "track": str(tracks[i]),
+            "laps": len(lap_times[i]),
+            "lap_times": lap_times[i],
+            "best_lap": min(lap_times[i]) if lap_times[i] else float("nan"),
+            "mean_cte": float(abs_cte_sum[i] / max(count[i], 1)),
+            "max_cte": float(max_cte[i]),
+            "off_track": bool(off[i]),
+            "progress": float(min(final_dist[i] / (laps * sim.track_length[i]), 1.0)),
+            "time": float(final_time[i]),
+        })
+    return results

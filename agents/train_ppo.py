@@ -1,0 +1,323 @@
+"""Train PPO on mpc_gym/TrackFollow-v0 with the batched simulation.
+
+    python -m agents.train_ppo                                   # default task, config defaults
+    python -m agents.train_ppo --timesteps 2e6 --seed 1 --out runs/ppo-s1
+    python -m agents.train_ppo --task kinematic --delay 0.12
+    python -m agents.train_ppo --set ppo.n_epochs=5 --set run.reward_weights.cte=0.05
+
+Hyperparameters come from ``agents/configs/ppo.yaml`` (``default`` deep-merged with the task
+entry, then the command line). Each run folder holds ``model.zip`` + ``vecnormalize.pkl`` (the
+best evaluation so far), ``final_model.zip`` + ``final_vecnormalize.pkl``, ``config.yaml`` (the
+resolved config), ``command.txt``, ``progress.csv`` (SB3 logger), ``eval.csv`` (deterministic
+laps on the evaluation tracks), ``learning_curve.png`` and ``summary.yaml`` (wall time, speed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import math
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np
+import yaml
+
+__all__ = ["CONFIG_PATH", "load_config", "make_training_env", "make_model", "train", "main"]
+
+CONFIG_PATH = Path(__file__).resolve().parent / "configs" / "ppo.yaml"
+"""The default hyperparameter file."""
+
+ACTIVATIONS = ("tanh", "relu", "elu")
+
+
+# Config -------------------------------------------------------------------------------------------
+def deep_merge(base: dict[str, Any], override: dict[str, Any], path: str = "") -> dict[str, Any]:
+    """``base`` updated by ``override``, recursively; unknown keys raise (typos fail loudly)."""
+    out = copy.deepcopy(base)
+    for key, value in (override or {}).items():
+        where = f"{path}{key}"
+        if key not in out:
+            raise KeyError(f"unknown config key {where!r}; known here: {sorted(out)}")
+        if isinstance(out[key], dict) and isinstance(value, dict) and key not in ("net_arch",):
+            out[key] = deep_merge(out[key], value, where + ".")
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
+                sets: Sequence[str] = ()) -> dict[str, Any]:
+    """The resolved config: ``default`` <- ``task`` entry <- ``sets`` ("a.b.c=value", YAML value)."""
+    doc = yaml.safe_load(Path(path).read_text())
+    if "default" not in doc:
+        raise ValueError(f"{path} has no 'default' entry")
+    if task not in doc:
+        raise ValueError(f"unknown task {task!r}; {path} defines {sorted(k for k in doc if k != 'default')}")
+    cfg = deep_merge(doc["default"], doc[task] or {})
+    for item in sets:
+        if "=" not in item:
+            raise ValueError(f"--set needs key.path=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        node: dict[str, Any] = {}
+        leaf = node
+        parts = key.strip().split(".")
+        for p in parts[:-1]:
+            leaf[p] = {}
+            leaf = leaf[p]
+        leaf[parts[-1]] = yaml.safe_load(raw)
+        cfg = deep_merge(cfg, node)
+    cfg["task"] = task
+    return cfg
+
+
+# Building blocks ----------------------------------------------------------------------------------
+def make_training_env(cfg: dict[str, Any]):
+    """The normalised training VecEnv (VecNormalize over VecMonitor over the chosen VecEnv)."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from mpc_gym.rewards import RewardWeights
+
+    run = cfg["run"]
+    weights = RewardWeights(**run["reward_weights"])
+    if run["vec_env"] == "batched":
+        from mpc_gym.sb3_vec_env import BatchedSB3VecEnv
+
+        venv = BatchedSB3VecEnv(
+            int(run["n_envs"]), run["train_tracks"], procedural=int(run["procedural"]),
+            refresh_every=int(run["refresh_every"]), seed=int(run["seed"]), plant=run["plant"],
+            delay=float(run["delay"]), laps=int(run["laps"]), reward_weights=weights,
+        )
+    elif run["vec_env"] in ("dummy", "subproc"):
+        from mpc_gym.sb3_vec_env import make_single_vec_env
+
+        tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]
+        venv = make_single_vec_env(
+            int(run["n_envs"]), {"plant": run["plant"], "delay": float(run["delay"]), "laps": int(run["laps"]),
+                                 "reward_weights": weights},
+            tracks=tracks, subproc=run["vec_env"] == "subproc", seed=int(run["seed"]),
+        )
+    else:
+        raise ValueError(f"run.vec_env must be batched, dummy or subproc, got {run['vec_env']!r}")
+    norm = run["normalize"]
+    return VecNormalize(VecMonitor(venv), norm_obs=bool(norm["norm_obs"]), norm_reward=bool(norm["norm_reward"]),
+                        clip_obs=float(norm["clip_obs"]), gamma=float(cfg["ppo"]["gamma"]))
+
+
+def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
+    """An SB3 PPO with the config's arguments (activation and schedule resolved by name)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    ppo = dict(cfg["ppo"])
+    schedule = ppo.pop("lr_schedule", "constant")
+    lr0 = float(ppo.pop("learning_rate"))
+    if schedule == "linear":
+        learning_rate: Any = lambda progress_remaining: lr0 * progress_remaining  # noqa: E731
+    elif schedule == "constant":
+        learning_rate = lr0
+    else:
+        raise ValueError(f"ppo.lr_schedule must be constant or linear, got {schedule!r}")
+    pol = dict(cfg["policy"])
+    act = pol.pop("activation_fn", "tanh")
+    if act not in ACTIVATIONS:
+        raise ValueError(f"policy.activation_fn must be one of {ACTIVATIONS}, got {act!r}")
+    pol["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[act]
+    return PPO("MlpPolicy", venv, learning_rate=learning_rate, policy_kwargs=pol, seed=int(cfg["run"]["seed"]),
+               device="cpu", verbose=0, tensorboard_log=tensorboard, **ppo)
+
+
+def _reference_times(tracks: Sequence[str]) -> dict[str, float]:
+    try:
+        from mpc_gym.reference import reference_lap_time
+        from mpc_gym.track_library import make_track
+    except ImportError:  # pragma: no cover - reference module not available
+        return {}
+    return {t: float(reference_lap_time(make_track(t))) for t in tracks}
+
+
+def eval_score(results: list[dict[str, Any]], ref: dict[str, float]) -> float:
+    """Higher is better: mean progress, minus one per off-track fraction, plus 0.5 x speed ratio."""
+    prog = np.mean([r["progress"] for r in results])
+    off = np.mean([r["off_track"] for r in results])
+    speed = np.mean([ref.get(r["track"], r["best_lap"]) / r["best_lap"] if r["laps"] and not r["off_track"] else 0.0
+                     for r in results])
+    return float(prog - off + 0.5 * speed)
+
+
+def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    from agents.ppo import PPOAgent, evaluate_batched
+    from mpc_gym.wrappers import pending_slots
+
+    run = cfg["run"]
+    tracks = list(run["eval_tracks"])
+    ref = _reference_times(tracks)
+
+    class TrainCallback(BaseCallback):
+        """tqdm progress bar + periodic deterministic laps on the eval tracks, keeping the best."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.bar = None
+            self.next_eval = int(run["eval_freq"])
+            self.best = -math.inf
+            self.rows: list[dict[str, Any]] = []
+            self.t0 = time.time()
+
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=total, unit="step", unit_scale=True, smoothing=0.05, mininterval=2.0,
+                            desc=f"PPO {cfg['task']} seed {run['seed']}")
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.num_timesteps - self.bar.n)
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += int(run["eval_freq"])
+                self.evaluate()
+            return True
+
+        def _on_training_end(self) -> None:
+            self.evaluate()
+            self.bar.close()
+
+        def evaluate(self) -> None:
+            agent = PPOAgent(self.model, venv.obs_rms, cfg, clip_obs=venv.clip_obs, epsilon=venv.epsilon,
+                             batch=len(tracks))
+            results = evaluate_batched(agent.act_batch, agent.reset, tracks, plant=run["plant"],
+                                       delay=float(run["delay"]), laps=int(run["eval_laps"]))
+            score = eval_score(results, ref)
+            row: dict[str, Any] = {
+                "timesteps": self.num_timesteps, "wall_s": round(time.time() - self.t0, 1), "score": round(score, 4),
+                "mean_progress": round(float(np.mean([r["progress"] for r in results])), 4),
+                "off_track": int(sum(r["off_track"] for r in results)),
+                "mean_cte": round(float(np.mean([r["mean_cte"] for r in results])), 3),
+            }
+            for r in results:
+                row[f"lap:{r['track']}"] = round(r["best_lap"], 2)
+            self.rows.append(row)
+            for key in ("score", "mean_progress", "off_track", "mean_cte"):
+                self.logger.record(f"eval/{key}", row[key])
+            with open(run_dir / "eval.csv", "w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+                writer.writeheader()
+                writer.writerows(self.rows)
+            if score > self.best:
+                self.best = score
+                self.model.save(run_dir / "model.zip")
+                venv.save(run_dir / "vecnormalize.pkl")
+            self.bar.set_postfix(score=f"{score:.3f}", best=f"{self.best:.3f}", off=row["off_track"])
+            plot_learning_curve(run_dir)
+
+    cfg["wrapper"] = {"waypoint_count": 20, "waypoint_spacing": 5.0, "control_dt": 0.05,
+                      "slots": pending_slots(float(run["delay"]), 0.05)}
+    return TrainCallback()
+
+
+def plot_learning_curve(run_dir: Path) -> None:
+    """learning_curve.png: training episode reward and the deterministic evaluation score."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    prog = run_dir / "progress.csv"
+    if prog.is_file() and prog.stat().st_size:
+        df = pd.read_csv(prog)
+        if "rollout/ep_rew_mean" in df:
+            axes[0].plot(df["time/total_timesteps"], df["rollout/ep_rew_mean"])
+    axes[0].set(xlabel="env steps", ylabel="training episode return", title="training")
+    ev = run_dir / "eval.csv"
+    if ev.is_file():
+        de = pd.read_csv(ev)
+        axes[1].plot(de["timesteps"], de["score"], "o-", label="score")
+        axes[1].plot(de["timesteps"], de["mean_progress"], "s--", label="mean progress")
+        axes[1].legend()
+    axes[1].set(xlabel="env steps", title="deterministic laps on eval tracks")
+    fig.tight_layout()
+    fig.savefig(run_dir / "learning_curve.png", dpi=80)
+    plt.close(fig)
+
+
+# Entry points -------------------------------------------------------------------------------------
+def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) -> Path:
+    """Train with a resolved config into ``run_dir``; returns the folder."""
+    import torch
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.utils import set_random_seed
+
+    run = cfg["run"]
+    torch.set_num_threads(int(run.get("torch_threads", 1)))
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    set_random_seed(int(run["seed"]))
+    total = int(float(run["total_timesteps"]))
+    venv = make_training_env(cfg)
+    model = make_model(cfg, venv)
+    model.set_logger(configure(str(run_dir), ["csv"]))
+    callback = _make_callbacks(cfg, run_dir, venv, total)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    (run_dir / "command.txt").write_text((command or "python -m agents.train_ppo") + "\n")
+    t0 = time.time()
+    model.learn(total_timesteps=total, callback=callback)
+    wall = time.time() - t0
+    model.save(run_dir / "final_model.zip")
+    venv.save(run_dir / "final_vecnormalize.pkl")
+    if not (run_dir / "model.zip").is_file():
+        model.save(run_dir / "model.zip")
+        venv.save(run_dir / "vecnormalize.pkl")
+    summary = {"wall_time_s": round(wall, 1), "timesteps": int(model.num_timesteps),
+               "steps_per_s": round(model.num_timesteps / wall, 1), "best_score": float(callback.best)}
+    (run_dir / "summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
+    plot_learning_curve(run_dir)
+    venv.close()
+    return run_dir
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m agents.train_ppo", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default=str(CONFIG_PATH), help="hyperparameter YAML (default: %(default)s)")
+    p.add_argument("--task", default="dynamic", help="entry of the YAML merged over 'default'")
+    p.add_argument("--timesteps", type=float, help="total env steps (overrides run.total_timesteps)")
+    p.add_argument("--seed", type=int, help="run.seed")
+    p.add_argument("--plant", choices=["dynamic", "kinematic"], help="run.plant")
+    p.add_argument("--delay", type=float, help="run.delay, s")
+    p.add_argument("--n-envs", type=int, help="run.n_envs")
+    p.add_argument("--vec-env", choices=["batched", "dummy", "subproc"], help="run.vec_env")
+    p.add_argument("--out", help="run folder (default runs/ppo-<task>-s<seed>-<time>)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any config key, e.g. ppo.n_epochs=5 (value parsed as YAML); repeatable")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    args = build_parser().parse_args(argv)
+    sets = list(args.set)
+    for flag, key in (("timesteps", "run.total_timesteps"), ("seed", "run.seed"), ("plant", "run.plant"),
+                      ("delay", "run.delay"), ("n_envs", "run.n_envs"), ("vec_env", "run.vec_env")):
+        value = getattr(args, flag)
+        if value is not None:
+            sets.append(f"{key}={int(value) if flag == 'timesteps' else value}")
+    cfg = load_config(args.config, args.task, sets)
+    out = args.out or f"runs/ppo-{args.task}-s{cfg['run']['seed']}-{time.strftime('%Y%m%d-%H%M%S')}"
+    argv_list = list(sys.argv[1:] if argv is None else argv)
+    command = "python -m agents.train_ppo " + shlex.join(argv_list)
+    run_dir = train(cfg, out, command.strip())
+    print(f"run folder: {run_dir}")
+    print((Path(run_dir) / "summary.yaml").read_text())
+    return run_dir
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""Stable-Baselines3 VecEnvs: the batched simulation in one process, and the classic fallback.
+
+`BatchedSB3VecEnv` drives `mpc_gym.vector.BatchedTrackSim` (all cars in NumPy) behind SB3's
+`VecEnv` interface, with the flat observation of :func:`mpc_gym.wrappers.delay_features`:
+
+* auto-reset: a car whose episode ended is reset at once; the returned observation is the new
+  episode's first one, ``info["terminal_observation"]`` the last one of the ended episode;
+* ``info["TimeLimit.truncated"]`` is True when an episode was cut (laps done, time limit or a
+  track refresh) rather than terminated (off track), so PPO bootstraps through it;
+* the agents' own last commands (`CommandHistory`) are kept per car and cleared on reset;
+* optionally a rolling pool of procedural tracks: every ``refresh_every`` steps one procedural
+  track of the pool is replaced by a fresh seed and the cars on it are truncated and restarted.
+
+`make_single_vec_env` builds SB3's `DummyVecEnv`/`SubprocVecEnv` over the wrapped single env.
+This module imports stable-baselines3; the rest of `mpc_gym` does not need it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from .track import Track
+from .track_library import make_track
+from .vector import BatchedTrackSim
+from .wrappers import CommandHistory, DelayFeatureObservation, delay_features, features_space, pending_slots
+
+__all__ = ["BatchedSB3VecEnv", "make_single_vec_env"]
+
+
+class BatchedSB3VecEnv(VecEnv):
+    """SB3 VecEnv over `BatchedTrackSim`; ``sim_kwargs`` go to the simulation (plant, delay, ...).
+
+    ``tracks``: fixed track specs. ``procedural``: how many "random:<seed>" tracks to add, drawn
+    from ``seed`` on; with ``refresh_every`` > 0 one of them is replaced every that many steps.
+    ``slots``: pending-command slots (default ceil(delay / control_dt)).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        tracks: Sequence[str | Track] = ("lakeside",),
+        *,
+        procedural: int = 0,
+        refresh_every: int = 0,
+        slots: int | None = None,
+        seed: int = 0,
+        **sim_kwargs: Any,
+    ) -> None:
+        self._seed = int(seed)
+        self._next_track_seed = 100_000 + 1000 * self._seed
+        fixed = [make_track(t) for t in tracks]
+        proc = [self._new_procedural() for _ in range(int(procedural))]
+        pool = fixed + proc
+        if not pool:
+            raise ValueError("need at least one track (tracks or procedural > 0)")
+        self._proc_slots = list(range(len(fixed), len(pool)))
+        self._refresh_cursor = 0
+        self.refresh_every = int(refresh_every)
+        sim_kwargs.setdefault("randomize_start", True)
+        sim_kwargs.setdefault("resample_tracks", len(pool) > 1)
+        self.sim = BatchedTrackSim(num_envs, pool, seed=seed, **sim_kwargs)
+        need = pending_slots(max(self.sim.delay, self.sim.steer_delay, self.sim.throttle_delay), self.sim.control_dt)
+        self.slots = need if slots is None else int(slots)
+        if self.slots < need:
+            raise ValueError(f"slots={self.slots} < {need} commands in a {self.sim.delay} s pipeline")
+        self.history = CommandHistory(num_envs, self.slots)
+        obs_space = features_space(self.sim.waypoint_count, self.slots)
+        act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        super().__init__(num_envs, obs_space, act_space)
+        self._actions: np.ndarray | None = None
+        self._steps = 0
+        self.render_mode = None
+
+    def _new_procedural(self) -> Track:
+        while True:
+            spec = f"random:{self._next_track_seed}"
+            self._next_track_seed += 1
+            try:
+                return make_track(spec)
+            except ValueError:  # a seed whose design does not close cleanly: take the next one
+                continue
+
+    # VecEnv API -------------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        if self._seed is not None:
+            self.sim.rng = np.random.default_rng(self._seed)
+        obs = self.sim.reset()
+        self.history.reset()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return delay_features(obs, self.history.commands)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 2)
+
+    def step_wait(self):
+        actions = self._actions
+        obs, reward, terminated, truncated, info = self.sim.step(actions)
+        self.history.push(actions)
+        self._steps += 1
+        truncated = truncated.copy()
+        if self.refresh_every > 0 and self._proc_slots and self._steps % self.refresh_every == 0:
+            k = self._proc_slots[self._refresh_cursor % len(self._proc_slots)]
+            self._refresh_cursor += 1
+            self.sim.tracks[k] = self._new_procedural()
+            truncated |= self.sim.track_index == k
+        features = delay_features(obs, self.history.commands)
+        done = terminated | truncated
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if done.any():
+            for i in np.flatnonzero(done):
+                infos[i]["terminal_observation"] = features[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                infos[i]["lap"] = int(info["lap"][i])
+            new_obs = self.sim.reset(done)
+            self.history.reset(done)
+            fresh = delay_features({k: v[done] for k, v in new_obs.items()}, self.history.commands[done])
+            features[done] = fresh
+        return features, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        pass
+
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        self._seed = seed if seed is not None else self._seed
+        return [seed] * self.num_envs
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        value = None if attr_name == "render_mode" else getattr(self.sim, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self.sim, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        raise NotImplementedError("BatchedSB3VecEnv has no per-env objects; call methods on .sim")
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices: Any) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+
+def make_single_vec_env(
+    n_envs: int,
+    env_kwargs: dict[str, Any] | None = None,
+    *,
+    tracks: Sequence[str] | None = None,
+    subproc: bool = False,
+    randomize: bool = True,
+    seed: int = 0,
+) -> VecEnv:
+    """SB3 `DummyVecEnv` (or `SubprocVecEnv`) of ``n_envs`` wrapped single envs.
+
+    Env i drives ``tracks[i % len(tracks)]`` (default: ``env_kwargs["track"]`` or "lakeside");
+    ``randomize`` starts each episode at a random state (reset option "randomize").
+    """
+    kwargs = dict(env_kwargs or {})
+    specs = list(tracks) if tracks else [kwargs.pop("track", "lakeside")]
+    kwargs.pop("track", None)
+
+    def factory(i: int) -> Callable[[], gym.Env]:
+        def make() -> gym.Env:
+            import mpc_gym  # noqa: F401  (registers the id in a subprocess)
+
+            env = gym.make("mpc_gym/TrackFollow-v0", track=specs[i % len(specs)], **kwargs)
+            env = DelayFeatureObservation(env, reset_options={"randomize": True} if randomize else None)
+            return env
+        return make
+
+    fns = [factory(i) for i in range(n_envs)]
+    venv: VecEnv = SubprocVecEnv(fns) if subproc else DummyVecEnv(fns)
+    venv.seed(seed)
+    return venv

@@ -1,0 +1,202 @@
+"""Observation wrappers for learning agents: car-frame features plus the delay pipeline.
+
+A policy that only sees the environment's ``Dict`` observation does not know the commands it
+issued in the last ``delay`` seconds, which will still reach the wheels: the delayed problem is
+not Markov. :func:`delay_features` turns the observation *and the agent's own last commands*
+into one flat ``float32`` vector, so the policy sees nothing the MPC agent could not see (the MPC
+keeps the same history to predict through the latency).
+
+Feature vector (``feature_size(M, K)`` = 5 + 2 M + (M - 2) + 2 K entries, in this order):
+
+==============  =========  ==================================================================
+name            entries    meaning (scaled so values are of order one)
+==============  =========  ==================================================================
+speed           1          speed / 44.7 m/s (the car's top speed)
+cte             1          signed cross-track error / 5 m, positive when the car is left of
+                           the centre line, across the tangent at the first waypoint
+epsi            1          heading error psi - tangent heading at the first waypoint, rad
+                           (tangent: first chord less half the turn to the second chord)
+points          2 M        the M waypoints in the car frame (x forward, y left) / 50 m
+curvature       M - 2      discrete curvature of the waypoint polyline, 1/m, times 10
+actuators       2          steering and throttle acting now (from the observation)
+pending         2 K        the last K commands sent (clipped to [-1, 1]), oldest first: the
+                           commands still in the delay pipeline, K = ceil(delay / control_dt)
+==============  =========  ==================================================================
+
+One definition serves both worlds: :func:`delay_features` takes a batch (leading axis), the
+single-env :class:`DelayFeatureObservation` wrapper calls it with a batch of one, and the
+Stable-Baselines3 VecEnv in :mod:`mpc_gym.sb3_vec_env` calls it for all cars at once.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = [
+    "SPEED_SCALE",
+    "CTE_SCALE",
+    "POINT_SCALE",
+    "CURVATURE_SCALE",
+    "pending_slots",
+    "feature_size",
+    "feature_names",
+    "CommandHistory",
+    "delay_features",
+    "DelayFeatureObservation",
+]
+
+SPEED_SCALE = 44.7
+"""Speed divisor, m/s (the default car's top speed)."""
+CTE_SCALE = 5.0
+"""Cross-track error divisor, m (about a half track width)."""
+POINT_SCALE = 50.0
+"""Car-frame waypoint divisor, m."""
+CURVATURE_SCALE = 10.0
+"""Curvature multiplier, m (so a 10 m radius reads 1)."""
+
+
+def pending_slots(delay: float, control_dt: float) -> int:
+    """Number of past commands still (at least partly) in the pipeline: ceil(delay / control_dt).
+
+    ``delay`` and ``control_dt`` in s; 0.1 s at 20 Hz gives 2.
+    """
+    if control_dt <= 0 or delay < 0:
+        raise ValueError(f"need control_dt > 0 s and delay >= 0 s, got {control_dt!r}, {delay!r}")
+    return int(math.ceil(delay / control_dt - 1e-9))
+
+
+def feature_size(waypoint_count: int, slots: int) -> int:
+    """Length of the feature vector for ``waypoint_count`` waypoints and ``slots`` pending commands."""
+    return 5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots
+
+
+def feature_names(waypoint_count: int, slots: int) -> list[str]:
+    """Names of the feature vector's entries, in order (for logs and docs)."""
+    names = ["speed", "cte", "epsi"]
+    names += [f"point{i}_{ax}" for i in range(waypoint_count) for ax in ("x", "y")]
+    names += [f"curvature{i}" for i in range(1, waypoint_count - 1)]
+    names += ["steering_now", "throttle_now"]
+    names += [f"pending{k}_{a}" for k in range(slots) for a in ("steer", "throttle")]
+    return names
+
+
+class CommandHistory:
+    """The last ``slots`` commands of ``batch`` agents, oldest first; neutral (0, 0) after reset.
+
+    This mirrors the environment's delay line at control resolution: right after a step the
+    line holds exactly the last ``slots`` commands (the oldest possibly only partly, when the
+    delay is not a multiple of the control period).
+    """
+
+    def __init__(self, batch: int, slots: int) -> None:
+        if batch < 1 or slots < 0:
+            raise ValueError(f"need batch >= 1 and slots >= 0, got {batch}, {slots}")
+        self.batch = int(batch)
+        self.slots = int(slots)
+        self.commands = np.zeros((self.batch, self.slots, 2))
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Refill the history of the agents in ``mask`` (bool (batch,); all when None) with zeros."""
+        if mask is None:
+            self.commands[:] = 0.0
+        else:
+            self.commands[np.asarray(mask, dtype=bool)] = 0.0
+
+    def push(self, actions: np.ndarray) -> None:
+        """Record the commands just sent, (batch, 2), clipped to [-1, 1] as the env applies them."""
+        a = np.clip(np.asarray(actions, dtype=float).reshape(self.batch, 2), -1.0, 1.0)
+        if self.slots:
+            self.commands = np.concatenate([self.commands[:, 1:], a[:, None, :]], axis=1)
+
+
+def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray) -> np.ndarray:
+    """Flat car-frame features of a batch of observations, (n, feature_size) float32.
+
+    ``obs`` is the environment's observation dictionary with a leading batch axis n (waypoints
+    (n, M, 2) m, pose (n, 3) m/m/rad, speed/steering/throttle (n, 1)); ``pending`` (n, K, 2) the
+    agents' last K commands, oldest first (:class:`CommandHistory`). See the module docstring.
+    """
+    wp = np.asarray(obs["waypoints"], dtype=float)
+    pose = np.asarray(obs["pose"], dtype=float)
+    n = wp.shape[0]
+    x, y, psi = pose[:, 0:1], pose[:, 1:2], pose[:, 2:3]
+    c, s = np.cos(psi), np.sin(psi)
+    dx, dy = wp[..., 0] - x, wp[..., 1] - y
+    px = c * dx + s * dy  # car frame: x forward, y left, m
+    py = -s * dx + c * dy
+    seg = np.diff(wp, axis=1)  # (n, M-1, 2)
+    seg_heading = np.arctan2(seg[..., 1], seg[..., 0])
+    seg_len = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
+    turn = (np.diff(seg_heading, axis=1) + np.pi) % (2 * np.pi) - np.pi
+    # Tangent at the first waypoint (the car's projection on the centre line): the first chord's
+    # heading less half the turn to the next chord (exact on a circular arc).
+    heading0 = seg_heading[:, 0] - 0.5 * turn[:, 0]
+    tx, ty = np.cos(heading0), np.sin(heading0)
+    cte = tx * (-dy[:, 0]) - ty * (-dx[:, 0])  # car across the tangent, positive left, m
+    epsi = (psi[:, 0] - heading0 + np.pi) % (2 * np.pi) - np.pi
+    curvature = turn / (0.5 * (seg_len[:, 1:] + seg_len[:, :-1]))
+    points = np.stack([px, py], axis=2).reshape(n, -1)
+    pend = np.asarray(pending, dtype=float).reshape(n, -1)
+    out = np.concatenate(
+        [
+            np.asarray(obs["speed"], dtype=float).reshape(n, 1) / SPEED_SCALE,
+            (cte / CTE_SCALE)[:, None],
+            epsi[:, None],
+            points / POINT_SCALE,
+            curvature * CURVATURE_SCALE,
+            np.asarray(obs["steering"], dtype=float).reshape(n, 1),
+            np.asarray(obs["throttle"], dtype=float).reshape(n, 1),
+            pend,
+        ],
+        axis=1,
+    )
+    return out.astype(np.float32)
+
+
+def features_space(waypoint_count: int, slots: int) -> spaces.Box:
+    """The Box of the feature vector, float32 (the scaled features stay far inside +-100)."""
+    return spaces.Box(-100.0, 100.0, shape=(feature_size(waypoint_count, slots),), dtype=np.float32)
+
+
+class DelayFeatureObservation(gym.Wrapper):
+    """Single-env wrapper: flat :func:`delay_features` observation with its own command history.
+
+    ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env; pass a larger value to
+    share one policy across delays. ``reset_options`` are used when ``reset`` gets none (e.g.
+    ``{"randomize": True}`` for training).
+    """
+
+    def __init__(self, env: gym.Env, slots: int | None = None,
+                 reset_options: dict[str, Any] | None = None) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        need = pending_slots(base.delay, base.control_dt)
+        if getattr(base, "steer_delay", base.delay) != base.delay or getattr(base, "throttle_delay", base.delay) != base.delay:
+            need = max(need, pending_slots(max(base.steer_delay, base.throttle_delay), base.control_dt))
+        self.slots = need if slots is None else int(slots)
+        if self.slots < need:
+            raise ValueError(f"slots={self.slots} cannot hold the {need} commands of a {base.delay} s delay at "
+                             f"{base.control_dt} s control period; use slots >= {need}")
+        self.waypoint_count = int(env.observation_space["waypoints"].shape[0])
+        self.history = CommandHistory(1, self.slots)
+        self.reset_options = dict(reset_options) if reset_options else None
+        self.observation_space = features_space(self.waypoint_count, self.slots)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options if options is not None else self.reset_options)
+        self.history.reset()
+        return self._features(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.history.push(np.asarray(action, dtype=float))
+        return self._features(obs), reward, terminated, truncated, info
+
+    def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+        return delay_features(batch, self.history.commands)[0]

@@ -1,0 +1,114 @@
+"""The delay-aware observation wrapper: features from the observation, the pending-command buffer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from mpc_gym.env import TrackFollowEnv
+from mpc_gym.vector import BatchedTrackSim
+from mpc_gym.wrappers import (
+    CTE_SCALE,
+    CommandHistory,
+    DelayFeatureObservation,
+    delay_features,
+    feature_names,
+    feature_size,
+    pending_slots,
+)
+
+M = 20
+
+
+def test_pending_slots_and_sizes():
+    assert pending_slots(0.1, 0.05) == 2
+    assert pending_slots(0.12, 0.05) == 3
+    assert pending_slots(0.0, 0.05) == 0
+    assert pending_slots(0.05, 0.05) == 1
+    assert feature_size(M, 2) == len(feature_names(M, 2)) == 5 + 40 + 18 + 4
+    with pytest.raises(ValueError):
+        pending_slots(0.1, 0.0)
+
+
+def test_wrapped_env_passes_gymnasium_check_env():
+    env = DelayFeatureObservation(TrackFollowEnv("oval"))
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == (feature_size(M, 2),)
+
+
+def test_cte_and_heading_error_come_from_the_waypoints():
+    """On the circle the features' cte/epsi equal the env's (exact); elsewhere close."""
+    for track, tol_cte, tol_epsi in (("circle", 1e-5, 1e-5), ("lakeside", 0.01, 0.02), ("technical", 0.02, 0.1)):
+        env = DelayFeatureObservation(TrackFollowEnv(track))
+        for seed in range(6):
+            f, info = env.reset(seed=seed, options={"randomize": True})
+            assert f[1] * CTE_SCALE == pytest.approx(info["cte"], abs=tol_cte)
+            assert f[2] == pytest.approx(info["epsi"], abs=tol_epsi)
+
+
+def test_car_frame_points_ahead_on_a_straight():
+    """On the oval's start straight, heading along the track, the points lie straight ahead."""
+    env = DelayFeatureObservation(TrackFollowEnv("oval"))
+    f, _ = env.reset(options={"s": 100.0, "n": 1.0, "speed": 10.0})
+    names = feature_names(M, 2)
+    px = f[[names.index(f"point{i}_x") for i in range(5)]] * 50.0
+    py = f[[names.index(f"point{i}_y") for i in range(5)]] * 50.0
+    np.testing.assert_allclose(px, 5.0 * np.arange(5), atol=0.05)
+    np.testing.assert_allclose(py, -1.0, atol=0.05)  # the car is 1 m left of the line
+    assert f[names.index("speed")] == pytest.approx(10.0 / 44.7, rel=1e-6)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.1, 0.12, 0.2])
+def test_history_holds_exactly_the_pending_commands(delay):
+    """The buffer repeated at physics resolution is BatchedTrackSim.pending_commands."""
+    n = 4
+    sim = BatchedTrackSim(n, "lakeside", delay=delay, seed=1)
+    sim.reset()
+    slots = pending_slots(delay, sim.control_dt)
+    hist = CommandHistory(n, slots)
+    rng = np.random.default_rng(0)
+    steps = round(delay / sim.physics_dt)
+    for _ in range(8):
+        a = rng.uniform(-1.3, 1.3, (n, 2))  # out of range: both clip
+        sim.step(a)
+        hist.push(a)
+        fine = np.repeat(hist.commands, sim.substeps, axis=1)[:, fine_len(slots, sim.substeps) - steps:]
+        np.testing.assert_array_equal(fine, sim.pending_commands)
+
+
+def fine_len(slots: int, substeps: int) -> int:
+    return slots * substeps
+
+
+def test_oldest_pending_command_acts_next():
+    """With delay = 2 control periods, the oldest buffered command is "steering now" one step later."""
+    env = DelayFeatureObservation(TrackFollowEnv("lakeside", delay=0.1))
+    names = feature_names(M, 2)
+    i_now, i_old = names.index("steering_now"), names.index("pending0_steer")
+    f, _ = env.reset(options={"speed": 5.0})
+    assert f[i_old] == 0.0 and f[i_now] == 0.0
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        oldest = f[i_old]
+        f, *_ = env.step(rng.uniform(-0.3, 0.3, 2).astype(np.float32))
+        assert f[i_now] == pytest.approx(oldest, abs=1e-6)
+
+
+def test_one_definition_for_single_and_batch():
+    env = TrackFollowEnv("kidney")
+    wrapped = DelayFeatureObservation(TrackFollowEnv("kidney"))
+    obs, _ = env.reset(options={"s": 100.0, "speed": 12.0})
+    f, _ = wrapped.reset(options={"s": 100.0, "speed": 12.0})
+    a = np.array([0.2, 0.5], dtype=np.float32)
+    obs, *_ = env.step(a)
+    f, *_ = wrapped.step(a)
+    hist = np.zeros((1, 2, 2))
+    hist[0, 1] = a
+    batch = {k: v[None] for k, v in obs.items()}
+    np.testing.assert_array_equal(delay_features(batch, hist)[0], f)
+
+
+def test_wrapper_rejects_too_few_slots():
+    with pytest.raises(ValueError, match="slots"):
+        DelayFeatureObservation(TrackFollowEnv("circle", delay=0.2), slots=2)
