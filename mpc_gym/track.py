@@ -78,9 +78,17 @@ class Track:
     name:
         A label (plots, results files).
     smoothing:
-        RMS distance (m) the curve may deviate from the waypoints. ``0`` interpolates them
-        exactly (hand-placed waypoints); noisy surveyed data (GPS centre lines) need a few
-        decimetres for a usable curvature.
+        Length scale (m) of a low-pass filter applied to the waypoints before interpolation.
+        ``0`` interpolates them exactly (hand-placed waypoints). For noisy surveyed data (GPS
+        centre lines) a few metres give a usable curvature: the loop is resampled every ~1 m
+        by an interpolating spline and filtered with a periodic second-order smoother
+        (Whittaker-Henderson, gain ``1 / (1 + (2 pi l / wavelength)^4)`` roughly), so wiggles
+        shorter than ``~2 pi smoothing`` vanish while corners keep their shape.
+    radius_floor:
+        If given (m), spots where the centre line turns tighter than this are relaxed by
+        spreading their turn over the neighbouring metres (total turn preserved, the rest of
+        the loop untouched but for a small closing correction). For surveyed files whose
+        centre line has kinks tighter than any car can follow.
 
     Attributes
     ----------
@@ -97,6 +105,7 @@ class Track:
         *,
         name: str = "track",
         smoothing: float = 0.0,
+        radius_floor: float | None = None,
     ) -> None:
         pts = np.array(xy, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2:
@@ -109,7 +118,11 @@ class Track:
         wr = _as_width(width_right, n_in, "width_right")
         smoothing = float(smoothing)
         if not math.isfinite(smoothing) or smoothing < 0.0:
-            raise ValueError(f"smoothing is an RMS deviation in metres and must be >= 0, got {smoothing!r}")
+            raise ValueError(f"smoothing is a filter length in metres and must be >= 0, got {smoothing!r}")
+        if radius_floor is not None:
+            radius_floor = float(radius_floor)
+            if not math.isfinite(radius_floor) or radius_floor <= 0.0:
+                raise ValueError(f"radius_floor must be a positive radius in metres or None, got {radius_floor!r}")
 
         # Drop exact consecutive duplicates and a repeated closing point (wrap-around duplicate).
         if n_in >= 2:
@@ -130,17 +143,23 @@ class Track:
 
         self.name = str(name)
         self.smoothing = smoothing
-        self._build(pts, wl, wr, smoothing)
+        self.radius_floor = radius_floor
+        if smoothing > 0.0 or radius_floor is not None:
+            fit_pts, w_frac = _smooth_loop(pts, smoothing, radius_floor)
+        else:
+            fit_pts, w_frac = pts, None
+        self._build(fit_pts, wl, wr, w_frac)
 
     # Construction ---------------------------------------------------------------------------
-    def _build(self, pts: np.ndarray, wl: np.ndarray, wr: np.ndarray, smoothing: float) -> None:
+    def _build(self, pts: np.ndarray, wl: np.ndarray, wr: np.ndarray, w_frac: np.ndarray | None) -> None:
+        """Fit the track through ``pts``; widths sit at the waypoints, or at fractions
+        ``w_frac`` of the length when ``pts`` are preprocessed (smoothed) points."""
         n = len(pts)
         closed = np.vstack([pts, pts[:1]])  # splprep(per=1) wants the closing point repeated
         chord = np.hypot(*np.diff(closed, axis=0).T)
         u_in = np.concatenate([[0.0], np.cumsum(chord)])
-        s_fit = n * smoothing**2  # FITPACK's s is a sum of squared residuals
         try:
-            tck, _ = splprep(closed.T, u=u_in, s=s_fit, per=1, k=3, quiet=2)
+            tck, _ = splprep(closed.T, u=u_in, s=0.0, per=1, k=3, quiet=2)
         except Exception as exc:  # FITPACK raises a bare ValueError/TypeError on odd input
             raise ValueError(f"could not fit a closed spline through the waypoints: {exc}") from exc
 
@@ -183,7 +202,7 @@ class Track:
         self._inv_ds = 1.0 / ds
 
         # Widths: waypoint u -> s, then periodic linear interpolation in s.
-        s_pts = np.interp(u_in[:-1], u_fine, cum)
+        s_pts = np.interp(u_in[:-1], u_fine, cum) if w_frac is None else w_frac * length
         order = np.argsort(s_pts)
         self._w_s = s_pts[order]
         self._wl_pts = wl[order]
@@ -320,7 +339,8 @@ class Track:
             if -_NEWTON_TOL < step < _NEWTON_TOL:
                 # The last step was tiny: (px, py) and (dx, dy) are the foot point to ~1e-18 m.
                 n = (dx * (y - py) - dy * (x - px)) / math.sqrt(tt)
-                return s % length, n, math.atan2(dy, dx), True
+                s %= length
+                return (s if s < length else 0.0), n, math.atan2(dy, dx), True
         return s % length, 0.0, 0.0, False
 
     def project(self, x: float, y: float, s_guess: float | None = None) -> tuple[float, float, float]:
@@ -347,11 +367,20 @@ class Track:
         """Projection seeded by the nearest table point (correct wherever the car is)."""
         _, i = self._tree.query((x, y))
         s, n, head, ok = self._newton(x, y, float(self.table_s[i]), 40)
-        if not ok:  # pathological (e.g. exactly at a centre of curvature): use the table point
-            s = float(self.table_s[i])
-            head = float(self.table_heading[i])
-            px, py = self.table_xy[i]
-            n = math.cos(head) * (y - py) - math.sin(head) * (x - px)
+        if not ok:  # far beyond a tight bend Newton can crawl: minimise on a bracket instead
+            from scipy.optimize import minimize_scalar
+
+            s_i = float(self.table_s[i])
+            res = minimize_scalar(lambda v: float(np.sum((self.position(v) - (x, y)) ** 2)),
+                                  bounds=(s_i - 2.0 * self._ds, s_i + 2.0 * self._ds),
+                                  method="bounded", options={"xatol": 1e-10})
+            s = float(res.x) % self.length
+            if s >= self.length:
+                s = 0.0
+            tx, ty = self.tangent(s)
+            px, py = self.position(s)
+            n = float(tx * (y - py) - ty * (x - px))
+            head = math.atan2(ty, tx)
         return s, n, head
 
     def _newton_many(self, x: np.ndarray, y: np.ndarray, s: np.ndarray,
@@ -382,8 +411,10 @@ class Track:
             step = np.abs(step)
             if step.max() < 1e-5:
                 break
-        n = (ey * dx - ex * dy) / np.sqrt(tt)
-        return np.mod(s, self.length), n, np.arctan2(dy, dx), step
+        n = (ex * dy - ey * dx) / np.sqrt(tt)
+        s = np.mod(s, self.length)
+        s[s >= self.length] = 0.0  # -1e-17 mod length rounds to length
+        return s, n, np.arctan2(dy, dx), step
 
     def project_many(
         self, xy: np.ndarray, s_guess: np.ndarray | None = None
@@ -452,6 +483,7 @@ class Track:
         *,
         default_width: float = 10.0,
         smoothing: float | None = None,
+        radius_floor: float | None = None,
         name: str | None = None,
     ) -> "Track":
         """Load a track from a CSV of waypoints.
@@ -461,9 +493,14 @@ class Track:
         header with 2 (x, y) or 4 (x, y, right, left) columns. Where the file has no widths,
         the road is ``default_width`` m wide in total, centred on the line.
 
-        ``smoothing`` (RMS deviation, m) defaults to an estimate of the waypoint noise: zero
-        for sparse hand-placed waypoints (they are interpolated), a few decimetres for dense
-        GPS-surveyed centre lines. The track's name defaults to the file stem.
+        ``smoothing`` (filter length, m; see :class:`Track`) defaults by the waypoint spacing:
+        sparse waypoints (median spacing over 8 m, hand-placed like the lake track's) are
+        interpolated as they are; dense ones (a survey, like the TUM files' 5 m GPS points) get
+        ``smoothing=6`` m and ``radius_floor=10`` m, which removes the GPS jitter from the
+        curvature and the few kinks in those files that no car could follow (a centre line
+        tighter than its half width would put the inner edge behind the centre of the turn).
+        Give ``smoothing`` (and ``radius_floor``) explicitly to override. The track's name
+        defaults to the file stem.
         """
         p = Path(path)
         xy, wr, wl = _read_waypoint_csv(p)
@@ -473,28 +510,88 @@ class Track:
                 raise ValueError(f"default_width must be a positive number of metres, got {default_width!r}")
             wl = wr = 0.5 * dw
         if smoothing is None:
-            smoothing = auto_smoothing(xy)
-        return cls(xy, wl, wr, name=name if name is not None else p.stem, smoothing=smoothing)
+            smoothing, auto_floor = auto_smoothing(xy)
+            if radius_floor is None:
+                radius_floor = auto_floor
+        return cls(xy, wl, wr, name=name if name is not None else p.stem, smoothing=smoothing,
+                   radius_floor=radius_floor)
 
 
-def auto_smoothing(xy: np.ndarray) -> float:
-    """A smoothing (RMS deviation, m) suited to waypoints ``xy``: 0 if sparse, noise-sized if dense.
+def auto_smoothing(xy: np.ndarray) -> tuple[float, float | None]:
+    """Default ``(smoothing, radius_floor)`` (m) for waypoints ``xy``, by their median spacing.
 
-    Waypoints farther apart than 8 m are taken as hand-placed and interpolated. Denser ones are
-    taken as a survey: the noise is estimated from the residual of each point against the
-    midpoint of its neighbours (a straight or gently curved road gives ~0 there, GPS jitter
-    does not), and the curve may deviate by about that much.
+    Over 8 m apart: hand-placed waypoints, interpolated as they are (``(0, None)``). Denser:
+    a survey with GPS jitter, ``(6.0, 10.0)`` (see :meth:`Track.from_csv`).
     """
     xy = np.asarray(xy, dtype=float)
     if len(xy) < 8 or not np.all(np.isfinite(xy)):
-        return 0.0
+        return 0.0, None
     spacing = float(np.median(np.hypot(*np.diff(xy, axis=0).T)))
     if spacing > 8.0:
-        return 0.0
-    resid = xy[1:-1] - 0.5 * (xy[:-2] + xy[2:])
-    # The residual of pure noise sigma has RMS sigma*sqrt(1.5); median is robust to real corners.
-    sigma = float(np.median(np.hypot(*resid.T))) / math.sqrt(1.5)
-    return float(np.clip(2.0 * sigma, 0.05, 1.0))
+        return 0.0, None
+    return 6.0, 10.0
+
+
+def _smooth_loop(pts: np.ndarray, smoothing: float,
+                 radius_floor: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Resample the loop every ~1 m, low-pass filter it, relax turns tighter than the floor.
+
+    Returns the processed points (closing point not repeated, every ~2 m) and, for each
+    input waypoint, its fraction of the way round the loop (to place its widths).
+    """
+    closed = np.vstack([pts, pts[:1]])
+    u_in = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
+    try:
+        tck, _ = splprep(closed.T, u=u_in, s=0.0, per=1, k=3, quiet=2)
+    except Exception as exc:
+        raise ValueError(f"could not fit a closed spline through the waypoints: {exc}") from exc
+    total = float(u_in[-1])
+    n = max(64, int(math.ceil(total / 1.0)))
+    h = total / n
+    x, y = splev(np.arange(n) * h, tck)
+    z = np.asarray(x) + 1j * np.asarray(y)
+    if smoothing > 0.0:
+        # Periodic Whittaker-Henderson smoother: minimises |z - data|^2 + lam |D2 z|^2, which
+        # for uniform samples of a loop is a circulant system, solved exactly by FFT.
+        omega = 2.0 * np.pi * np.fft.fftfreq(n)
+        lam = (smoothing / h) ** 4
+        z = np.fft.ifft(np.fft.fft(z) / (1.0 + lam * (2.0 - 2.0 * np.cos(omega)) ** 2))
+    if radius_floor is not None:
+        z = _limit_curvature(z, radius_floor)
+    step = 2 if n >= 128 else 1
+    z = z[::step]
+    return np.column_stack([z.real, z.imag]), u_in[:-1] / total
+
+
+def _limit_curvature(z: np.ndarray, radius: float) -> np.ndarray:
+    """Spread the turn of a closed polyline (complex points) so no vertex turns tighter than ``radius``.
+
+    The turn at each vertex in excess of ``segment length / radius`` is passed half to each
+    neighbour until none exceeds it (total turn preserved, so the loop still closes in
+    heading); the points are rebuilt from the new headings and the small position mismatch
+    at the end is spread linearly round the loop. Untouched where nothing is too tight.
+    """
+    seg = np.roll(z, -1) - z  # segment i: p_i -> p_i+1
+    length = np.abs(seg)
+    turn = np.angle(seg / np.roll(seg, 1))  # turn at vertex i, from segment i-1 to segment i
+    limit = 0.5 * (length + np.roll(length, 1)) / radius
+    if np.all(np.abs(turn) <= limit):
+        return z
+    if float(np.sum(length)) < 2.0 * np.pi * radius:
+        raise ValueError(f"the loop is too short ({np.sum(length):.1f} m) for radius_floor={radius} m")
+    for _ in range(100_000):
+        over = np.abs(turn) - limit
+        mask = over > 1e-4 * limit
+        if not mask.any():
+            break
+        excess = np.where(mask, np.sign(turn) * over, 0.0)
+        turn = turn - excess + 0.5 * (np.roll(excess, 1) + np.roll(excess, -1))
+    else:
+        raise ValueError(f"could not relax the centre line to radius_floor={radius} m; use a smaller floor")
+    heading = np.angle(seg[0]) + np.concatenate([[0.0], np.cumsum(turn[1:])])
+    steps = length * np.exp(1j * heading)
+    out = z[0] + np.concatenate([[0.0], np.cumsum(steps)[:-1]])
+    return out - np.sum(steps) * np.arange(len(z)) / len(z)
 
 
 def _polyline_self_intersects(p: np.ndarray) -> bool:

@@ -17,21 +17,25 @@ a path to a ``.csv`` file    :meth:`Track.from_csv`
 Built-in tracks (designed here from straights and arcs joined by clothoid-like transitions;
 lengths are those of the built centre line, tests check them to 1 m):
 
-============  =======  =====  =======  ========================================================
-name          length   width  min R    character
-============  =======  =====  =======  ========================================================
-``circle``    314.2 m  10 m   50.0 m   radius 50 m circle, counter-clockwise (analytic tests)
-``oval``      1428 m   12 m   100 m    fast oval: two 400 m straights, two 100 m hairpins
-``lakeside``  1117 m   9 m    ~16 m    lakeside road course: a long back straight, quick
-                                       esses, a tight lakeside left, flowing road elsewhere;
-                                       the size and feel of the classic lake track (default)
-``technical`` ~1.6 km  10 m   ~14 m    hairpin, chicane, S-bends and a short main straight
-``sweeper``   ~2.2 km  11 m   ~45 m    flowing high-speed sweepers in both directions
-``kidney``    ~1.4 km  10 m   ~25 m    kidney bean: a long left-hand loop with one concave
+============  ========  =====  ======  =======================================================
+name          length    width  min R   character
+============  ========  =====  ======  =======================================================
+``lakeside``  1121.8 m  9 m    19.6 m  the environment's default: a lakeside road course the
+                                       size of the classic 1.1 km lake track; a long fast
+                                       left onto a straight along the water, a gentle bend,
+                                       a tight left onto the back straight, then esses
+                                       round the bay (a tight right and a tight left)
+``oval``      1428.3 m  12 m   98.6 m  fast oval: two 400 m straights, 100 m radius ends
+``technical`` 1468.7 m  10 m   13.8 m  stop and go: a 14 m hairpin, a 16 m chicane, S-bends,
+                                       right-angle corners and a 260 m main straight
+``sweeper``   1962.8 m  11 m   78.1 m  flowing high-speed sweepers in both directions, few
+                                       straights: grip-limited at 28-45 m/s
+``kidney``    1088.6 m  10 m   44.3 m  kidney bean: a long left-hand loop with one concave
                                        right-hander on the inside
-============  =======  =====  =======  ========================================================
+``circle``    314.2 m   10 m   50.0 m  radius 50 m circle, counter-clockwise (analytic tests)
+============  ========  =====  ======  =======================================================
 
-The exact figures are in :data:`BUILTIN_LENGTHS` (m); the table in the README repeats them.
+The exact figures are in :data:`BUILTIN_LENGTHS` (m).
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ __all__ = [
     "BUILTIN_TRACKS",
     "BUILTIN_LENGTHS",
     "HIGHWAY_ENV_TRACKS",
+    "HIGHWAY_ENV_LENGTHS",
     "builtin_track",
     "procedural_track",
     "highway_env_track",
@@ -215,8 +220,15 @@ def _circle() -> Track:
 BUILTIN_TRACKS: tuple[str, ...] = ("lakeside", "oval", "technical", "sweeper", "kidney", "circle")
 """Names of the built-in tracks; ``"lakeside"`` is the environment's default."""
 
-BUILTIN_LENGTHS: dict[str, float] = {}
-"""Documented centre-line length of each built-in track, m (filled in below)."""
+BUILTIN_LENGTHS: dict[str, float] = {
+    "lakeside": 1121.8,
+    "oval": 1428.3,
+    "technical": 1468.7,
+    "sweeper": 1962.8,
+    "kidney": 1088.6,
+    "circle": 314.2,
+}
+"""Documented centre-line length of each built-in track, m (the tests hold them to 1 m)."""
 
 
 @functools.lru_cache(maxsize=None)
@@ -309,6 +321,13 @@ def _loop_is_clear(xy: np.ndarray, gap: float) -> bool:
 HIGHWAY_ENV_TRACKS: tuple[str, ...] = ("racetrack-v0", "racetrack-large-v0", "racetrack-oval-v0")
 """highway-env racetrack ids that :func:`highway_env_track` converts."""
 
+HIGHWAY_ENV_LENGTHS: dict[str, float] = {
+    "racetrack-v0": 360.6,        # 2 lanes of 5 m: 10 m wide
+    "racetrack-large-v0": 580.4,  # 3 lanes: 15 m wide
+    "racetrack-oval-v0": 411.2,   # 3 lanes: 15 m wide
+}
+"""Centre-line lengths (m) of the converted highway-env racetracks (highway-env 1.12)."""
+
 
 @functools.lru_cache(maxsize=None)
 def highway_env_track(env_id: str) -> Track:
@@ -320,7 +339,7 @@ def highway_env_track(env_id: str) -> Track:
     half the lanes' total width. highway-env draws with y pointing down; y is flipped here so
     the track looks the same in the project's y-up frame (and still runs counter-clockwise
     where highway-env's runs clockwise on screen). Its lane pieces overlap or miss each other
-    by up to about a metre at the joins, so a light smoothing (0.3 m RMS) is applied.
+    by up to about a metre at the joins, so a light smoothing (3 m filter length) is applied.
     """
     if env_id not in HIGHWAY_ENV_TRACKS:
         raise ValueError(f"unknown highway-env track {env_id!r}; choose one of {', '.join(HIGHWAY_ENV_TRACKS)}")
@@ -355,7 +374,7 @@ def highway_env_track(env_id: str) -> Track:
     area = 0.5 * np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
     if area < 0.0:
         xy, w = xy[::-1], w[::-1]
-    return Track(xy, w, w, name=env_id, smoothing=0.3)
+    return Track(xy, w, w, name=env_id, smoothing=3.0)
 
 
 def _walk_loop(graph: dict) -> list[tuple[str, str]]:
