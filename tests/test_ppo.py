@@ -1,0 +1,166 @@
+"""PPO side: the batched SB3 VecEnv, a smoke training run, PPOAgent loading and its errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+import torch  # noqa: E402
+
+from mpc_gym.env import TrackFollowEnv  # noqa: E402
+from mpc_gym.sb3_vec_env import BatchedSB3VecEnv, make_single_vec_env  # noqa: E402
+from mpc_gym.wrappers import DelayFeatureObservation, feature_size  # noqa: E402
+
+torch.set_num_threads(1)
+D = feature_size(20, 2)
+
+
+def pursuit(features: np.ndarray) -> np.ndarray:
+    """A crude driver on the features: steer at the 4th car-frame point, mild throttle."""
+    x, y = features[:, 3 + 2 * 3], features[:, 3 + 2 * 3 + 1]
+    steer = np.clip(2.0 * np.arctan2(y, x), -1, 1)
+    return np.stack([steer, np.full_like(steer, 0.3)], axis=1).astype(np.float32)
+
+
+def test_batched_vec_env_shapes():
+    venv = BatchedSB3VecEnv(6, ["circle", "oval"], procedural=1, seed=0)
+    obs = venv.reset()
+    assert obs.shape == (6, D) and obs.dtype == np.float32
+    assert venv.observation_space.shape == (D,) and venv.action_space.shape == (2,)
+    venv.step_async(np.zeros((6, 2), np.float32))
+    obs, rew, done, infos = venv.step_wait()
+    assert obs.shape == (6, D) and rew.shape == (6,) and done.shape == (6,) and done.dtype == bool
+    assert isinstance(infos, list) and len(infos) == 6 and all(isinstance(i, dict) for i in infos)
+
+
+def test_auto_reset_with_terminal_observation():
+    """Off track: terminated, not truncated; time limit: TimeLimit.truncated; both auto-reset."""
+    venv = BatchedSB3VecEnv(3, ["circle"], seed=0, randomize_start=False, max_time=2.0)
+    venv.reset()
+    hard_right = np.tile(np.array([[-1.0, 1.0]], np.float32), (3, 1))
+    hard_right[2] = [0.0, 0.0]  # this one stays on track and hits the 2 s limit
+    ended = {}
+    for _ in range(40):
+        obs, _, done, infos = venv.step(hard_right)
+        for i in np.flatnonzero(done):
+            ended.setdefault(i, (infos[i], obs[i].copy()))
+    assert set(ended) == {0, 1, 2}
+    for i in (0, 1):
+        info, first = ended[i]
+        assert info["TimeLimit.truncated"] is False
+        assert info["terminal_observation"].shape == (D,)
+        assert not np.allclose(info["terminal_observation"], first)
+        assert np.all(first[-4:] == 0.0)  # fresh episode: empty command history
+    assert ended[2][0]["TimeLimit.truncated"] is True
+
+
+def test_track_refresh_truncates_cars_on_the_replaced_track():
+    venv = BatchedSB3VecEnv(8, [], procedural=2, refresh_every=5, seed=0)
+    venv.reset()
+    old = venv.sim.tracks[0]
+    cut = []
+    for _ in range(5):
+        _, _, done, infos = venv.step(np.zeros((8, 2), np.float32))
+        cut.append(done.copy())
+    assert venv.sim.tracks[0] is not old
+    assert cut[-1].any() and all(infos[i]["TimeLimit.truncated"] for i in np.flatnonzero(cut[-1]))
+
+
+def test_batched_vec_env_matches_the_single_env_step_for_step():
+    start = {"s": 50.0, "n": 0.5, "heading": 0.02, "speed": 8.0}
+    venv = BatchedSB3VecEnv(1, ["lakeside"], seed=0, randomize_start=False)
+    venv.reset()
+    obs_b = venv.sim.reset(options={k: np.array([v]) for k, v in start.items()})
+    from mpc_gym.wrappers import delay_features
+
+    f_b = delay_features(obs_b, venv.history.commands)
+    single = DelayFeatureObservation(TrackFollowEnv("lakeside"))
+    f_s, _ = single.reset(options=start)
+    np.testing.assert_allclose(f_b[0], f_s, atol=1e-6)
+    for _ in range(150):
+        a = pursuit(f_b)
+        f_b, r_b, d_b, _ = venv.step(a)
+        f_s, r_s, term, trunc, _ = single.step(a[0])
+        np.testing.assert_allclose(f_b[0], f_s, atol=1e-5)
+        assert r_b[0] == pytest.approx(r_s, abs=1e-5)
+        assert bool(d_b[0]) == (term or trunc)
+
+
+def test_dummy_vec_env_fallback():
+    venv = make_single_vec_env(2, {"plant": "dynamic"}, tracks=["circle", "oval"])
+    obs = venv.reset()
+    assert obs.shape == (2, D)
+    obs, rew, done, infos = venv.step(np.zeros((2, 2), np.float32))
+    assert obs.shape == (2, D) and rew.shape == (2,)
+    venv.close()
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory) -> Path:
+    from agents.train_ppo import main
+
+    out = tmp_path_factory.mktemp("ppo") / "smoke"
+    main(["--task", "smoke", "--out", str(out), "--timesteps", "256"])
+    return out
+
+
+def test_smoke_training_saves_every_artifact(smoke_run):
+    for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "command.txt", "progress.csv",
+                 "eval.csv", "learning_curve.png", "final_model.zip", "summary.yaml"):
+        assert (smoke_run / name).is_file(), name
+    cfg = yaml.safe_load((smoke_run / "config.yaml").read_text())
+    assert cfg["wrapper"]["slots"] == 2 and cfg["task"] == "smoke"
+    assert "--task smoke" in (smoke_run / "command.txt").read_text()
+
+
+def test_reloaded_agent_acts_on_the_env(smoke_run):
+    from agents.ppo import PPOAgent
+
+    env = TrackFollowEnv("circle")
+    agent = PPOAgent.load(smoke_run, env=env)
+    obs, _ = env.reset(seed=0)
+    agent.reset()
+    for k in range(20):
+        action, state = agent.predict(obs, episode_start=np.array([k == 0]))
+        assert action.shape == (2,) and np.all(np.abs(action) <= 1) and state is None
+        obs, *_ = env.step(action)
+    np.testing.assert_array_equal(agent.history.commands[0, -1], action)
+
+
+def test_load_errors(smoke_run, tmp_path):
+    from agents.ppo import PPOAgent
+
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        PPOAgent.load(tmp_path / "nowhere")
+    broken = tmp_path / "broken"
+    shutil.copytree(smoke_run, broken)
+    (broken / "vecnormalize.pkl").unlink()
+    with pytest.raises(FileNotFoundError, match="vecnormalize.pkl"):
+        PPOAgent.load(broken)
+    with pytest.raises(ValueError, match="waypoints"):
+        PPOAgent.load(smoke_run, env=TrackFollowEnv("circle", waypoint_count=10))
+    with pytest.raises(ValueError, match="pending"):
+        PPOAgent.load(smoke_run, env=TrackFollowEnv("circle", delay=0.2))
+    mismatched = tmp_path / "mismatched"
+    shutil.copytree(smoke_run, mismatched)
+    cfg = yaml.safe_load((mismatched / "config.yaml").read_text())
+    cfg["wrapper"]["slots"] = 4
+    (mismatched / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ValueError, match="observation space"):
+        PPOAgent.load(mismatched)
+
+
+def test_config_rejects_unknown_keys():
+    from agents.train_ppo import load_config
+
+    cfg = load_config(task="dynamic", sets=["ppo.n_epochs=7", "run.reward_weights.cte=0.1"])
+    assert cfg["ppo"]["n_epochs"] == 7 and cfg["run"]["reward_weights"]["cte"] == 0.1
+    with pytest.raises(KeyError, match="n_epoch"):
+        load_config(task="dynamic", sets=["ppo.n_epoch=7"])
+    with pytest.raises(ValueError, match="unknown task"):
+        load_config(task="nope")
