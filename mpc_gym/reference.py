@@ -15,8 +15,10 @@ Lap time is ``integral ds / v`` with constant acceleration within each step (``2
 
 It follows the centre line, so it is not a strict bound (a racing line cuts corners and is
 faster) but a figure of what the car can do there. Simplifications: the ellipse bounds the net
-acceleration, so at the cornering limit the drive that balances drag is taken as free (a car on
-a circle at ``sqrt(mu g R)`` keeps its speed); load transfer and aerodynamic downforce are ignored.
+acceleration (as the dynamic plant's friction ellipse does), so at the cornering limit the drive
+that balances drag is taken as free (a car on a circle at ``sqrt(mu g R)`` keeps its speed) and
+hard braking at high speed, where drag adds to the brakes, is capped at ``mu g``; load transfer
+and aerodynamic downforce are ignored.
 """
 
 from __future__ import annotations
