@@ -1,12 +1,14 @@
 """Write a screenshot of the environment: a short drive, the reference ahead and a predicted path.
 
-    python benchmarks/render_demo.py                      # docs/screenshot.png on "lakeside"
+    python benchmarks/render_demo.py                      # docs/screenshot.png: the MPC on "lakeside"
     python benchmarks/render_demo.py --track technical --camera track --out /tmp/shot.png
+    python benchmarks/render_demo.py --agent pursuit      # no MPC: a small pure-pursuit driver
     python benchmarks/render_demo.py --time               # ms per rgb_array frame, both cameras
 
-The car is driven by a small pure-pursuit controller (no MPC needed for a picture); the green
-"prediction" overlay is the kinematic model rolled forward 1.5 s under the current command, fed
-through the same ``set_overlay`` API an MPC agent uses for its predicted trajectory.
+With ``--agent mpc`` (default) the car is driven by ``agents.mpc.MPCAgent`` and its overlays
+(predicted path in green, fitted reference) are drawn. With ``--agent pursuit`` a pure-pursuit
+controller drives and the green "prediction" is the kinematic model rolled forward 1.5 s under
+the current command. Both go through ``env.unwrapped.set_overlay``, the API any agent can use.
 """
 
 from __future__ import annotations
@@ -54,12 +56,18 @@ def write_screenshot(
     out: str | Path = "docs/screenshot.png",
     *,
     track: Any = "lakeside",
-    steps: int = 380,
+    steps: int = 280,
     camera: str = "follow",
     size: tuple[int, int] = (800, 600),
     target_speed: float = 20.0,
+    agent: str = "mpc",
 ) -> Path:
-    """Drive ``steps`` control steps (0.05 s each) and save the last frame as a PNG; returns its path."""
+    """Drive ``steps`` control steps (0.05 s each) and save the last frame as a PNG; returns its path.
+
+    ``agent``: ``"mpc"`` (agents.mpc.MPCAgent) or ``"pursuit"`` (pure pursuit at ``target_speed`` m/s).
+    """
+    if agent not in ("mpc", "pursuit"):
+        raise ValueError(f"agent must be 'mpc' or 'pursuit', got {agent!r}")
     import gymnasium as gym
     import pygame
 
@@ -69,12 +77,25 @@ def write_screenshot(
     base = env.unwrapped
     vehicle = base.vehicle
     obs, _ = env.reset(seed=0)
+    mpc = None
+    if agent == "mpc":
+        from agents.mpc import MPCAgent
+
+        mpc = MPCAgent.for_env(env)
+    action = np.zeros(2, dtype=np.float32)
     for _ in range(steps):
-        action = pure_pursuit(obs, vehicle.wheelbase, vehicle.max_steer, target_speed)
+        if mpc is not None:
+            action, _ = mpc.predict(obs, deterministic=True)
+        else:
+            action = pure_pursuit(obs, vehicle.wheelbase, vehicle.max_steer, target_speed)
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
-    base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
+    if mpc is not None:
+        for name, (points, colour) in mpc.overlays().items():
+            base.set_overlay(name, points, colour)
+    else:
+        base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
     frame = env.render()
     env.close()
     out = Path(out)
@@ -120,15 +141,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/screenshot.png", help="PNG to write")
     parser.add_argument("--track", default="lakeside", help="built-in name or CSV path")
-    parser.add_argument("--steps", type=int, default=380, help="control steps to drive first (0.05 s each)")
+    parser.add_argument("--steps", type=int, default=280, help="control steps to drive first (0.05 s each)")
     parser.add_argument("--camera", choices=("follow", "track"), default="follow")
+    parser.add_argument("--agent", choices=("mpc", "pursuit"), default="mpc", help="who drives")
     parser.add_argument("--time", action="store_true", help="print ms per rgb_array frame instead")
     args = parser.parse_args()
     if args.time:
         for camera, ms in time_frames(args.track).items():
             print(f"{camera:>6} camera: {ms:.2f} ms per 800x600 rgb_array frame")
         return
-    print(write_screenshot(args.out, track=args.track, steps=args.steps, camera=args.camera))
+    print(write_screenshot(args.out, track=args.track, steps=args.steps, camera=args.camera, agent=args.agent))
 
 
 if __name__ == "__main__":

@@ -475,14 +475,14 @@ class TrackRenderer:
     def _polyline(
         self, points: Any, colour: RGB, width: int, scale: float, ox: float, oy: float, dots: int = 0
     ) -> None:
-        """Draw a world path (m) as a polyline, with optional dots of radius ``dots`` px."""
+        """Draw a world path (m) as a polyline ``width`` px wide (0: none) with dots of radius ``dots`` px."""
         path = _as_path(points)
         if len(path) == 0:
             return
         px = np.stack([path[:, 0] * scale + ox, oy - path[:, 1] * scale], axis=1)
         # Keep coordinates well inside SDL's int range for far-away points.
         px = np.clip(px, -1e5, 1e5)
-        if len(px) >= 2:
+        if len(px) >= 2 and width > 0:
             self._pg.draw.lines(self._canvas, colour, False, px, width)
         if dots:
             for p in px:
@@ -572,7 +572,11 @@ class TrackRenderer:
         x0, y0 = 10, 10
         # Legend of the drawn paths inside the panel, laid out first: it sets the panel height.
         items = [("reference", REFERENCE_COLOUR)] if len(_as_path(view.reference)) else []
-        items += [(name, tuple(int(c) for c in colour)) for name, (_, colour) in view.overlays.items()]
+        items += [
+            (name, tuple(int(c) for c in colour))
+            for name, (path, colour) in view.overlays.items()
+            if len(_as_path(path))  # an agent's empty path (no solve yet) gets no legend entry
+        ]
         legend: list[tuple[int, int, Any, RGB]] = []
         lx, row = 0, 0
         for name, colour in items:
@@ -659,8 +663,13 @@ class TrackRenderer:
         self._draw_trail(view.trail, scale, ox, oy)
         if view.reference is not None:
             self._polyline(view.reference, REFERENCE_COLOUR, 3, scale, ox, oy, dots=2)
-        for path, colour in view.overlays.values():
-            self._polyline(path, tuple(int(c) for c in colour), 3, scale, ox, oy, dots=2)
+        overlays = [(path, tuple(int(c) for c in colour)) for path, colour in view.overlays.values()]
+        for path, colour in overlays:
+            self._polyline(path, colour, 3, scale, ox, oy)
+        # Dots after all lines: where two paths coincide (a prediction right on its reference)
+        # the dots of each still show on top of the other's line.
+        for path, colour in overlays:
+            self._polyline(path, colour, 0, scale, ox, oy, dots=3)
         if math.isfinite(view.psi):
             self._draw_car(view, scale, ox, oy)
         if self.hud:

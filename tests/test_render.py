@@ -278,6 +278,6 @@ def test_render_demo_writes_a_png(circle: Track, tmp_path: Path) -> None:
     spec = importlib.util.spec_from_file_location("render_demo", demo)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    out = module.write_screenshot(tmp_path / "shot.png", track=circle, steps=10)
+    out = module.write_screenshot(tmp_path / "shot.png", track=circle, steps=10, agent="pursuit")
     assert out.exists() and out.stat().st_size > 1000
     os.remove(out)
