@@ -18,10 +18,15 @@ direction of travel; curvature is positive when the centre line turns left (coun
 Input rules (a ``ValueError`` says what was wrong and how to fix it, nothing is half-built):
 
 * waypoints ``(N, 2)``, finite; a repeated closing point (last == first) is dropped;
-* exact consecutive duplicates are dropped (surveyed files often repeat a point); if fewer
-  than 4 distinct points remain, or the points are collinear, or the fitted curve has a cusp,
-  the input is rejected as degenerate;
+* consecutive duplicates are dropped (surveyed files often repeat a point; points closer
+  than 0.1 % of the median spacing count as repeats, they would only put a kink in the
+  curve); if fewer than 4 distinct points remain, or the points are collinear, or the fitted
+  curve has a cusp, the input is rejected as degenerate;
 * widths are scalars or one value per waypoint, finite and strictly positive.
+
+A centre line that crosses itself is *not* rejected (a figure of eight with a bridge is a
+track); :meth:`Track.is_self_intersecting` tells, and the built-in and procedural tracks
+never do.
 """
 
 from __future__ import annotations
@@ -124,12 +129,15 @@ class Track:
             if not math.isfinite(radius_floor) or radius_floor <= 0.0:
                 raise ValueError(f"radius_floor must be a positive radius in metres or None, got {radius_floor!r}")
 
-        # Drop exact consecutive duplicates and a repeated closing point (wrap-around duplicate).
+        # Drop consecutive duplicates and a repeated closing point (wrap-around duplicate).
         if n_in >= 2:
+            gaps = np.hypot(*np.diff(pts, axis=0).T)
+            positive = gaps[gaps > 0.0]
+            tol = 1e-3 * float(np.median(positive)) if len(positive) else 0.0
             keep = np.ones(n_in, dtype=bool)
-            keep[1:] = np.any(pts[1:] != pts[:-1], axis=1)
+            keep[1:] = gaps > tol
             pts, wl, wr = pts[keep], wl[keep], wr[keep]
-            while len(pts) > 1 and np.all(pts[-1] == pts[0]):
+            while len(pts) > 1 and math.hypot(*(pts[-1] - pts[0])) <= tol:
                 pts, wl, wr = pts[:-1], wl[:-1], wr[:-1]
         if len(pts) < 4:
             raise ValueError(
@@ -354,6 +362,8 @@ class Track:
         """
         x = float(x)
         y = float(y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"cannot project a non-finite point ({x}, {y}) onto the track")
         if s_guess is not None:
             s0 = float(s_guess)
             s, n, head, ok = self._newton(x, y, s0, 8)
@@ -425,6 +435,8 @@ class Track:
         :attr:`clearance` or moved too far from their guess are redone from the nearest table point.
         """
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        if not np.all(np.isfinite(xy)):
+            raise ValueError("cannot project non-finite points onto the track")
         x = np.ascontiguousarray(xy[:, 0])
         y = np.ascontiguousarray(xy[:, 1])
         if s_guess is None:

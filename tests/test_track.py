@@ -263,8 +263,20 @@ def test_constructor_errors(xy, kwargs, match):
 def test_cusp_is_rejected():
     # A loop that folds back on itself: out and back along the same line with a tiny bulge.
     xy = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [10.0, 1e-9], [0.0, 1e-9], [-10.0, 0.0]])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="collinear|degenerate"):
         Track(xy)
+
+
+def test_near_duplicates_are_dropped_and_non_finite_points_are_refused():
+    xy = circle_xy(30.0, 16)
+    ref = Track(xy)
+    near = np.insert(xy, 5, xy[4] + 1e-6, axis=0)
+    near = np.vstack([near, xy[:1] + 1e-7])  # an almost repeated closing point
+    assert Track(near).length == pytest.approx(ref.length, abs=1e-4)
+    with pytest.raises(ValueError, match="non-finite"):
+        ref.project(float("nan"), 0.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        ref.project_many(np.array([[0.0, np.inf]]))
 
 
 def test_consecutive_duplicates_and_closing_point_are_dropped():
