@@ -93,6 +93,8 @@ def test_green_overlay_drawn_where_it_should_and_not_when_absent(renderer: Track
     with_overlay = renderer.render(on_circle(0.0, overlays={"prediction": (path, GREEN)}))
     without = renderer.render(on_circle(0.0))
     assert count(without, GREEN) == 0
+    empty = renderer.render(on_circle(0.0, overlays={"prediction": (np.zeros((0, 2)), GREEN)}))
+    assert count(empty, GREEN) == 0  # no path, no legend entry either
     # 2 m right of the car = 12 px; 30 m ahead = 180 px up.
     column = with_overlay[300 - 170 : 300 + 50, 400 + 8 : 400 + 17]
     assert count(column, GREEN) > 150
