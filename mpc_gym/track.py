@@ -575,22 +575,24 @@ def _smooth_loop(pts: np.ndarray, smoothing: float,
     return np.column_stack([z.real, z.imag]), u_in[:-1] / total
 
 
-def _limit_curvature(z: np.ndarray, radius: float) -> np.ndarray:
+def _limit_curvature(z: np.ndarray, radius: float, blend: float = 50.0) -> np.ndarray:
     """Spread the turn of a closed polyline (complex points) so no vertex turns tighter than ``radius``.
 
     The turn at each vertex in excess of ``segment length / radius`` is passed half to each
-    neighbour until none exceeds it (total turn preserved, so the loop still closes in
-    heading); the points are rebuilt from the new headings and the small position mismatch
-    at the end is spread linearly round the loop. Untouched where nothing is too tight.
+    neighbour until none exceeds it (the total turn of each tight spot is preserved, so the
+    loop beyond it keeps its heading). Rebuilt from the new headings, the loop beyond a relaxed
+    spot is shifted a little; that shift is blended out smoothly over ``blend`` m either side
+    of each spot, so the rest of the loop stays exactly where the data put it.
     """
     seg = np.roll(z, -1) - z  # segment i: p_i -> p_i+1
     length = np.abs(seg)
-    turn = np.angle(seg / np.roll(seg, 1))  # turn at vertex i, from segment i-1 to segment i
+    turn0 = np.angle(seg / np.roll(seg, 1))  # turn at vertex i, from segment i-1 to segment i
     limit = 0.5 * (length + np.roll(length, 1)) / radius
-    if np.all(np.abs(turn) <= limit):
+    if np.all(np.abs(turn0) <= limit):
         return z
     if float(np.sum(length)) < 2.0 * np.pi * radius:
         raise ValueError(f"the loop is too short ({np.sum(length):.1f} m) for radius_floor={radius} m")
+    turn = turn0.copy()
     for _ in range(100_000):
         over = np.abs(turn) - limit
         mask = over > 1e-4 * limit
@@ -603,7 +605,34 @@ def _limit_curvature(z: np.ndarray, radius: float) -> np.ndarray:
     heading = np.angle(seg[0]) + np.concatenate([[0.0], np.cumsum(turn[1:])])
     steps = length * np.exp(1j * heading)
     out = z[0] + np.concatenate([[0.0], np.cumsum(steps)[:-1]])
-    return out - np.sum(steps) * np.arange(len(z)) / len(z)
+    shift = out - z  # constant between relaxed spots
+    # Vertices within `blend` of a relaxed one get a smooth blend of the shifts either side.
+    n = len(z)
+    width = int(math.ceil(blend / float(np.mean(length))))
+    touched = np.abs(turn - turn0) > 1e-12
+    near = np.convolve(np.concatenate([touched[-width:], touched, touched[:width]]).astype(float),
+                       np.ones(2 * width + 1), mode="valid") > 0.0
+    if near.all():  # tight everywhere: spread the closing mismatch linearly instead
+        return out - np.sum(steps) * np.arange(n) / n
+    start = int(np.flatnonzero(~near)[0])
+    order = np.roll(np.arange(n), -start)  # begin on an untouched vertex
+    near_r = near[order]
+    shift_r = shift[order]
+    correction = shift_r.copy()
+    k = 0
+    while k < n:
+        if not near_r[k]:
+            k += 1
+            continue
+        a = k
+        while k < n and near_r[k]:
+            k += 1
+        left, right = shift_r[a - 1], shift_r[k % n]
+        u = (np.arange(a, k) - (a - 1)) / (k - (a - 1))
+        correction[a:k] = left + (right - left) * u * u * (3.0 - 2.0 * u)  # smoothstep
+    result = np.empty_like(z)
+    result[order] = out[order] - correction
+    return result
 
 
 def _polyline_self_intersects(p: np.ndarray) -> bool:

@@ -435,7 +435,7 @@ def test_shared_tracks_load_with_usable_curvature(path):
     # The centre line stays close to the surveyed points.
     raw = np.loadtxt(path, delimiter=",", comments="#", skiprows=1 if path.read_text()[0] != "#" else 0)
     _, n, _ = track.project_many(raw[:, :2])
-    assert np.percentile(np.abs(n), 95) < 2.5
+    assert np.percentile(np.abs(n), 95) < 1.0
     s = np.linspace(0.0, track.length, 50, endpoint=False)
     for s0 in s:
         x, y = track.position(s0, 1.0)
