@@ -100,6 +100,15 @@ class Track:
     name: str
     length: float
         Arc length of the closed centre line, m.
+    clearance: float
+        Distance from the centre line (m) within which the nearest centre-line point is
+        unique: the smaller of the minimum radius and half the narrowest gap between distant
+        parts of the loop (capped at 50 m).
+    table_s, table_xy, table_heading, table_curvature, table_width_left, table_width_right:
+        The lookup table every ~0.5 m (read-only arrays): arc length (m), centre point (m),
+        heading (rad), curvature (1/m), widths (m). Handy for plots and speed profiles.
+    smoothing, radius_floor:
+        As given.
     """
 
     def __init__(
@@ -225,6 +234,9 @@ class Track:
         self.table_curvature = self.curvature(s_knots)
         self.table_width_left = self.width_left(s_knots)
         self.table_width_right = self.width_right(s_knots)
+        for arr in (self.table_s, self.table_xy, self.table_heading, self.table_curvature,
+                    self.table_width_left, self.table_width_right, self._coef, self._coef_t):
+            arr.flags.writeable = False  # built-in tracks are shared (cached): keep them intact
         self._tree = cKDTree(self.table_xy)
         self.clearance = self._compute_clearance()
         self._max_step = 4.0 * ds + 2.0  # Newton step clamp, m
@@ -483,6 +495,17 @@ class Track:
         count = max(16, int(math.ceil(self.length / spacing)))
         p = self.position(np.linspace(0.0, self.length, count, endpoint=False))
         return _polyline_self_intersects(p)
+
+    def __getstate__(self) -> dict:
+        # Pickle (e.g. to subprocess vector envs) without the rebuildable fast-path structures.
+        state = self.__dict__.copy()
+        del state["_coef_list"], state["_tree"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._coef_list = self._coef[:, :8].tolist()
+        self._tree = cKDTree(self.table_xy)
 
     def __repr__(self) -> str:
         return f"Track(name={self.name!r}, length={self.length:.1f} m, points={self._m})"

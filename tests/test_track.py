@@ -201,6 +201,16 @@ def _timed(fn, reps: int) -> float:
 
 
 # Sampling -------------------------------------------------------------------------------------
+def test_pickle_round_trip():
+    import pickle
+
+    track = builtin_track("lakeside")
+    copy = pickle.loads(pickle.dumps(track))
+    x, y = track.position(321.0, -2.0)
+    assert copy.project(x, y, 320.0) == track.project(x, y, 320.0)
+    np.testing.assert_array_equal(copy.project_many(np.array([[x, y]]))[0], track.project_many(np.array([[x, y]]))[0])
+
+
 def test_waypoints_ahead():
     track = builtin_track("oval")
     pts = track.waypoints_ahead(track.length - 5.0, 10, 2.0)  # wraps past the start
