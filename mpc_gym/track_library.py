@@ -252,7 +252,7 @@ def procedural_track(seed: int) -> Track:
     whose closing straights come out negative, whose length is out of range, or whose
     centre line comes within a road width plus 6 m of a distant part of itself (which also
     excludes crossings) is redrawn from the same generator, so the track depends on ``seed``
-    only. Typically a few ms to build.
+    only. About 10 ms to build (median; rarely over 50 ms).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x6D7063]))
     for _ in range(500):
@@ -409,7 +409,9 @@ def make_track(spec: Track | str | os.PathLike[str]) -> Track:
             try:
                 seed = int(tail)
             except ValueError:
-                raise ValueError(f"procedural track spec {spec!r} needs an integer seed, e.g. 'random:42'") from None
+                seed = -1
+            if seed < 0:
+                raise ValueError(f"procedural track spec {spec!r} needs a non-negative integer seed, e.g. 'random:42'")
             return procedural_track(seed)
         if spec.lower().endswith(".csv") or Path(spec).is_file():
             return Track.from_csv(spec)

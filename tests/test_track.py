@@ -422,10 +422,10 @@ def test_make_track_dispatch_and_errors():
     track = Track(circle_xy())
     assert make_track(track) is track
     assert make_track("circle").length == pytest.approx(2 * np.pi * 50.0, abs=1e-2)
-    for bad in ("nonexistent", "random:x", 42, "racetrack-v9"):
+    for bad in ("nonexistent", "random:x", "random:-3", 42, "racetrack-v9"):
         with pytest.raises(ValueError) as info:
             make_track(bad)
-        if bad != "random:x":
+        if not str(bad).startswith("random:"):
             message = str(info.value)
             assert "lakeside" in message and "random:<seed>" in message and "racetrack-oval-v0" in message
     with pytest.raises(ValueError, match="does not exist"):
