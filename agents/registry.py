@@ -1,0 +1,106 @@
+"""Agent names of the benchmark and how to build each one for an environment.
+
+=================  =====================================================================
+name               agent
+=================  =====================================================================
+``mpc``            :class:`agents.mpc.MPCAgent`, default (grip-aware) configuration
+``mpc_udacity``    the same agent with the classic lake-track preset ``MPCConfig.udacity()``
+``mpc_nocomp``     the default MPC with latency compensation switched off
+``ppo``            the shipped PPO policy, :meth:`agents.ppo.PPOAgent.load`
+``pure_pursuit``   :class:`agents.pure_pursuit.PurePursuitAgent`, the geometric baseline
+=================  =====================================================================
+
+Modules are imported when an agent is built, so a missing or broken agent module fails only
+the runs of that agent (with its error), not the benchmark.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["AGENTS", "make_agent", "agent_names", "default_ppo_policy"]
+
+
+def _mpc(env: Any) -> Any:
+    from agents.mpc import MPCAgent, MPCConfig
+
+    return MPCAgent.for_env(env, MPCConfig.default())
+
+
+def _mpc_udacity(env: Any) -> Any:
+    from agents.mpc import MPCAgent, MPCConfig
+
+    return MPCAgent.for_env(env, MPCConfig.udacity())
+
+
+def _mpc_nocomp(env: Any) -> Any:
+    from agents.mpc import MPCAgent, MPCConfig
+
+    return MPCAgent.for_env(env, replace(MPCConfig.default(), latency_compensation=False))
+
+
+def default_ppo_policy() -> Path:
+    """The shipped PPO policy: ``$MPC_GYM_PPO_POLICY`` or the policy under ``agents/policies/``.
+
+    Raises ``FileNotFoundError`` naming the folder searched when there is none.
+    """
+    env_path = os.environ.get("MPC_GYM_PPO_POLICY")
+    if env_path:
+        return Path(env_path)
+    try:
+        from agents import ppo
+
+        shipped = getattr(ppo, "DEFAULT_POLICY", None) or getattr(ppo, "SHIPPED_POLICY", None)
+        if shipped:
+            return Path(shipped)
+    except ImportError:
+        pass
+    folder = Path(__file__).resolve().parent / "policies"
+    candidates = sorted(p for p in folder.glob("**/*.zip")) if folder.is_dir() else []
+    if not candidates:
+        raise FileNotFoundError(f"no shipped PPO policy (*.zip) under {folder}; "
+                                "train one with `python -m agents.train_ppo` or set MPC_GYM_PPO_POLICY")
+    return candidates[0].parent if candidates[0].stem == "model" else candidates[0]
+
+
+def _ppo(env: Any) -> Any:
+    from agents.ppo import PPOAgent
+
+    path = default_ppo_policy()
+    try:
+        return PPOAgent.load(path, env=env)
+    except TypeError:
+        return PPOAgent.load(path)
+
+
+def _pure_pursuit(env: Any) -> Any:
+    from agents.pure_pursuit import PurePursuitAgent
+
+    return PurePursuitAgent.for_env(env)
+
+
+AGENTS: dict[str, Callable[[Any], Any]] = {
+    "mpc": _mpc,
+    "mpc_udacity": _mpc_udacity,
+    "mpc_nocomp": _mpc_nocomp,
+    "ppo": _ppo,
+    "pure_pursuit": _pure_pursuit,
+}
+"""Agent name -> constructor taking the environment it will drive."""
+
+
+def agent_names() -> list[str]:
+    """The registered agent names, in benchmark order."""
+    return list(AGENTS)
+
+
+def make_agent(name: str, env: Any) -> Any:
+    """Build the agent ``name`` for ``env``; ``ValueError`` naming the choices if unknown."""
+    try:
+        factory = AGENTS[name]
+    except KeyError:
+        raise ValueError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)}") from None
+    return factory(env)

@@ -1,0 +1,21 @@
+"""Race every agent on every task under actuation delay and write the scorecard.
+
+    python benchmarks/run_benchmark.py            # the default suite (under 10 min on 2 cores)
+    python benchmarks/run_benchmark.py --quick    # a smoke run (under a minute)
+    python benchmarks/run_benchmark.py --agents mpc,ppo --tracks lakeside,my_track.csv --delays 0.1,0.2
+
+Writes results.json, results.csv, report.md and PNG plots to --out (default results/<timestamp>).
+The logic lives in :mod:`benchmarks.suite`; this file only calls it.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.suite.cli import main  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""A GIF of one MPC lap with its predicted path (green) and reference (yellow) drawn over it.
+
+Frames come from the environment's own ``render_mode="rgb_array"`` renderer; the overlays are
+set every step through ``env.unwrapped.set_overlay`` from the agent's world-frame
+``predicted_path`` / ``reference_path`` (or its ``overlays()``). Written with Pillow.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["mpc_lap_gif", "set_agent_overlays"]
+
+GREEN = (0, 200, 0)
+YELLOW = (230, 210, 0)
+
+
+def set_agent_overlays(env: Any, agent: Any) -> None:
+    """Copy an agent's predicted path (green) and reference (yellow) onto the env's overlays."""
+    base = env.unwrapped
+    overlays = getattr(agent, "overlays", None)
+    if callable(overlays):
+        for name, (pts, colour) in overlays().items():
+            if len(pts):
+                base.set_overlay(name, pts, colour)
+        return
+    for attr, name, colour in (("predicted_path", "prediction", GREEN), ("reference_path", "reference", YELLOW)):
+        pts = getattr(agent, attr, None)
+        if pts is not None and len(pts):
+            base.set_overlay(name, np.asarray(pts), colour)
+
+
+def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plant: str = "dynamic",
+                delay: float = 0.1, every: int = 4, size: tuple[int, int] = (480, 360)) -> Path:
+    """Drive one lap of ``track`` with ``agent`` and write ``out_dir/<agent>_lap.gif``.
+
+    One frame every ``every`` control steps (0.05 s each), played back in real time.
+    """
+    import gymnasium as gym
+    from PIL import Image
+
+    import mpc_gym  # noqa: F401
+    from agents.evaluation import run_episode
+    from agents.registry import make_agent
+
+    env = gym.make("mpc_gym/TrackFollow-v0", track=track, plant=plant, delay=delay, laps=1,
+                   render_mode="rgb_array", render_size=size)
+    frames: list[Any] = []
+    counter = {"k": 0}
+
+    def on_step(e: Any, a: Any, obs: dict, info: dict) -> None:
+        counter["k"] += 1
+        if counter["k"] % every:
+            return
+        set_agent_overlays(e, a)
+        frame = e.render()
+        if frame is not None:
+            frames.append(Image.fromarray(np.asarray(frame)).convert("P", palette=Image.ADAPTIVE, colors=96))
+
+    try:
+        policy = make_agent(agent, env)
+        run_episode(policy, env, seed=0, on_step=on_step)
+    finally:
+        env.close()
+    if not frames:
+        raise RuntimeError("the renderer produced no frames")
+    out = Path(out_dir) / f"{agent}_lap.gif"
+    control_dt = 0.05
+    frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(1000 * control_dt * every),
+                   loop=0, optimize=True)
+    return out

@@ -1,0 +1,218 @@
+"""Run benchmark tasks, in parallel processes, each failure recorded rather than raised.
+
+A task is a run (:class:`~benchmarks.suite.spec.RunSpec`), the highway-env external check or
+the MPC GIF. :func:`execute` runs one task and never raises: an exception becomes the record's
+``error``. :func:`run_tasks` maps it over a process pool (spawned workers, one BLAS/torch
+thread each, so two cores are not oversubscribed) with a progress bar.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+import traceback
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .spec import RunSpec
+
+__all__ = ["Task", "execute", "run_one", "run_tasks", "failed_record", "RUN_FIELDS", "reference_time"]
+
+RUN_FIELDS = (
+    "agent", "track", "plant", "delay", "seed", "laps", "kind", "laps_completed", "lap_times",
+    "best_lap_time", "reference_lap_time", "best_lap_ratio", "mean_speed", "mean_abs_cte", "rms_cte",
+    "max_abs_cte", "off_track", "stalled", "completion", "distance", "sim_time", "steps", "wall_time",
+    "solve_ms", "failures", "error", "track_spec", "track_length", "trace_file", "solver",
+)
+"""Fields of a run record, in order (the first ones are those issue 5 names)."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work for a worker: ``kind`` is "run", "highway" or "gif"."""
+
+    kind: str
+    run: RunSpec | None = None
+    agent: str = "mpc"
+    seconds: float = 60.0
+    seed: int = 0
+    track: str = "lakeside"
+    plant: str = "dynamic"
+    delay: float = 0.1
+
+    @property
+    def cost(self) -> float:
+        """A rough relative cost, for scheduling the longest tasks first."""
+        if self.kind == "run" and self.run is not None:
+            from .spec import track_label
+
+            lengths = {"circle": 314.0, "oval": 1428.0, "lakeside": 1117.0, "technical": 1600.0,
+                       "sweeper": 2200.0, "kidney": 1400.0}
+            length = lengths.get(track_label(self.run.track), 4000.0)
+            return length * self.run.laps * (2.0 if self.run.agent.startswith("mpc") else 1.0)
+        if self.kind == "highway":
+            return 30.0 * self.seconds * 20
+        return 20000.0
+
+
+def _quiet() -> None:
+    """Worker set-up: headless pygame, one thread for BLAS and torch, no library warnings."""
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    warnings.filterwarnings("ignore")
+    try:  # only if torch is already importable: the PPO agent uses it
+        import torch
+
+        torch.set_num_threads(1)
+    except Exception:  # noqa: BLE001 - torch is optional
+        pass
+
+
+@functools.lru_cache(maxsize=64)
+def reference_time(track: str, vehicle_key: tuple) -> tuple[float, float]:
+    """``(reference lap time s, track length m)`` of a track spec for the default car."""
+    from mpc_gym.reference import reference_lap_time
+    from mpc_gym.track_library import make_track
+    from mpc_gym.vehicle import VehicleParams
+
+    tr = make_track(track)
+    return reference_lap_time(tr, VehicleParams(**dict(vehicle_key))), float(tr.length)
+
+
+def failed_record(spec: RunSpec, error: str, **extra: Any) -> dict[str, Any]:
+    """A run record with every metric empty and ``error`` set."""
+    rec: dict[str, Any] = {name: None for name in RUN_FIELDS}
+    rec.update(agent=spec.agent, track=spec.label, plant=spec.plant, delay=spec.delay, seed=spec.seed,
+               laps=spec.laps, kind=spec.kind, track_spec=spec.track, laps_completed=0, lap_times=[],
+               off_track=None, failures=0, error=error)
+    rec.update(extra)
+    return rec
+
+
+def run_one(spec: RunSpec, out_dir: str | Path | None = None,
+            make_agent: Callable[[str, Any], Any] | None = None) -> dict[str, Any]:
+    """Run one episode of ``spec``; return its record (never raises; errors are recorded).
+
+    With ``out_dir``, the per-step trace goes to ``out_dir/traces/<run_id>.npz`` and the record
+    names it in ``trace_file`` (relative to ``out_dir``).
+    """
+    import gymnasium as gym
+
+    import mpc_gym  # noqa: F401  (registers the environment)
+    from agents.evaluation import run_episode
+    from agents.registry import make_agent as default_make_agent
+
+    factory = make_agent or default_make_agent
+    t0 = time.perf_counter()
+    env = None
+    try:
+        env = gym.make("mpc_gym/TrackFollow-v0", track=spec.track, plant=spec.plant, delay=spec.delay,
+                       laps=spec.laps)
+        base = env.unwrapped
+        vehicle_key = tuple(sorted((f, getattr(base.vehicle, f)) for f in base.vehicle.__dataclass_fields__))
+        ref, length = reference_time(spec.track, vehicle_key)
+        agent = factory(spec.agent, env)
+        record, trace = run_episode(agent, env, seed=spec.seed)
+    except Exception as exc:  # noqa: BLE001 - a failed run is a result, not a crash
+        tb = traceback.format_exc(limit=4)
+        return failed_record(spec, f"{type(exc).__name__}: {exc}", traceback=tb,
+                             wall_time=time.perf_counter() - t0)
+    finally:
+        if env is not None:
+            env.close()
+    rec: dict[str, Any] = {name: None for name in RUN_FIELDS}
+    rec.update(record)
+    best = record["best_lap_time"]
+    rec.update(agent=spec.agent, track=spec.label, plant=spec.plant, delay=spec.delay, seed=spec.seed,
+               laps=spec.laps, kind=spec.kind, track_spec=spec.track, track_length=length,
+               reference_lap_time=ref, best_lap_ratio=(best / ref if best is not None else None), error=None)
+    if out_dir is not None:
+        folder = Path(out_dir) / "traces"
+        folder.mkdir(parents=True, exist_ok=True)
+        name = f"{spec.run_id}.npz"
+        np.savez_compressed(folder / name, **{k: v.astype(np.float32) for k, v in trace.items()})
+        rec["trace_file"] = f"traces/{name}"
+    return rec
+
+
+def execute(task: Task, out_dir: str | None = None) -> dict[str, Any]:
+    """Run any task; return ``{"kind": ..., "record": ...}`` (never raises)."""
+    _quiet()
+    if task.kind == "run":
+        assert task.run is not None
+        return {"kind": "run", "record": run_one(task.run, out_dir)}
+    try:
+        if task.kind == "highway":
+            from .highway import highway_check
+
+            return {"kind": "highway", "record": highway_check(task.agent, seconds=task.seconds, seed=task.seed,
+                                                               delay=task.delay)}
+        if task.kind == "gif":
+            from .media import mpc_lap_gif
+
+            path = mpc_lap_gif(Path(out_dir or "."), task.track, agent=task.agent, plant=task.plant,
+                               delay=task.delay)
+            return {"kind": "gif", "record": {"agent": task.agent, "file": path.name, "error": None}}
+        raise ValueError(f"unknown task kind {task.kind!r}")
+    except Exception as exc:  # noqa: BLE001
+        return {"kind": task.kind, "record": {"agent": task.agent, "error": f"{type(exc).__name__}: {exc}",
+                                              "traceback": traceback.format_exc(limit=4)}}
+
+
+def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = None,
+              progress: bool = True) -> list[dict[str, Any]]:
+    """Execute ``tasks`` on ``jobs`` processes (in this process when ``jobs == 1``).
+
+    Returns the results in the order of ``tasks``. The longest tasks are started first.
+    """
+    from tqdm.auto import tqdm
+
+    items = list(tasks)
+    order = sorted(range(len(items)), key=lambda i: -items[i].cost)
+    results: list[dict[str, Any] | None] = [None] * len(items)
+    out = str(out_dir) if out_dir is not None else None
+    bar = tqdm(total=len(items), desc="benchmark", unit="run", disable=not progress, dynamic_ncols=True)
+    try:
+        if jobs <= 1:
+            for i in order:
+                results[i] = execute(items[i], out)
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(processes=min(jobs, max(len(items), 1)), initializer=_quiet) as pool:
+                pending = {i: pool.apply_async(execute, (items[i], out)) for i in order}
+                done: set[int] = set()
+                while len(done) < len(pending):
+                    for i, res in pending.items():
+                        if i in done or not res.ready():
+                            continue
+                        try:
+                            results[i] = res.get()
+                        except Exception as exc:  # noqa: BLE001 - a dead worker is a failed task
+                            results[i] = _crashed(items[i], exc)
+                        done.add(i)
+                        bar.update(1)
+                    time.sleep(0.05)
+    finally:
+        bar.close()
+    return [r if r is not None else _crashed(t, RuntimeError("not run")) for r, t in zip(results, items)]
+
+
+def _crashed(task: Task, exc: BaseException) -> dict[str, Any]:
+    if task.kind == "run" and task.run is not None:
+        return {"kind": "run", "record": failed_record(task.run, f"{type(exc).__name__}: {exc}")}
+    return {"kind": task.kind, "record": {"agent": task.agent, "error": f"{type(exc).__name__}: {exc}"}}
+
+
+def spec_dict(spec: RunSpec) -> dict[str, Any]:
+    """A run spec as a plain dict."""
+    return asdict(spec)

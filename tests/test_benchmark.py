@@ -1,0 +1,192 @@
+"""The benchmark: the evaluation loop, failures recorded, CSV tracks, and --quick end to end."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mpc_gym  # noqa: F401
+from agents.evaluation import run_episode, start_options
+from agents.registry import agent_names, make_agent
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.suite import cli  # noqa: E402
+from benchmarks.suite.core import run_suite  # noqa: E402
+from benchmarks.suite.report import render_report  # noqa: E402
+from benchmarks.suite.results import load_results, validate_results  # noqa: E402
+from benchmarks.suite.runner import Task, run_one, run_tasks  # noqa: E402
+from benchmarks.suite.spec import RunSpec, Suite, default_suite, track_label  # noqa: E402
+
+
+class _Raises:
+    """An agent that fails on its fifth step."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.calls += 1
+        if self.calls > 4:
+            raise RuntimeError("boom")
+        return np.array([0.0, 0.5], dtype=np.float32), state
+
+
+class _Straight:
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.array([0.0, 0.2], dtype=np.float32), state
+
+
+def _square_csv(path: Path) -> Path:
+    """A rounded 200 m x 200 m square loop as an x,y waypoint file."""
+    t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    r = 100.0
+    x = r * np.sign(np.cos(t)) * np.abs(np.cos(t)) ** 0.5
+    y = r * np.sign(np.sin(t)) * np.abs(np.sin(t)) ** 0.5
+    with path.open("w") as fh:
+        fh.write("x,y\n")
+        for a, b in zip(x, y):
+            fh.write(f"{a:.4f},{b:.4f}\n")
+    return path
+
+
+def test_registry_names_and_unknown():
+    assert agent_names() == ["mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit"]
+    with pytest.raises(ValueError, match="unknown agent"):
+        make_agent("nope", None)
+
+
+def test_run_episode_record_and_trace():
+    env = gym.make("mpc_gym/TrackFollow-v0", track="circle", plant="kinematic", delay=0.1, laps=1)
+    record, trace = run_episode(make_agent("pure_pursuit", env), env, seed=0)
+    assert record["laps_completed"] == 1 and len(record["lap_times"]) == 1
+    assert record["best_lap_time"] == record["lap_times"][0]
+    assert record["solve_ms"] is None and record["failures"] == 0
+    assert 0.99 <= record["completion"] <= 1.0
+    assert record["rms_cte"] >= record["mean_abs_cte"] - 1e-12
+    assert len(trace["s"]) == record["steps"] + 1
+    assert trace["distance"][-1] == pytest.approx(record["distance"])
+
+
+def test_start_options_reproducible():
+    assert start_options(0) == {"s": 0.0, "n": 0.0, "heading": 0.0, "speed": 0.0}
+    assert start_options(3) == start_options(3)
+    assert start_options(3) != start_options(4)
+
+
+def test_stall_ends_episode():
+    class _Still:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.array([0.0, -1.0], dtype=np.float32), state
+
+    env = gym.make("mpc_gym/TrackFollow-v0", track="circle", laps=1)
+    record, _ = run_episode(_Still(), env, seed=0, stall_time=2.0)
+    assert record["stalled"] and record["sim_time"] < 3.0
+
+
+def test_a_run_that_raises_is_recorded(tmp_path):
+    spec = RunSpec("boom", "circle", laps=1)
+    rec = run_one(spec, tmp_path, make_agent=lambda name, env: _Raises())
+    assert rec["error"] == "RuntimeError: boom"
+    assert rec["laps_completed"] == 0 and rec["lap_times"] == []
+    rec2 = run_one(RunSpec("pure_pursuit", "no_such_track", laps=1), tmp_path)
+    assert rec2["error"] and "no_such_track" in rec2["error"]
+
+
+def test_run_tasks_survives_a_failure_and_keeps_order(tmp_path):
+    tasks = [Task("run", run=RunSpec("pure_pursuit", "circle", plant="kinematic", laps=1)),
+             Task("run", run=RunSpec("no_such_agent", "circle", laps=1)),
+             Task("nonsense")]
+    results = run_tasks(tasks, jobs=1, out_dir=tmp_path, progress=False)
+    assert [r["kind"] for r in results] == ["run", "run", "nonsense"]
+    assert results[0]["record"]["error"] is None and results[0]["record"]["laps_completed"] == 1
+    assert "unknown agent" in results[1]["record"]["error"]
+    assert "unknown task kind" in results[2]["record"]["error"]
+
+
+def test_csv_track_by_path_named_by_stem(tmp_path):
+    path = _square_csv(tmp_path / "square_loop.csv")
+    assert track_label(str(path)) == "square_loop"
+    rec = run_one(RunSpec("pure_pursuit", str(path), plant="kinematic", laps=1), tmp_path)
+    assert rec["error"] is None, rec["error"]
+    assert rec["track"] == "square_loop" and rec["laps_completed"] == 1
+    assert rec["reference_lap_time"] > 0 and rec["best_lap_ratio"] > 0.9
+
+
+def test_default_suite_definition():
+    suite = default_suite()
+    assert suite.tracks[:2] == ("lakeside", "technical")
+    assert suite.sweep and set(suite.sweep_agents) == {"mpc", "mpc_nocomp", "ppo"}
+    runs = suite.runs()
+    assert len({r.run_id for r in runs}) == len(runs)
+    sweep = [r for r in runs if r.kind == "sweep"]
+    assert sorted({r.delay for r in sweep}) == [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
+
+
+def test_cli_arguments_override_the_suite():
+    args = cli.build_parser().parse_args(["--agents", "mpc,ppo", "--tracks", "oval,x/y/my.csv", "--delays",
+                                          "0.1,0.2", "--laps", "2", "--seeds", "2", "--no-sweep"])
+    suite = cli.suite_from_args(args)
+    assert suite.agents == ("mpc", "ppo") and suite.tracks == ("oval", "x/y/my.csv")
+    assert suite.delays == (0.1, 0.2) and suite.laps == 2 and suite.seeds == 2 and not suite.sweep
+    with pytest.raises(SystemExit):
+        cli.suite_from_args(cli.build_parser().parse_args(["--agents", "mpc,bogus"]))
+
+
+def test_quick_end_to_end(tmp_path):
+    """The --quick path on a tiny configuration: valid results.json, results.csv, report.md, a PNG."""
+    suite = Suite(agents=("pure_pursuit", "ppo_missing_agent"), tracks=("circle",), laps=1,
+                  highway_check=True, highway_seconds=3.0, name="quick")
+    doc = run_suite(suite, tmp_path, jobs=1, progress=False, command="pytest")
+    assert validate_results(load_results(tmp_path)) == []
+    loaded = json.loads((tmp_path / "results.json").read_text())
+    assert loaded["version"] == 1
+    for key in ("mu", "top_speed", "max_accel", "max_brake", "wheelbase", "mass"):
+        assert key in loaded["vehicle"]
+    by_agent = {r["agent"]: r for r in loaded["runs"]}
+    assert by_agent["pure_pursuit"]["laps_completed"] == 1 and by_agent["pure_pursuit"]["error"] is None
+    assert "unknown agent" in by_agent["ppo_missing_agent"]["error"]
+    assert loaded["highway_check"][0]["agent"] == "pure_pursuit"
+    assert loaded["highway_check"][0]["error"] is None
+    assert loaded["highway_check"][0]["progress"] > 10.0
+    with (tmp_path / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2
+    report = (tmp_path / "report.md").read_text()
+    assert "| circle |" in report and "highway-env" in report and "gymnasium" in report
+    assert list(tmp_path.glob("*.png"))
+    assert doc["environment"]["outputs"]["problems"] == []
+
+
+def test_report_renders_from_a_document_alone():
+    runs = [{"agent": "mpc", "track": "oval", "plant": "dynamic", "delay": 0.1, "seed": 0, "laps": 3, "kind": "main",
+             "laps_completed": 3, "lap_times": [50.0, 44.0, 44.5], "best_lap_time": 44.0, "reference_lap_time": 40.0,
+             "mean_speed": 30.0, "mean_abs_cte": 0.2, "rms_cte": 0.25, "max_abs_cte": 0.9, "off_track": False,
+             "completion": 1.0, "solve_ms": {"median": 0.1, "p99": 0.3, "max": 0.5}, "failures": 0, "error": None},
+            {"agent": "ppo", "track": "oval", "plant": "dynamic", "delay": 0.1, "seed": 0, "laps": 3, "kind": "main",
+             "laps_completed": 0, "lap_times": [], "best_lap_time": None, "reference_lap_time": 40.0,
+             "mean_speed": None, "mean_abs_cte": None, "rms_cte": None, "max_abs_cte": None, "off_track": None,
+             "solve_ms": None, "failures": 0, "error": "FileNotFoundError: no policy"}]
+    doc = {"version": 1, "vehicle": {"mu": 1.0, "top_speed": 44.7, "max_accel": 5.0, "max_brake": 8.0}, "runs": runs}
+    assert validate_results(doc) == []
+    text = render_report(doc)
+    assert "+10.0%" in text and "44.00" in text and "no policy" in text
+    bad = {"version": 2, "vehicle": {}, "runs": [{"agent": "x"}]}
+    assert len(validate_results(bad)) > 3
+
+
+def test_cli_quick_on_two_processes(tmp_path):
+    """`run_benchmark.py --quick` through its own entry point, with worker processes."""
+    code = cli.main(["--quick", "--agents", "pure_pursuit", "--jobs", "2", "--out", str(tmp_path), "--no-progress"])
+    assert code == 0
+    doc = load_results(tmp_path)
+    assert validate_results(doc) == [] and doc["runs"][0]["laps_completed"] == 1
+    assert doc["suite"]["name"] == "quick" and (tmp_path / "report.md").is_file()
+    assert (tmp_path / "traces").is_dir() and list(tmp_path.glob("paths_*.png"))
