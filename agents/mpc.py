@@ -144,13 +144,17 @@ class MPCConfig:
     """Acceleration per unit throttle of the classic longitudinal model, m/s^2."""
     speed_profile: bool = True
     """Curvature-aware reference speed from the waypoints."""
-    a_lat_ref: float = 8.5
+    a_lat_ref: float = 7.5
     """Lateral acceleration of the reference speed profile, m/s^2."""
     a_brake_ref: float = 6.0
     """Braking deceleration assumed by the profile's backward pass, m/s^2."""
     lateral_accel_limit: bool = True
     """Limit ``v^2 |kappa_ref| <= a_lat_max`` at every stage (soft, ``weights.speed_limit``)."""
-    a_lat_max: float = 9.0
+    friction_circle: bool = False
+    """Make the limit a friction circle ``sqrt(a_x^2 + (v^2 kappa_ref)^2) <= a_lat_max`` (the
+    plant's tyres lose lateral grip while driving or braking hard), and let the speed profile's
+    braking share that circle with cornering."""
+    a_lat_max: float = 8.0
     """Lateral acceleration limit of that constraint, m/s^2."""
     reference_point_offset: float = 0.0
     """Distance from the rear axle forward to the pose point, m (the CoG ``lr`` on the dynamic
@@ -216,6 +220,7 @@ class MPCConfig:
             accel_gain=1.0,
             speed_profile=False,
             lateral_accel_limit=False,
+            friction_circle=False,
             tyre_slip=False,
             weights=MPCWeights(),
             ref_v=40 * MPH,
@@ -224,8 +229,7 @@ class MPCConfig:
 
 
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, delay=0.0, throttle_delay=None, control_dt=1.0,
-                      physics_dt=1.0, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, a_lat_max=1.0,
-                      brake_fallback=0.0)
+                      physics_dt=1.0, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}
 
@@ -408,7 +412,8 @@ class MPCAgent:
             kappa = np.abs(kappa_stage)
             p[lay.vmax] = np.minimum(np.sqrt(cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
         if cfg.speed_profile:
-            prof = speed_profile(path, cfg.ref_v, cfg.a_lat_ref, cfg.a_brake_ref)
+            grip = cfg.a_lat_max if (cfg.friction_circle and cfg.lateral_accel_limit) else None
+            prof = speed_profile(path, cfg.ref_v, cfg.a_lat_ref, cfg.a_brake_ref, grip)
             p[lay.vref] = np.interp(s_stage, path.s, prof)
         else:
             p[lay.vref] = cfg.ref_v

@@ -338,7 +338,15 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             sq(w.throttle_rate) * (uk[1] - prev[1]),
         ]
         if cfg.lateral_accel_limit:
-            res.append(sq(w.speed_limit) * ca.fmax(x_next[3] - vmax[k], 0.0))
+            if getattr(cfg, "friction_circle", False):
+                # Combined grip: sqrt(a_x^2 + a_y^2) <= a_lat_max with a_y = v^2 kappa_ref and a_x
+                # the model's longitudinal acceleration (drag included, as in the plant's ellipse).
+                a_x = longitudinal_model(cfg, vehicle, xk[3], uk[1], CASADI_OPS)
+                a_y = xk[3] ** 2 * p[lay.kappa][k]
+                total = ca.sqrt(a_x * a_x + a_y * a_y + 1e-6)
+                res.append(sq(w.speed_limit) * ca.fmax(total - cfg.a_lat_max, 0.0))
+            else:
+                res.append(sq(w.speed_limit) * ca.fmax(x_next[3] - vmax[k], 0.0))
         prev = uk
         states.append(x_next)
         xk = x_next

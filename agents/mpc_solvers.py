@@ -128,8 +128,13 @@ class IpoptSolver:
 
 
 def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: float,
-                       regularisation: float = 1e-9) -> ca.Function:
+                       regularisation: float = 1e-9,
+                       line_search: tuple[float, ...] = (0.5, 0.25)) -> ca.Function:
     """The whole SQP as one CasADi function ``(u0, p) -> (u, states, iterations, step_norm)``.
+
+    Each iteration takes the full Gauss-Newton step or, when the objective is lower there, one
+    of the shorter steps ``line_search`` (fractions of it): this stops the cycling a full-step
+    Gauss-Newton method shows at the kinks of the throttle map and the soft constraints.
 
     Iterations are unrolled ``max_iter`` times; each is a ``Function.conditional`` that skips the
     QP once the previous step's inf-norm is below ``tol``, so converged solves cost little.
@@ -163,7 +168,17 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     if ng:
         qp_args.update(a=args["A"], lba=args["lba"], uba=args["uba"])
     d = qp(**qp_args)["x"]
-    step = ca.Function("sqp_step", [um, pm, dn], [um + d, ca.norm_inf(d), ca.MX(1)])
+    # Globalisation: the best of a few step lengths on the objective (the QP step stays inside
+    # the box for every length in (0, 1], so the objective is the merit function).
+    f_obj = ca.Function("objective", [u, p], [0.5 * ca.sumsqr(r)])
+    best, f_best = um + d, f_obj(um + d, pm)
+    for alpha in line_search:
+        cand = um + alpha * d
+        f_c = f_obj(cand, pm)
+        better = f_c < f_best
+        best = ca.if_else(better, cand, best)
+        f_best = ca.if_else(better, f_c, f_best)
+    step = ca.Function("sqp_step", [um, pm, dn], [best, ca.norm_inf(best - um), ca.MX(1)])
     skip = ca.Function("sqp_skip", [um, pm, dn], [um, dn, ca.MX(0)])
     cond = ca.Function.conditional("sqp_iter", [skip], step)
 

@@ -159,12 +159,21 @@ def fit_poly3(points: np.ndarray) -> np.ndarray:
     return coeffs
 
 
-def speed_profile(path: Path, v_max: float, a_lat: float, a_brake: float) -> np.ndarray:
+def speed_profile(path: Path, v_max: float, a_lat: float, a_brake: float,
+                  a_grip: float | None = None) -> np.ndarray:
     """Speed limit at the path's points, m/s: ``min(v_max, sqrt(a_lat / |kappa|))`` with a
-    backward pass so that braking at ``a_brake`` m/s^2 reaches every later limit in time."""
+    backward pass so that braking at ``a_brake`` m/s^2 reaches every later limit in time.
+
+    With ``a_grip`` (m/s^2) braking shares a friction circle with cornering: the deceleration
+    available at a point is ``min(a_brake, sqrt(a_grip^2 - (v^2 kappa)^2))`` (at least 1 m/s^2).
+    """
     kappa = np.abs(path.curvature())
     v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
     ds = np.diff(path.s)
     for i in range(len(v) - 2, -1, -1):
-        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * a_brake * ds[i]))
+        decel = a_brake
+        if a_grip is not None:
+            a_y = v[i + 1] ** 2 * kappa[i + 1]
+            decel = min(a_brake, math.sqrt(max(a_grip * a_grip - a_y * a_y, 1.0)))
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * decel * ds[i]))
     return v
