@@ -190,3 +190,11 @@ def test_cli_quick_on_two_processes(tmp_path):
     assert validate_results(doc) == [] and doc["runs"][0]["laps_completed"] == 1
     assert doc["suite"]["name"] == "quick" and (tmp_path / "report.md").is_file()
     assert (tmp_path / "traces").is_dir() and list(tmp_path.glob("paths_*.png"))
+
+
+def test_same_run_same_numbers(tmp_path):
+    spec = RunSpec("pure_pursuit", "circle", plant="dynamic", laps=1, seed=2)
+    a, b = run_one(spec, tmp_path), run_one(spec, tmp_path)
+    for rec in (a, b):
+        rec.pop("wall_time")
+    assert a == b

@@ -254,9 +254,9 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     env = document.get("environment", {})
     suite = document.get("suite", {})
     vehicle = document.get("vehicle", {})
-    cells = aggregate(runs)
     preferred = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit")
     main = [r for r in runs if r.get("kind", "main") == "main"]
+    cells = aggregate(main)
     agents = _order((r["agent"] for r in main), preferred)
     tracks = list(dict.fromkeys(r["track"] for r in main))
     lines = ["# mpc-gym benchmark report", ""]
