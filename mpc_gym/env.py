@@ -234,7 +234,7 @@ class TrackFollowEnv(gym.Env):
         self._time = t_prev + self.control_dt
         s_prev = self._s
         track = self.track
-        self._s, self._n, self._track_heading = track.project(state[0], state[1], s_prev)
+        self._s, self._n, self._track_heading = track.project(state[0], state[1], s_prev + state[3] * self.control_dt)
         length = track.length
         ds = (self._s - s_prev + 0.5 * length) % length - 0.5 * length
         self._lap_timer.advance(ds, t_prev, self._time)

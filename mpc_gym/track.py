@@ -470,14 +470,35 @@ class Track:
         return s, n, head
 
     # Sampling ------------------------------------------------------------------------------
+    def _points(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centre-line x and y (m) at the flat arc lengths ``s`` (any real values).
+
+        The hot path of the observations: one gather of the cubic coefficients and Horner's
+        rule, no broadcasting of (K, 2) temporaries.
+        """
+        q = np.floor(s * self._inv_ds)
+        t = s - q * self._ds
+        i = q.astype(np.intp)
+        i %= self._m
+        x0, x1, x2, x3, y0, y1, y2, y3 = self._coef_t[:8].take(i, axis=1)
+        return ((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0
+
     def waypoints_ahead(self, s: float, count: int, spacing: float) -> np.ndarray:
         """``(count, 2)`` centre-line points at ``s + k * spacing``, k = 0..count-1 (m)."""
-        return self.position(float(s) + spacing * np.arange(count))
+        x, y = self._points(float(s) + spacing * np.arange(count))
+        out = np.empty((count, 2))
+        out[:, 0] = x
+        out[:, 1] = y
+        return out
 
     def waypoints_ahead_many(self, s: np.ndarray, count: int, spacing: float) -> np.ndarray:
         """``(K, count, 2)`` centre-line points ahead of each of ``K`` arc lengths ``s`` (m)."""
         s = np.asarray(s, dtype=float).reshape(-1, 1)
-        return self.position(s + spacing * np.arange(count)[None, :])
+        x, y = self._points((s + spacing * np.arange(count)[None, :]).ravel())
+        out = np.empty((s.shape[0], count, 2))
+        out[..., 0] = x.reshape(-1, count)
+        out[..., 1] = y.reshape(-1, count)
+        return out
 
     def edges(self, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         """Left and right edge polylines ``(P, 2)``, closed (the first point repeated last)."""

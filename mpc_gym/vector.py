@@ -205,7 +205,8 @@ class BatchedTrackSim:
         t_prev = self.time
         self.time = t_prev + self.control_dt
         s_prev = self.s
-        self._project(s_guess=s_prev)
+        # Guess where the car went along the line: Newton then converges in one or two steps.
+        self._project(s_guess=s_prev + state[3] * self.control_dt)
         length = self.track_length
         ds = (self.s - s_prev + 0.5 * length) % length - 0.5 * length
         self._advance_laps(ds, t_prev)
