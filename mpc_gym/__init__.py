@@ -10,16 +10,22 @@
 
 from gymnasium.envs.registration import register
 
+from .reference import reference_lap_time, speed_profile
 from .rewards import RewardWeights
 from .track import Track
+from .track_library import BUILTIN_TRACKS, make_track
 from .vehicle import VehicleParams
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Track",
+    "make_track",
+    "BUILTIN_TRACKS",
     "VehicleParams",
     "RewardWeights",
+    "reference_lap_time",
+    "speed_profile",
     "__version__",
 ]
 
