@@ -119,6 +119,9 @@ class MPCConfig:
     """SQP iteration limit."""
     tol: float = 1e-8
     """SQP convergence: inf-norm of the step (normalised controls)."""
+    accept_tol: float = 1e-2
+    """A solve that hits ``max_iter`` is still used when its last step is below this (counted as
+    "not_converged"); above it the agent falls back to the previous plan."""
     latency_compensation: bool = True
     """Predict the car through the delay with the commands still in the pipeline."""
     delay: float = 0.1
@@ -136,6 +139,9 @@ class MPCConfig:
     travels at the slip angle, the heading error is measured on the direction of travel, and the
     steering command adds the understeer angle for the planned lateral acceleration
     (:class:`agents.mpc_model.SlipModel`)."""
+    poly_fit_distance: float = 40.0
+    """With ``reference="poly3"``: fit the cubic to the waypoints within this arc length, m (the
+    lake-track simulator sent six waypoints, a few tens of metres)."""
     small_angle: bool = False
     """Model ``psi' = v delta / L`` (classic) instead of ``v tan(delta) / L``."""
     longitudinal: str = "throttle_map"
@@ -172,7 +178,7 @@ class MPCConfig:
             bad("substeps", "must be an integer >= 1")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             bad("max_iter", "must be an integer >= 1")
-        for name in ("dt", "ref_v", "control_dt", "physics_dt", "tol", "a_lat_ref", "a_brake_ref",
+        for name in ("dt", "ref_v", "control_dt", "physics_dt", "tol", "accept_tol", "poly_fit_distance", "a_lat_ref", "a_brake_ref",
                      "a_lat_max", "accel_gain"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -211,7 +217,7 @@ class MPCConfig:
     @classmethod
     def udacity(cls, **overrides: Any) -> "MPCConfig":
         """The classic lake-track controller: cubic fit, ``v/L delta``, ``v' = throttle``,
-        constant reference speed, no friction constraint. Its reference speed (40 mph) is the
+        constant reference speed, no friction constraint. Its reference speed (35 mph) is the
         one that "just makes all corners" of the lakeside track on the dynamic plant."""
         base = cls(
             reference="poly3",
@@ -223,13 +229,14 @@ class MPCConfig:
             friction_circle=False,
             tyre_slip=False,
             weights=MPCWeights(),
-            ref_v=40 * MPH,
+            ref_v=35 * MPH,
         )
         return replace(base, **overrides)
 
 
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, delay=0.0, throttle_delay=None, control_dt=1.0,
-                      physics_dt=1.0, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0)
+                      physics_dt=1.0, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
+                      poly_fit_distance=1.0)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}
 
@@ -239,7 +246,8 @@ def _build(cfg: MPCConfig, vehicle: VehicleParams) -> tuple[Any, IpoptSolver | S
     key = (replace(cfg, **_RUNTIME_FIELDS), vehicle)
     if key not in _BUILT:
         problem = build_problem(cfg, vehicle)
-        _BUILT[key] = (problem, make_solver(problem, cfg.solver, cfg.qp_solver, cfg.max_iter, cfg.tol))
+        _BUILT[key] = (problem, make_solver(problem, cfg.solver, cfg.qp_solver, cfg.max_iter, cfg.tol,
+                                            cfg.accept_tol))
     return _BUILT[key]
 
 
@@ -405,7 +413,8 @@ class MPCAgent:
         p[lay.kappa] = kappa_stage
         self._kappa_apply = float(np.interp(s_stage[0] - self._v_apply * cfg.dt, path.s, kappa_path))
         if cfg.reference == "poly3":
-            p[lay.poly] = fit_poly3(local)
+            near = path.points[path.s <= max(cfg.poly_fit_distance, 1.0)]
+            p[lay.poly] = fit_poly3(near if len(near) >= 2 else local)
         px, py, ph = path.sample(s_stage)
         p[lay.xr], p[lay.yr], p[lay.psir] = px, py, ph
         if cfg.lateral_accel_limit:

@@ -276,8 +276,9 @@ class SQPSolver:
     """Gauss-Newton SQP on the condensed problem, uncompiled (``compiled=False``) or as C."""
 
     def __init__(self, problem: Problem, qp_solver: str = "daqp", max_iter: int = 15, tol: float = 1e-9,
-                 compiled: bool = True) -> None:
+                 compiled: bool = True, accept_tol: float = 1e-2) -> None:
         self.problem = problem
+        self.accept_tol = accept_tol
         self.max_iter = max_iter
         self.tol = tol
         self._n = problem.u.numel() // NU
@@ -316,15 +317,17 @@ class SQPSolver:
             status = "ok"
         else:
             status = "max_iter"
-        success = finite and step_norm <= max(1e3 * self.tol, 1e-4)
+        # Not converged within max_iter but the last step was small: usable (status "max_iter").
+        success = finite and step_norm <= max(self.tol, self.accept_tol)
         return SolveResult(u.reshape(-1, NU), states.reshape(-1, self._nx), int(it[0]), status, step_norm, success)
 
 
 def make_solver(problem: Problem, name: str, qp_solver: str = "daqp", max_iter: int = 15,
-                tol: float = 1e-9) -> IpoptSolver | SQPSolver:
+                tol: float = 1e-9, accept_tol: float = 1e-2) -> IpoptSolver | SQPSolver:
     """Solver variant ``name`` ("sqp_c", "sqp" or "ipopt") for ``problem``."""
     if name == "ipopt":
         return IpoptSolver(problem)
     if name in ("sqp", "sqp_c"):
-        return SQPSolver(problem, qp_solver=qp_solver, max_iter=max_iter, tol=tol, compiled=name == "sqp_c")
+        return SQPSolver(problem, qp_solver=qp_solver, max_iter=max_iter, tol=tol, compiled=name == "sqp_c",
+                         accept_tol=accept_tol)
     raise ValueError(f"unknown solver {name!r}; use 'sqp_c', 'sqp' or 'ipopt'")
