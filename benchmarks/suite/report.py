@@ -234,6 +234,64 @@ def sweep_table(runs: list[dict[str, Any]], plant: str, track: str, agents: list
     return markdown_table(["agent"] + [f"{d:.2f} s" for d in delays], rows)
 
 
+def solver_table(runs: list[dict[str, Any]]) -> str | None:
+    """Solve times per agent over all its runs: medians of the run medians and p99s, worst max (ms),
+    solves that fell back to the shifted plan or braking, and the solver's name."""
+    rows = []
+    for a in dict.fromkeys(r["agent"] for r in runs):
+        rs = [r for r in runs if r["agent"] == a and r.get("error") is None and r.get("solve_ms")]
+        if not rs:
+            continue
+        med = _median([r["solve_ms"].get("median") for r in rs])
+        p99 = _median([r["solve_ms"].get("p99") for r in rs])
+        mx = _max([r["solve_ms"].get("max") for r in rs])
+        solves = sum(int((r.get("solver") or {}).get("solves") or 0) for r in rs)
+        name = next(((r.get("solver") or {}).get("solver") for r in rs if (r.get("solver") or {}).get("solver")), "-")
+        rows.append([a, str(name), str(solves), _fmt(med, 3), _fmt(p99, 3), _fmt(mx, 3),
+                     str(sum(int(r.get("failures") or 0) for r in rs))])
+    if not rows:
+        return None
+    return markdown_table(["agent", "solver", "solves", "median ms", "p99 ms (median of runs)", "worst max ms",
+                           "fallbacks"], rows, "llrrrrr")
+
+
+def sweep_paragraph(runs: list[dict[str, Any]], agents: list[str]) -> str:
+    """Which delays each sweep agent still laps cleanly, and how its error grows."""
+    sweep = [r for r in runs if r.get("kind") == "sweep"]
+    parts = []
+    for a in agents:
+        rs = sorted((r for r in sweep if r["agent"] == a), key=lambda r: r["delay"])
+        if not rs:
+            continue
+        if all(r.get("error") for r in rs):
+            parts.append(f"{a} failed with an error at every delay")
+            continue
+        clean = [r for r in rs if r.get("error") is None and r.get("best_lap_time") is not None
+                 and not r.get("off_track")]
+        if not clean:
+            parts.append(f"{a} completed no clean lap at any delay")
+            continue
+        delays = ", ".join(f"{r['delay']:.2f}" for r in clean)
+        lo, hi = clean[0], clean[-1]
+        parts.append(f"{a} lapped cleanly at {delays} s (mean |cte| {lo['mean_abs_cte']:.2f} m at "
+                     f"{lo['delay']:.2f} s, {hi['mean_abs_cte']:.2f} m at {hi['delay']:.2f} s)")
+    return ("In the delay sweep, " + "; ".join(parts) + ".") if parts else ""
+
+
+def highway_paragraph(checks: list[dict[str, Any]]) -> str:
+    """One sentence per agent of the external check."""
+    parts = []
+    for c in checks:
+        if c.get("error"):
+            parts.append(f"{c.get('agent')} failed ({str(c['error'])[:120]})")
+            continue
+        end = "left the road" if c["off_road"] else "stayed on the road"
+        parts.append(f"{c['agent']} drove {c['laps']:.2f} laps ({c['progress']:.0f} m) in {c['sim_time']:.0f} s at "
+                     f"{c['mean_speed']:.1f} m/s mean with a mean lane-centre error of "
+                     f"{c['mean_abs_lane_error']:.2f} m (max {c['max_abs_lane_error']:.2f} m) and {end}")
+    return ("On highway-env's racetrack-v0, " + "; ".join(parts) + ".") if parts else ""
+
+
 def highway_table(checks: list[dict[str, Any]]) -> str:
     """The external check on highway-env's racetrack-v0, one row per agent."""
     rows = []
@@ -290,7 +348,14 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
         table = sweep_table(runs, sweep[0]["plant"], track, sagents)
         if table:
             lines += ["", f"## Delay sweep on {track} ({sweep[0]['plant']} plant)", "",
-                      "Best lap (s) / mean |cte| (m) against the actuation delay.", "", table]
+                      "Best lap (s) / mean |cte| (m) against the actuation delay.", "",
+                      sweep_paragraph(runs, sagents), "", table]
+    solver = solver_table(runs)
+    if solver:
+        lines += ["", "## Solve times", "",
+                  "Wall time of each solve, measured by the agent around its solver call, over every run "
+                  "(machine shared with other work; see the MPC's own speed benchmark for quiet figures).",
+                  "", solver]
     checks = document.get("highway_check") or []
     lines += ["", "## External check: highway-env racetrack-v0", ""]
     if checks:
@@ -299,7 +364,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                      "Kinematics observation (absolute x, y, vx, vy, heading) and lane geometry (centre points "
                      "of the lane the car starts in, every 5 m ahead) into our agent's observation. The lane-"
                      "centre error is highway-env's own `lane.local_coordinates` lateral offset from that lane.")
-        lines += ["", highway_table(checks)]
+        lines += ["", highway_paragraph(checks), "", highway_table(checks)]
     else:
         lines.append("Not run in this suite.")
     errors = [r for r in runs if r.get("error")]
