@@ -55,8 +55,9 @@ class MPCWeights:
 
     The field defaults are the classic lake-track controller's common practice (errors in the
     thousands, the steering rate in the hundreds, the rest small), used by
-    :meth:`MPCConfig.udacity`; :meth:`tuned` raises the steering-rate weight to 10,000, which
-    removes the weave the classic weights start at 20 m/s on the dynamic plant with 100 ms delay.
+    :meth:`MPCConfig.udacity`. On the dynamic plant with 100 ms delay those weights start a weave
+    at 20 m/s that grows into a spin; :meth:`tuned` lowers the lateral gain and raises the
+    steering-rate weight, which removes it up to top speed.
     """
 
     cte: float = 2000.0
@@ -84,8 +85,9 @@ class MPCWeights:
 
     @classmethod
     def tuned(cls) -> "MPCWeights":
-        """The default configuration's weights (classic ones with steer_rate = 10,000)."""
-        return cls(steer_rate=10_000.0)
+        """The default configuration's weights: the classic ones with cte = 500 and steer_rate =
+        20,000 (scaled further with speed by ``MPCConfig.steer_rate_speed``)."""
+        return cls(cte=500.0, steer_rate=20_000.0)
 
 
 @dataclass(frozen=True)
@@ -165,6 +167,9 @@ class MPCConfig:
     reference_point_offset: float = 0.0
     """Distance from the rear axle forward to the pose point, m (the CoG ``lr`` on the dynamic
     plant, 0 on the kinematic one). Errors are measured at the pose point."""
+    steer_rate_speed: float = 20.0
+    """Above this speed (m/s) the steering-rate weight grows with ``(v / steer_rate_speed)^2``
+    (v the speed when the plan starts); 0 disables. Damps the weave at high speed."""
     brake_fallback: float = -0.5
     """Throttle of the safe braking command used when no plan is available, normalised."""
 
@@ -183,7 +188,7 @@ class MPCConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 bad(name, "must be a finite number > 0")
-        for name in ("delay", "reference_point_offset"):
+        for name in ("delay", "reference_point_offset", "steer_rate_speed"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 bad(name, "must be a finite number >= 0")
@@ -229,6 +234,7 @@ class MPCConfig:
             friction_circle=False,
             tyre_slip=False,
             weights=MPCWeights(),
+            steer_rate_speed=0.0,
             ref_v=35 * MPH,
         )
         return replace(base, **overrides)

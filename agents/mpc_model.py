@@ -310,6 +310,10 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     epsi = x0[2] - ca.atan(dpoly(x0[0]))
     prev = u_prev
     sq = ca.sqrt
+    # Steering-rate weight grows with speed squared above steer_rate_speed (a lateral-jerk-like
+    # penalty: the same steering change yields v^2/L times the lateral acceleration change).
+    v_rate = getattr(cfg, "steer_rate_speed", 0.0)
+    rate_scale = ca.fmax(1.0, (x0[3] / v_rate) ** 2) if v_rate > 0 else 1.0
     for k in range(n):
         uk = u[NU * k: NU * (k + 1)]
         delta = uk[0] * vehicle.max_steer
@@ -334,7 +338,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             sq(w.v) * (x_next[3] - vref[k]),
             sq(w.steer) * delta,
             sq(w.throttle) * uk[1],
-            sq(w.steer_rate) * (uk[0] - prev[0]) * vehicle.max_steer,
+            sq(w.steer_rate) * rate_scale * (uk[0] - prev[0]) * vehicle.max_steer,
             sq(w.throttle_rate) * (uk[1] - prev[1]),
         ]
         if cfg.lateral_accel_limit:
