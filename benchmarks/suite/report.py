@@ -273,8 +273,11 @@ def sweep_paragraph(runs: list[dict[str, Any]], agents: list[str]) -> str:
             continue
         delays = ", ".join(f"{r['delay']:.2f}" for r in clean)
         lo, hi = clean[0], clean[-1]
-        parts.append(f"{a} lapped cleanly at {delays} s (mean |cte| {lo['mean_abs_cte']:.2f} m at "
-                     f"{lo['delay']:.2f} s, {hi['mean_abs_cte']:.2f} m at {hi['delay']:.2f} s)")
+        if lo is hi:
+            parts.append(f"{a} lapped cleanly only at {delays} s (mean |cte| {lo['mean_abs_cte']:.2f} m)")
+        else:
+            parts.append(f"{a} lapped cleanly at {delays} s (mean |cte| {lo['mean_abs_cte']:.2f} m at "
+                         f"{lo['delay']:.2f} s, {hi['mean_abs_cte']:.2f} m at {hi['delay']:.2f} s)")
     return ("In the delay sweep, " + "; ".join(parts) + ".") if parts else ""
 
 
@@ -376,11 +379,12 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
         for err, where in seen.items():
             lines.append(f"- `{err[:300]}` in {len(where)} run(s): {', '.join(where[:6])}"
                          + (" ..." if len(where) > 6 else ""))
-    if plots:
+    media = [m for m in document.get("media") or [] if m.get("file")]
+    if plots or media:
         lines += ["", "## Plots", ""]
         for p in plots:
             lines.append(f"![{p}]({p})")
-    media = [m for m in document.get("media") or [] if m.get("file")]
-    for m in media:
-        lines += ["", f"![MPC lap]({m['file']})"]
+        for m in media:
+            lines += ["", f"One lap of {m.get('agent', 'the MPC')} with its predicted path (green) and reference "
+                      "(yellow):", "", f"![{m['file']}]({m['file']})"]
     return "\n".join(lines) + "\n"
