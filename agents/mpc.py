@@ -288,7 +288,12 @@ class MPCAgent:
 
     @classmethod
     def for_env(cls, env: Any, config: MPCConfig | None = None) -> "MPCAgent":
-        """An agent configured from ``env`` (delay, control period, vehicle, reference point)."""
+        """An agent configured from ``env`` (delay, control period, vehicle, reference point).
+
+        When the environment renders, the agent feeds its overlays (green prediction, yellow
+        reference) through ``env.unwrapped.set_overlay`` after every solve. On the kinematic
+        plant (which does not slip) the tyre-slip correction is switched off.
+        """
         base = env.unwrapped
         cfg = config if config is not None else MPCConfig.default()
         vehicle: VehicleParams = getattr(base, "vehicle", VehicleParams())
@@ -303,7 +308,7 @@ class MPCAgent:
             physics_dt=float(getattr(base, "physics_dt", 0.01)),
             reference_point_offset=vehicle.lr if plant == "dynamic" else 0.0,
         )
-        if plant != "dynamic" and cfg.tyre_slip and config is None:
+        if plant != "dynamic" and cfg.tyre_slip:
             cfg = replace(cfg, tyre_slip=False)  # the kinematic plant does not slip
         agent = cls(cfg, vehicle)
         agent._env = base
@@ -445,6 +450,10 @@ class MPCAgent:
         self._plan_age = 0
         self._plan_states = result.states
         self._update_overlays(result.states, path, local, xr, yr, psi)
+        env = getattr(self, "_env", None)
+        if env is not None and getattr(env, "render_mode", None) and hasattr(env, "set_overlay"):
+            for name, (points, colour) in self.overlays().items():
+                env.set_overlay(name, points, colour)
         return self._plan[0].copy()
 
     def _latency_state(self, v: float, kappa: float = 0.0) -> np.ndarray:

@@ -3,8 +3,10 @@
 The problem is *condensed*: the only decision variables are the N normalised controls
 ``u_k = (steer_k, throttle_k)`` in [-1, 1]^2; the predicted states are explicit functions of the
 controls (a forward simulation of the vehicle model). The objective is a sum of squares
-``0.5 |r(u, p)|^2`` (so Gauss-Newton applies), and the only general constraints are the optional
-lateral-acceleration limits ``|v_k^2 tan(delta_k) / L| <= a_lat_max``.
+``0.5 |r(u, p)|^2`` (so Gauss-Newton applies) and the only constraints are the control bounds:
+the optional grip limits (``v^2 |kappa_ref| <= a_lat_max``, or the friction circle
+``sqrt(a_x^2 + a_y^2) <= a_lat_max``) are stiff soft constraints ``w max(0, excess)^2``, so every
+QP is feasible.
 
 All quantities are in the *car frame* at the time the solve starts: origin at the rear axle,
 x forward, y left, heading 0. Units: metres, seconds, radians, m/s.
@@ -28,20 +30,19 @@ from typing import Any
 
 import casadi as ca
 
-from mpc_gym.vehicle import (CASADI_OPS, VehicleParams, dynamic_step, kinematic_rhs, longitudinal_accel,
-                             rk2_step)
+from mpc_gym.vehicle import CASADI_OPS, VehicleParams, kinematic_rhs, longitudinal_accel, rk2_step
 
 __all__ = ["ProblemLayout", "Problem", "build_problem", "model_step_function"]
 
 NX = 4
 """Kinematic model state dimension: x, y, psi, v."""
-NX_DYNAMIC = 6
-"""Dynamic model state dimension: x, y, psi, vx, vy, r."""
 
 
 def state_size(cfg: Any) -> int:
-    """State dimension of the model selected by ``cfg.model``."""
-    return NX_DYNAMIC if getattr(cfg, "model", "kinematic") == "dynamic" else NX
+    """State dimension of the model (the kinematic bicycle: x, y, psi, v)."""
+    return NX
+
+
 NU = 2
 """Control dimension: normalised steering, throttle."""
 
@@ -134,10 +135,6 @@ def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
 
     ``kappa`` is the reference curvature (1/m) the tyre-slip correction uses (ignored without it).
 
-    With ``cfg.model == "dynamic"``: the plant's own single-track step
-    :func:`mpc_gym.vehicle.dynamic_step` (state at the centre of gravity, tyre saturation, the
-    low-speed blend), ``cfg.substeps`` steps per stage. Otherwise:
-
     Kinematic bicycle at the rear axle from :func:`mpc_gym.vehicle.kinematic_rhs`, integrated with
     the plant's own :func:`~mpc_gym.vehicle.rk2_step` (``cfg.substeps`` steps). With
     ``cfg.longitudinal == "throttle_map"`` the speed follows the environment's throttle map
@@ -150,12 +147,6 @@ def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
     delta = u[0] * vehicle.max_steer
     throttle = u[1]
     h = cfg.dt / cfg.substeps
-    if getattr(cfg, "model", "kinematic") == "dynamic":
-        state = tuple(x[i] for i in range(NX_DYNAMIC))
-        for _ in range(cfg.substeps):
-            state = dynamic_step(state, delta, throttle, h, vehicle, CASADI_OPS)
-        return ca.Function("model_step", [x, u], [ca.vertcat(*state)], ["x", "u"], ["x_next"])
-
     kappa = ca.SX.sym("kappa")
     rhs = make_rhs(cfg, vehicle, kappa)
     state = tuple(x[i] for i in range(NX))
