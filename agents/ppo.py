@@ -29,7 +29,7 @@ import yaml
 
 from mpc_gym.wrappers import CommandHistory, delay_features, feature_size, pending_slots
 
-__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "evaluate_batched"]
+__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "evaluate_batched", "export_policy"]
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 """Where shipped policies live."""
@@ -215,3 +215,83 @@ def evaluate_batched(
             "time": float(final_time[i]),
         })
     return results
+
+
+def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
+    """Copy a run's best model into a small shippable policy folder ``dest``.
+
+    The model is re-saved without the optimizer's moment estimates (a fresh Adam), which halves
+    its size; the VecNormalize stats, resolved config, command line, eval log, learning curve and
+    summary are copied as they are.
+    """
+    import shutil
+
+    import torch
+    from stable_baselines3 import PPO
+
+    run_dir, dest = Path(run_dir), Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    model = PPO.load(run_dir / MODEL_FILE, device="cpu")
+    model.policy.optimizer = torch.optim.Adam(model.policy.parameters(), lr=1e-4)
+    model.save(dest / MODEL_FILE)
+    for name in (NORM_FILE, CONFIG_FILE, "command.txt", "eval.csv", "learning_curve.png", "summary.yaml"):
+        if (run_dir / name).is_file():
+            shutil.copy2(run_dir / name, dest / name)
+    return dest
+
+
+# Command line: per-track evaluation of a policy folder ----------------------------------------------
+def _default_tracks(group: str) -> list[str]:
+    import glob
+    import os
+
+    shared = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "tracks")
+    if group == "builtin":
+        return ["lakeside", "oval", "technical", "sweeper", "kidney", "circle"]
+    if group == "lake":
+        return sorted(glob.glob(os.path.join(shared, "udacity", "*.csv")))
+    if group == "tumftm":
+        return sorted(glob.glob(os.path.join(shared, "tumftm", "*.csv")))
+    if group == "procedural":
+        return [f"random:{s}" for s in range(900_001, 900_011)]  # never in a training pool
+    raise ValueError(f"unknown track group {group!r}")
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """``python -m agents.ppo [--policy DIR] [--groups ...] [--laps N]``: a markdown results table."""
+    import argparse
+    import os
+    import time
+
+    from mpc_gym.reference import reference_lap_time
+    from mpc_gym.track_library import make_track
+
+    p = argparse.ArgumentParser(prog="python -m agents.ppo", description="Drive a PPO policy folder around tracks.")
+    p.add_argument("--policy", default=str(DEFAULT_POLICY))
+    p.add_argument("--groups", nargs="+", default=["builtin", "lake", "procedural", "tumftm"])
+    p.add_argument("--tracks", nargs="*", default=None, help="explicit track specs instead of --groups")
+    p.add_argument("--laps", type=int, default=3)
+    p.add_argument("--plant", default=None, help="default: the policy's training plant")
+    p.add_argument("--delay", type=float, default=None, help="s; default: the policy's training delay")
+    args = p.parse_args(argv)
+    tracks = list(args.tracks) if args.tracks else [t for g in args.groups for t in _default_tracks(g)]
+    probe = PPOAgent.load(args.policy)
+    plant = args.plant or probe.config["run"]["plant"]
+    delay = float(args.delay if args.delay is not None else probe.config["run"]["delay"])
+    agent = PPOAgent.load(args.policy, batch=len(tracks))
+    t0 = time.time()
+    results = evaluate_batched(agent.act_batch, agent.reset, tracks, plant=plant, delay=delay, laps=args.laps)
+    print(f"policy {args.policy}: plant {plant}, delay {delay} s, {args.laps} laps, {time.time() - t0:.1f} s")
+    print("| track | laps | best lap (s) | reference (s) | ratio | mean abs cte (m) | max abs cte (m) | off track |")
+    print("|---|---:|---:|---:|---:|---:|---:|---|")
+    for r in results:
+        ref = reference_lap_time(make_track(r["track"]))
+        r["reference"] = float(ref)
+        name = os.path.basename(r["track"]).removesuffix(".csv")
+        print(f"| {name} | {r['laps']} | {r['best_lap']:.2f} | {ref:.2f} | {r['best_lap'] / ref:.3f} | "
+              f"{r['mean_cte']:.2f} | {r['max_cte']:.2f} | {'yes' if r['off_track'] else 'no'} |")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+run:
+  total_timesteps: 12000000
+  seed: 0
+  n_envs: 256
+  vec_env: batched
+  plant: dynamic
+  delay: 0.1
+  laps: 3
+  train_tracks:
+  - lakeside
+  - oval
+  - technical
+  - sweeper
+  - kidney
+  - circle
+  procedural: 8
+  refresh_every: 40
+  reward_weights:
+    progress: 0.1
+    cte: 0.04
+    action_rate: 0.05
+    off_track: 20.0
+  normalize:
+    norm_obs: true
+    norm_reward: true
+    clip_obs: 10.0
+  eval_tracks:
+  - lakeside
+  - oval
+  - technical
+  - sweeper
+  - kidney
+  - circle
+  - random:7
+  - random:11
+  eval_laps: 2
+  eval_freq: 1000000
+  torch_threads: 1
+ppo:
+  n_steps: 64
+  batch_size: 4096
+  n_epochs: 4
+  learning_rate: 0.0003
+  lr_schedule: linear
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+policy:
+  net_arch:
+    pi:
+    - 64
+    - 64
+    vf:
+    - 64
+    - 64
+  activation_fn: tanh
+  log_std_init: -1.0
+  ortho_init: true
+task: dynamic
+wrapper:
+  waypoint_count: 20
+  waypoint_spacing: 5.0
+  control_dt: 0.05
+  slots: 2
