@@ -325,7 +325,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     lines.append(f"Command: `{env.get('command', 'python benchmarks/run_benchmark.py')}`  ")
     lines.append(f"Suite: {suite.get('name', '?')}, {len(runs)} runs, {env.get('jobs', '?')} processes, "
                  f"wall time {_fmt(env.get('wall_time'), 1)} s, started {env.get('started', '?')}  ")
-    lines.append(f"Versions: mpc-gym {v.get('mpc-gym', '?')}, gymnasium {v.get('gymnasium', '?')}, "
+    lines.append(f"Versions: mpc-gym {v.get('mpc-gym', '?')} (commit {v.get('mpc-gym commit', '?')}), gymnasium {v.get('gymnasium', '?')}, "
                  f"casadi {v.get('casadi', '?')}, stable-baselines3 {v.get('stable-baselines3', '?')}, "
                  f"highway-env {v.get('highway-env', '?')}, Python {v.get('python', '?')}; "
                  f"{env.get('cores', '?')} cores ({env.get('platform', '')})  ")
