@@ -332,7 +332,10 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     lines.append(f"Car: mu {vehicle.get('mu')}, top speed {vehicle.get('top_speed')} m/s, max accel "
                  f"{vehicle.get('max_accel')} m/s^2, max brake {vehicle.get('max_brake')} m/s^2, wheelbase "
                  f"{vehicle.get('wheelbase')} m, mass {vehicle.get('mass')} kg  ")
-    lines.append(f"Episodes: {suite.get('laps', '?')} laps from a standing start (best lap is a flying lap), "
+    laps = suite.get("laps", "?")
+    start = ("1 lap from a standing start (its time includes the start)" if laps == 1
+             else f"{laps} laps from a standing start (the best lap is a flying lap)")
+    lines.append(f"Episodes: {start}, "
                  f"{suite.get('seeds', 1)} seed(s) of the start offset; 'vs ref' is the best lap over the "
                  "quasi-steady-state centre-line lap of the same car (`mpc_gym.reference_lap_time`), "
                  "'laps' counts laps completed (off@x%: left the track after x% of the distance; stalled@x%: no progress for 30 s).")

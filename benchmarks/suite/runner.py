@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 import time
 import traceback
 import warnings
@@ -67,12 +68,9 @@ def _quiet() -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     warnings.filterwarnings("ignore")
-    try:  # only if torch is already importable: the PPO agent uses it
-        import torch
-
+    torch = sys.modules.get("torch")  # not imported here (slow); OMP_NUM_THREADS covers a later import
+    if torch is not None:
         torch.set_num_threads(1)
-    except Exception:  # noqa: BLE001 - torch is optional
-        pass
 
 
 @functools.lru_cache(maxsize=64)
