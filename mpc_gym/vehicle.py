@@ -286,64 +286,6 @@ def kinematic_step(state: Sequence[Any], delta: Any, throttle: Any, dt: float,
     return x + dt * dx, y + dt * dy, psi + dt * dpsi, ops.fmax(v + dt * dv, 0.0)
 
 
-def _magic_formula(alpha: Any, stiffness: float, peak: Any, p: VehicleParams, ops: Any) -> Any:
-    """Simplified Pacejka lateral force, N: ``D sin(C atan(B alpha))`` with ``B C D = stiffness``."""
-    c = p.pacejka_shape
-    b = (stiffness / c) / peak
-    return peak * ops.sin(c * ops.atan(b * alpha))
-
-
-def dynamic_body_accel(vx: Any, vy: Any, r: Any, delta: Any, cos_delta: Any, sin_delta: Any,
-                       throttle: Any, p: VehicleParams, ops: Any) -> tuple:
-    """Body-frame accelerations ``(vx', vy', r')`` of the single-track model, m/s^2 and rad/s^2.
-
-    Lateral tyre forces saturate at ``mu Fz`` scaled by ``sqrt(1 - (ax / mu g)^2)`` (a friction
-    ellipse: braking or driving hard leaves less grip for cornering). ``cos_delta``/``sin_delta``
-    are passed in so a step evaluates the steering trigonometry once.
-    """
-    ax = longitudinal_accel(vx, throttle, p, ops)
-    # Slip angles; a floor on vx keeps them finite at standstill (the blend takes over there).
-    vx_safe = ops.fmax(vx, 1.0)
-    alpha_f = delta - ops.atan((vy + p.lf * r) / vx_safe)
-    alpha_r = ops.atan((p.lr * r - vy) / vx_safe)
-    ratio = ax * (1.0 / p.max_lateral_accel)
-    grip = ops.sqrt(1.0 - ops.fmin(ratio * ratio, 0.95))
-    fyf = _magic_formula(alpha_f, p.cornering_stiffness_front, (p.mu * p.normal_load_front) * grip, p, ops)
-    fyr = _magic_formula(alpha_r, p.cornering_stiffness_rear, (p.mu * p.normal_load_rear) * grip, p, ops)
-    fyf_cos = fyf * cos_delta
-    return (
-        ax - fyf * sin_delta * (1.0 / p.mass) + vy * r,
-        (fyf_cos + fyr) * (1.0 / p.mass) - vx * r,
-        (p.lf * fyf_cos - p.lr * fyr) * (1.0 / p.yaw_inertia),
-    )
-
-
-def dynamic_rhs(state: Sequence[Any], delta: Any, throttle: Any, p: VehicleParams, ops: Any) -> tuple:
-    """Time derivative of the single-track state ``(x, y, psi, vx, vy, r)`` at the centre of gravity."""
-    _, _, psi, vx, vy, r = state
-    dvx, dvy, dr = dynamic_body_accel(vx, vy, r, delta, ops.cos(delta), ops.sin(delta), throttle, p, ops)
-    cos_p = ops.cos(psi)
-    sin_p = ops.sin(psi)
-    return (vx * cos_p - vy * sin_p, vx * sin_p + vy * cos_p, r, dvx, dvy, dr)
-
-
-def rk2_step(rhs: Callable[..., tuple], state: Sequence[Any], delta: Any, throttle: Any,
-             dt: float, p: VehicleParams, ops: Any) -> tuple:
-    """One explicit midpoint (RK2) step of ``rhs`` over ``dt`` seconds with inputs held."""
-    k1 = rhs(state, delta, throttle, p, ops)
-    half = 0.5 * dt
-    mid = tuple(s + half * k for s, k in zip(state, k1))
-    k2 = rhs(mid, delta, throttle, p, ops)
-    return tuple(s + dt * k for s, k in zip(state, k2))
-
-
-def kinematic_step(state: Sequence[Any], delta: Any, throttle: Any, dt: float,
-                   p: VehicleParams, ops: Any) -> tuple:
-    """Advance the kinematic state by ``dt`` s; speed is clamped at zero (brakes never reverse)."""
-    x, y, psi, v = rk2_step(kinematic_rhs, state, delta, throttle, dt, p, ops)
-    return x, y, psi, ops.fmax(v, 0.0)
-
-
 def dynamic_step(state: Sequence[Any], delta: Any, throttle: Any, dt: float,
                  p: VehicleParams, ops: Any) -> tuple:
     """Advance the dynamic state by ``dt`` s (semi-implicit Euler).
