@@ -9,10 +9,14 @@ line is fed a whole period at a time and hands back the value applied at each ph
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["delay_steps", "DelayLine", "BatchDelayLine"]
+__all__ = ["PHYSICS_DT", "Timing", "resolve_timing", "delay_steps", "DelayLine", "BatchDelayLine"]
+
+PHYSICS_DT = 0.01
+"""Physics step, s. Delays and the control period are multiples of it."""
 
 
 def delay_steps(delay: float, physics_dt: float, name: str = "delay") -> int:
@@ -32,6 +36,41 @@ def delay_steps(delay: float, physics_dt: float, name: str = "delay") -> int:
             f"(0, {physics_dt:g}, {2 * physics_dt:g}, ..., e.g. 0.1), got {delay!r}"
         )
     return int(steps)
+
+
+@dataclass(frozen=True)
+class Timing:
+    """The validated clock of an environment: control period and delays, s and physics steps."""
+
+    control_dt: float
+    """Control period, s."""
+    substeps: int
+    """Physics steps per control period."""
+    delay: float
+    """Nominal actuation delay, s."""
+    steer_delay: float
+    """Steering delay, s."""
+    throttle_delay: float
+    """Throttle delay, s."""
+    steer_steps: int
+    """Steering delay in physics steps."""
+    throttle_steps: int
+    """Throttle delay in physics steps."""
+
+
+def resolve_timing(control_dt: float, delay: float, steer_delay: float | None = None,
+                   throttle_delay: float | None = None, physics_dt: float = PHYSICS_DT) -> Timing:
+    """Validate the control period and delays (ValueError naming the allowed values)."""
+    substeps = delay_steps(control_dt, physics_dt, "control_dt")
+    if substeps < 1:
+        raise ValueError(f"control_dt must be at least the physics step {physics_dt} s, got {control_dt!r}")
+    delay_steps(delay, physics_dt, "delay")
+    steer = float(delay) if steer_delay is None else steer_delay
+    throttle = float(delay) if throttle_delay is None else throttle_delay
+    steer_steps = delay_steps(steer, physics_dt, "steer_delay")
+    throttle_steps = delay_steps(throttle, physics_dt, "throttle_delay")
+    return Timing(substeps * physics_dt, substeps, float(delay), steer_steps * physics_dt,
+                  throttle_steps * physics_dt, steer_steps, throttle_steps)
 
 
 class DelayLine:

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .delay import DelayLine, delay_steps
+from .delay import PHYSICS_DT, DelayLine, resolve_timing
 from .laps import LapTimer
 from .rewards import RewardWeights, reward_terms
 from .track import Track
@@ -17,10 +17,6 @@ from .track_library import make_track
 from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
 
 __all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle"]
-
-PHYSICS_DT = 0.01
-"""Physics step, s. Delays and the control period are multiples of it."""
-
 
 def wrap_angle(angle: float) -> float:
     """Wrap an angle to [-pi, pi), rad."""
@@ -127,16 +123,11 @@ class TrackFollowEnv(gym.Env):
         if not isinstance(laps, (int, np.integer)) or laps < 1:
             raise ValueError(f"laps must be a positive integer, got {laps!r}")
         self.physics_dt = PHYSICS_DT
-        self.substeps = delay_steps(control_dt, PHYSICS_DT, "control_dt")
-        if self.substeps < 1:
-            raise ValueError(f"control_dt must be at least the physics step {PHYSICS_DT} s, got {control_dt!r}")
-        self.control_dt = self.substeps * PHYSICS_DT
-        self.delay = float(delay)
-        self.steer_delay = self.delay if steer_delay is None else float(steer_delay)
-        self.throttle_delay = self.delay if throttle_delay is None else float(throttle_delay)
-        delay_steps(delay, PHYSICS_DT, "delay")
-        self._steer_line = DelayLine(delay_steps(self.steer_delay, PHYSICS_DT, "steer_delay"))
-        self._throttle_line = DelayLine(delay_steps(self.throttle_delay, PHYSICS_DT, "throttle_delay"))
+        timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
+        self.control_dt, self.substeps = timing.control_dt, timing.substeps
+        self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
+        self._steer_line = DelayLine(timing.steer_steps)
+        self._throttle_line = DelayLine(timing.throttle_steps)
         if waypoint_count < 4 or waypoint_spacing <= 0:
             raise ValueError("waypoint_count must be >= 4 and waypoint_spacing > 0 m")
 

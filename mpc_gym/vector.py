@@ -16,8 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .delay import BatchDelayLine, delay_steps
-from .env import PHYSICS_DT
+from .delay import PHYSICS_DT, BatchDelayLine, resolve_timing
 from .rewards import RewardWeights, reward_terms
 from .track import Track
 from .track_library import make_track
@@ -71,16 +70,11 @@ class BatchedTrackSim:
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
         self.physics_dt = PHYSICS_DT
-        self.substeps = delay_steps(control_dt, PHYSICS_DT, "control_dt")
-        if self.substeps < 1:
-            raise ValueError(f"control_dt must be at least {PHYSICS_DT} s")
-        self.control_dt = self.substeps * PHYSICS_DT
-        self.delay = float(delay)
-        self.steer_delay = self.delay if steer_delay is None else float(steer_delay)
-        self.throttle_delay = self.delay if throttle_delay is None else float(throttle_delay)
-        delay_steps(delay, PHYSICS_DT, "delay")
-        self._steer_line = BatchDelayLine(delay_steps(self.steer_delay, PHYSICS_DT, "steer_delay"), num_envs)
-        self._throttle_line = BatchDelayLine(delay_steps(self.throttle_delay, PHYSICS_DT, "throttle_delay"), num_envs)
+        timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
+        self.control_dt, self.substeps = timing.control_dt, timing.substeps
+        self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
+        self._steer_line = BatchDelayLine(timing.steer_steps, num_envs)
+        self._throttle_line = BatchDelayLine(timing.throttle_steps, num_envs)
         self.laps = int(laps)
         self._max_time_arg = max_time
         self.waypoint_count = int(waypoint_count)
