@@ -148,6 +148,9 @@ class MPCConfig:
     """Model ``psi' = v delta / L`` (classic) instead of ``v tan(delta) / L``."""
     longitudinal: str = "throttle_map"
     """"throttle_map" (the environment's map, drag included) or "classic" (``v' = accel_gain u``)."""
+    throttle_smoothing: float = 0.02
+    """Width of the smoothed kink of the throttle map at zero in the model, normalised throttle
+    (0 = the plant's exact map; see :func:`agents.mpc_model._ops`)."""
     accel_gain: float = 1.0
     """Acceleration per unit throttle of the classic longitudinal model, m/s^2."""
     speed_profile: bool = True
@@ -188,7 +191,7 @@ class MPCConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 bad(name, "must be a finite number > 0")
-        for name in ("delay", "reference_point_offset", "steer_rate_speed"):
+        for name in ("delay", "reference_point_offset", "steer_rate_speed", "throttle_smoothing"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 bad(name, "must be a finite number >= 0")

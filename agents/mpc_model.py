@@ -120,13 +120,24 @@ class Problem:
     layout: ProblemLayout
 
 
-def _ops(small_angle: bool) -> Any:
-    """CasADi math namespace; ``small_angle`` replaces tan(delta) by delta (the classic model)."""
-    if not small_angle:
+def _ops(small_angle: bool, smoothing: float = 0.0) -> Any:
+    """CasADi math namespace for the model.
+
+    ``small_angle`` replaces tan(delta) by delta (the classic model). ``smoothing`` > 0 replaces
+    ``fmax``/``fmin`` (the kink of the throttle map at zero, where driving turns into braking) by
+    ``0.5 (a + b +- sqrt((a - b)^2 + smoothing^2))``: at most ``smoothing / 2`` of throttle away
+    from the plant's map, and twice differentiable, so SQP and IPOPT converge to the same point.
+    """
+    if not small_angle and smoothing <= 0:
         return CASADI_OPS
-    names = ("sin", "cos", "atan", "atan2", "sqrt", "tanh", "fabs", "fmax", "fmin")
+    names = ("sin", "cos", "tan", "atan", "atan2", "sqrt", "tanh", "fabs", "fmax", "fmin")
     ns = SimpleNamespace(**{k: getattr(CASADI_OPS, k) for k in names})
-    ns.tan = lambda a: a
+    if small_angle:
+        ns.tan = lambda a: a
+    if smoothing > 0:
+        eps2 = float(smoothing) ** 2
+        ns.fmax = lambda a, b: 0.5 * (a + b + ca.sqrt((a - b) ** 2 + eps2))
+        ns.fmin = lambda a, b: 0.5 * (a + b - ca.sqrt((a - b) ** 2 + eps2))
     return ns
 
 
@@ -141,7 +152,7 @@ def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
     (:func:`~mpc_gym.vehicle.longitudinal_accel`); with ``"classic"`` it is ``v' = accel_gain *
     throttle`` as in the lake-track controller.
     """
-    ops = _ops(cfg.small_angle)
+    ops = _ops(cfg.small_angle, getattr(cfg, "throttle_smoothing", 0.0))
     x = ca.SX.sym("x", state_size(cfg))
     u = ca.SX.sym("u", NU)
     delta = u[0] * vehicle.max_steer
@@ -277,7 +288,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     step = model_step_function(cfg, vehicle)
     w = cfg.weights
     L = vehicle.wheelbase
-    ops = _ops(cfg.small_angle)
+    ops = _ops(cfg.small_angle, getattr(cfg, "throttle_smoothing", 0.0))
     slip = slip_model(vehicle) if getattr(cfg, "tyre_slip", False) else None
 
     x0 = p[lay.x0]
@@ -336,7 +347,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             if getattr(cfg, "friction_circle", False):
                 # Combined grip: sqrt(a_x^2 + a_y^2) <= a_lat_max with a_y = v^2 kappa_ref and a_x
                 # the model's longitudinal acceleration (drag included, as in the plant's ellipse).
-                a_x = longitudinal_model(cfg, vehicle, xk[3], uk[1], CASADI_OPS)
+                a_x = longitudinal_model(cfg, vehicle, xk[3], uk[1], ops)
                 a_y = xk[3] ** 2 * p[lay.kappa][k]
                 total = ca.sqrt(a_x * a_x + a_y * a_y + 1e-6)
                 res.append(sq(w.speed_limit) * ca.fmax(total - cfg.a_lat_max, 0.0))

@@ -45,7 +45,7 @@ def agent() -> MPCAgent:
 # Model ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize("small_angle", [False, True])
 def test_model_matches_vehicle_equations(small_angle: bool) -> None:
-    cfg = MPCConfig.default(small_angle=small_angle, tyre_slip=False)
+    cfg = MPCConfig.default(small_angle=small_angle, tyre_slip=False, throttle_smoothing=0.0)
     step = model_step_function(cfg, VEH)
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -57,6 +57,16 @@ def test_model_matches_vehicle_equations(small_angle: bool) -> None:
             delta = math.atan(delta)
         want = rk2_step(kinematic_rhs, tuple(x), delta, u[1], cfg.dt, VEH, SCALAR_OPS)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_smoothed_throttle_map_stays_close() -> None:
+    exact = model_step_function(MPCConfig.default(tyre_slip=False, throttle_smoothing=0.0), VEH)
+    smooth = model_step_function(MPCConfig.default(tyre_slip=False, throttle_smoothing=0.02), VEH)
+    for thr in np.linspace(-1, 1, 21):
+        a = np.asarray(exact([0, 0, 0, 20.0], [0.0, thr], 0.0)).ravel()[3]
+        b = np.asarray(smooth([0, 0, 0, 20.0], [0.0, thr], 0.0)).ravel()[3]
+        # At most smoothing/2 of throttle times the brake gain, over one 0.1 s stage.
+        assert abs(a - b) <= 0.01 * VEH.max_brake_accel * 0.1 + 1e-12
 
 
 def test_classic_longitudinal_model() -> None:
