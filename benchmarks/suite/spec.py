@@ -138,13 +138,13 @@ ALL_AGENTS = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit")
 
 
 def default_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
-    """The default: every agent, 3 laps, dynamic plant, 100 ms, on lakeside, technical, sweeper,
-    oval and the real tracks of :func:`optional_tracks` when present, with the delay sweep on
-    lakeside (2 laps per point), the highway-env check and the MPC GIF."""
+    """The default: every agent, 3 laps, dynamic plant, 100 ms and 200 ms, on lakeside, technical,
+    sweeper, oval and the real tracks of :func:`optional_tracks` when present, with the delay
+    sweep on lakeside (2 laps per point), the highway-env check and the MPC GIF."""
     real = optional_tracks()
     notes = () if real else (f"optional real tracks not found under {SHARED_TRACKS}; skipped",)
     return Suite(agents=tuple(agents), tracks=("lakeside", "technical", "sweeper", "oval", *real),
-                 sweep=True, gif=True, name="default", notes=notes)
+                 delays=(0.1, 0.2), sweep=True, gif=True, name="default", notes=notes)
 
 
 def quick_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
