@@ -172,6 +172,7 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.bar = None
             self.next_eval = int(run["eval_freq"])
             self.best = -math.inf
+            self.best_step = 0
             self.rows: list[dict[str, Any]] = []
             self.t0 = time.time()
 
@@ -213,6 +214,7 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
                 writer.writerows(self.rows)
             if score > self.best:
                 self.best = score
+                self.best_step = self.num_timesteps
                 self.model.save(run_dir / "model.zip")
                 venv.save(run_dir / "vecnormalize.pkl")
             self.bar.set_postfix(score=f"{score:.3f}", best=f"{self.best:.3f}", off=row["off_track"])
@@ -267,18 +269,33 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) 
     model = make_model(cfg, venv)
     model.set_logger(configure(str(run_dir), ["csv"]))
     callback = _make_callbacks(cfg, run_dir, venv, total)
+    callbacks: list[Any] = [callback]
+    pre = run.get("pretrain") or {}
+    bc_info: dict[str, Any] = {}
+    t_pre = time.time()
+    if pre.get("enabled", False):
+        from agents.ppo_pretrain import behaviour_clone, collect_demonstrations, make_freeze_callback
+
+        feats, acts = collect_demonstrations(venv, int(pre["steps"]), noise=float(pre["noise"]), seed=int(run["seed"]))
+        loss = behaviour_clone(model, feats, acts, venv.obs_rms, epochs=int(pre["epochs"]),
+                               batch_size=int(cfg["ppo"]["batch_size"]), lr=float(pre["lr"]),
+                               clip_obs=venv.clip_obs, seed=int(run["seed"]))
+        bc_info = {"bc_samples": int(len(acts)), "bc_loss": round(loss, 5), "bc_wall_s": round(time.time() - t_pre, 1)}
+        callbacks.append(make_freeze_callback(int(pre["critic_updates"])))
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     (run_dir / "command.txt").write_text((command or "python -m agents.train_ppo") + "\n")
     t0 = time.time()
-    model.learn(total_timesteps=total, callback=callback)
-    wall = time.time() - t0
+    model.learn(total_timesteps=total, callback=callbacks)
+    wall = time.time() - t_pre
     model.save(run_dir / "final_model.zip")
     venv.save(run_dir / "final_vecnormalize.pkl")
     if not (run_dir / "model.zip").is_file():
         model.save(run_dir / "model.zip")
         venv.save(run_dir / "vecnormalize.pkl")
+    learn_wall = time.time() - t0
     summary = {"wall_time_s": round(wall, 1), "timesteps": int(model.num_timesteps),
-               "steps_per_s": round(model.num_timesteps / wall, 1), "best_score": float(callback.best)}
+               "steps_per_s": round(model.num_timesteps / learn_wall, 1), "best_score": float(callback.best),
+               "best_timesteps": int(callback.best_step), **bc_info}
     (run_dir / "summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
     plot_learning_curve(run_dir)
     venv.close()

@@ -164,3 +164,26 @@ def test_config_rejects_unknown_keys():
         load_config(task="dynamic", sets=["ppo.n_epoch=7"])
     with pytest.raises(ValueError, match="unknown task"):
         load_config(task="nope")
+
+
+def test_pursuit_driver_laps_the_circle_through_the_delay():
+    """The behaviour-cloning teacher sees only the observation and its pending commands."""
+    from agents.ppo import evaluate_batched
+    from agents.ppo_pretrain import pursuit_actions
+    from mpc_gym.wrappers import CommandHistory
+
+    hist = CommandHistory(2, 2)
+
+    def act(obs):
+        a = pursuit_actions(obs, hist.commands)
+        hist.push(a)
+        return a
+
+    results = evaluate_batched(act, hist.reset, ["circle", "oval"], laps=1)
+    for r in results:
+        assert r["laps"] == 1 and not r["off_track"], r
+
+
+def test_smoke_run_behaviour_cloned(smoke_run):
+    summary = yaml.safe_load((smoke_run / "summary.yaml").read_text())
+    assert summary["bc_samples"] == 8 * 8 and np.isfinite(summary["bc_loss"])
