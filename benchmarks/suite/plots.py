@@ -162,7 +162,7 @@ def plot_delay_sweep(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
     ax1.set_xlabel("actuation delay (s)")
     ax1.set_ylabel("best lap (s)")
     ax2.set_xlabel("actuation delay (s)")
-    ax2.set_ylabel("mean |cte| (m)  (x: left the track)")
+    ax2.set_ylabel("mean |cte| (m)  (x: no clean lap)")
     ax1.set_title(f"Delay sweep on {sweep[0]['track']}: best lap")
     ax2.set_title("mean |cross-track error|")
     for ax in (ax1, ax2):
@@ -177,7 +177,12 @@ def plot_delay_sweep(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
 
 def plot_overview(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
     """Grouped bars: best lap over the reference lap (%) per track and agent."""
-    main = [r for r in runs if r.get("error") is None and r.get("best_lap_ratio") is not None]
+    grid = [r for r in runs if r.get("kind", "main") == "main"]
+    if not grid:
+        return None
+    delay, plant = float(grid[0]["delay"]), grid[0]["plant"]
+    main = [r for r in grid if r.get("error") is None and r.get("best_lap_ratio") is not None
+            and float(r["delay"]) == delay and r["plant"] == plant]
     if not main:
         return None
     plt = _plt()
@@ -185,19 +190,22 @@ def plot_overview(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
     agents = list(dict.fromkeys(r["agent"] for r in runs if r.get("kind", "main") == "main"))
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(tracks) + 2), 4))
     width = 0.8 / max(len(agents), 1)
+    top = 0.0
     for j, a in enumerate(agents):
         vals = []
         for t in tracks:
-            rs = [r for r in main if r["track"] == t and r["agent"] == a and r.get("kind", "main") == "main"
-                  and not r.get("off_track")]
+            rs = [r for r in main if r["track"] == t and r["agent"] == a and not r.get("off_track")]
             vals.append(100 * (min(r["best_lap_ratio"] for r in rs) - 1) if rs else np.nan)
         ax.bar(np.arange(len(tracks)) + (j - (len(agents) - 1) / 2) * width, vals, width,
                color=AGENT_COLOURS.get(a), label=a)
+        top = max([top] + [v for v in vals if np.isfinite(v)])
     ax.axhline(0, color="k", lw=0.8)
+    ax.set_ylim(top=1.3 * top + 1.0)
     ax.set_xticks(np.arange(len(tracks)), tracks, rotation=20)
     ax.set_ylabel("best lap over reference (%)")
-    ax.set_title("Best lap against the quasi-steady-state reference (missing bar: no clean lap)")
-    ax.legend(fontsize=8, ncol=len(agents))
+    ax.set_title(f"Best lap over the quasi-steady-state reference, {plant} plant, {1000 * delay:.0f} ms delay "
+                 "(missing bar: no clean lap)")
+    ax.legend(fontsize=8, ncol=len(agents), loc="upper center")
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     out = folder / "overview.png"
