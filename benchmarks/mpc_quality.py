@@ -3,6 +3,7 @@
     python benchmarks/mpc_quality.py                       # default + classic, all tracks
     python benchmarks/mpc_quality.py --tracks lakeside circle --presets default
     python benchmarks/mpc_quality.py --ablation            # latency compensation on/off, 0.1/0.2 s
+    python benchmarks/mpc_quality.py --switches --tracks lakeside   # default minus one switch each
 
 Every row: best lap (s), the reference lap time of the same car on that track
 (``mpc_gym.reference.reference_lap_time``), their ratio, mean and max |cte| (m), off-track, and
@@ -80,6 +81,23 @@ def run_episode(track: Any, config: MPCConfig | None = None, plant: str = "dynam
     }
 
 
+def switch_configs() -> list[tuple[str, MPCConfig]]:
+    """The default, then the default with one improvement over the classic preset reverted."""
+    d = MPCConfig.default()
+    classic = MPCConfig.udacity()
+    return [
+        ("default", d),
+        ("- path reference", replace(d, reference="poly3")),
+        ("- speed profile", replace(d, speed_profile=False, ref_v=classic.ref_v)),
+        ("- grip limit", replace(d, lateral_accel_limit=False)),
+        ("- throttle map", replace(d, longitudinal="classic")),
+        ("- exact tan(delta)", replace(d, small_angle=True)),
+        ("- tyre slip", replace(d, tyre_slip=False)),
+        ("- tuned weights", replace(d, weights=classic.weights, steer_rate_speed=0.0)),
+        ("classic (udacity)", classic),
+    ]
+
+
 def default_tracks() -> list[str]:
     """lakeside, the lake-track CSV and the TUM circuits (those present on this machine)."""
     tracks = ["lakeside"]
@@ -112,10 +130,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plant", default="dynamic")
     ap.add_argument("--delay", type=float, default=0.1)
     ap.add_argument("--ablation", action="store_true", help="latency compensation on/off at 0.1 s and 0.2 s")
+    ap.add_argument("--switches", action="store_true", help="the default with each improvement switched back")
     args = ap.parse_args(argv)
     tracks = args.tracks if args.tracks else default_tracks()
     print(HEADER)
     print("|" + "---|" * 12)
+    if args.switches:
+        for track in tracks:
+            for label, cfg in switch_configs():
+                print_row(label, track, run_episode(track, cfg, args.plant, args.delay, args.laps))
+        return 0
     if args.ablation:
         runs = [("default comp on 0.1s", MPCConfig.default(), 0.1),
                 ("default comp OFF 0.1s", MPCConfig.default(latency_compensation=False), 0.1),
