@@ -163,6 +163,12 @@ def test_quick_end_to_end(tmp_path):
     assert "| circle |" in report and "highway-env" in report and "gymnasium" in report
     assert list(tmp_path.glob("*.png"))
     assert doc["environment"]["outputs"]["problems"] == []
+    from benchmarks.suite.export import export_docs
+
+    files = export_docs(tmp_path, tmp_path / "docs", plots=("overview.png",))
+    text = (tmp_path / "docs" / "benchmark_report.md").read_text()
+    assert "(benchmark_overview.png)" in text and "paths_circle" not in text
+    assert {f.name for f in files} == {"benchmark_overview.png", "benchmark_report.md"}
 
 
 def test_report_renders_from_a_document_alone():
