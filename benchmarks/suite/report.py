@@ -300,13 +300,15 @@ def highway_table(checks: list[dict[str, Any]]) -> str:
     rows = []
     for c in checks:
         if c.get("error"):
-            rows.append([c.get("agent", "?"), "error: " + str(c["error"])[:80], "-", "-", "-", "-", "-"])
+            rows.append([c.get("agent", "?"), "-", "error: " + str(c["error"])[:80], "-", "-", "-", "-", "-", "-"])
             continue
-        rows.append([c["agent"], _fmt(c["mean_abs_lane_error"], 2), _fmt(c["max_abs_lane_error"], 2),
-                     f"{c['progress']:.0f} m ({c['laps']:.2f} laps)", _fmt(c["mean_speed"], 1),
-                     "yes" if c["off_road"] else "no", _fmt(c["sim_time"], 1)])
-    return markdown_table(["agent", "mean abs lane-centre error (m)", "max (m)", "progress", "mean speed (m/s)",
-                           "left the road", "time (s)"], rows)
+        laps = c.get("lap_times") or []
+        rows.append([c["agent"], f"{c.get('lane', '?')} ({c.get('lane_length', 0):.0f} m)",
+                     _fmt(c["mean_abs_lane_error"], 2), _fmt(c["max_abs_lane_error"], 2),
+                     f"{c['progress']:.0f} m ({c['laps']:.2f} laps)", _fmt(min(laps) if laps else None, 2),
+                     _fmt(c["mean_speed"], 1), "yes" if c["off_road"] else "no", _fmt(c["sim_time"], 1)])
+    return markdown_table(["agent", "lane (loop)", "mean abs lane-centre error (m)", "max (m)", "progress",
+                           "full lap (s)", "mean speed (m/s)", "left the road", "time (s)"], rows)
 
 
 def render_report(document: dict[str, Any], plots: list[str] | None = None) -> str:
