@@ -387,7 +387,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     media = [m for m in document.get("media") or [] if m.get("file")]
     if plots or media:
         lines += ["", "## Plots", ""]
-        for p in plots:
+        for p in plots or []:
             lines.append(f"![{p}]({p})")
         for m in media:
             lines += ["", f"One lap of {m.get('agent', 'the MPC')} with its predicted path (green) and reference "
