@@ -1,0 +1,1 @@
+"""Benchmarks of mpc-gym (scripts; the benchmark library is :mod:`benchmarks.suite`)."""

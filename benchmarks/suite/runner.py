@@ -14,7 +14,7 @@ import sys
 import time
 import traceback
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -209,8 +209,3 @@ def _crashed(task: Task, exc: BaseException) -> dict[str, Any]:
     if task.kind == "run" and task.run is not None:
         return {"kind": "run", "record": failed_record(task.run, f"{type(exc).__name__}: {exc}")}
     return {"kind": task.kind, "record": {"agent": task.agent, "error": f"{type(exc).__name__}: {exc}"}}
-
-
-def spec_dict(spec: RunSpec) -> dict[str, Any]:
-    """A run spec as a plain dict."""
-    return asdict(spec)
