@@ -321,3 +321,46 @@ def test_for_env_and_a_lap_of_the_circle() -> None:
     stats = ag.solve_stats()
     assert stats["failures"] == 0 and stats["solves"] == len(ctes)
     env.close()
+
+
+def test_speed_profile_brakes_in_time() -> None:
+    from agents.waypoints import speed_profile
+
+    # 50 m straight, then a left circle of radius 20 m.
+    straight = np.column_stack((np.arange(0.0, 50.0, 1.0), np.zeros(50)))
+    th = np.arange(1, 60) * (1.0 / 20.0)
+    arc = np.column_stack((50.0 + 20.0 * np.sin(th), 20.0 - 20.0 * np.cos(th)))
+    path = Path(np.vstack((straight, arc)))
+    v = speed_profile(path, v_max=40.0, a_lat=8.0, a_brake=6.0)
+    v_corner = math.sqrt(8.0 * 20.0)
+    assert v[-10] == pytest.approx(v_corner, rel=0.03)
+    # 30 m before the corner: the braking parabola.
+    i = int(np.searchsorted(path.s, 20.0))
+    assert v[i] == pytest.approx(math.sqrt(v_corner**2 + 2 * 6.0 * (50.0 - path.s[i])), rel=0.05)
+    assert v[0] <= 40.0
+
+
+def test_solve_statistics_summary(agent: MPCAgent) -> None:
+    agent.reset()
+    agent.reset_stats()
+    for _ in range(5):
+        agent.predict(circle_obs(0.0, 0.1, 0.0, 12.0))
+    stats = agent.solve_stats()
+    assert stats["solves"] == 5 and stats["failures"] == 0
+    assert 0 < stats["median_ms"] <= stats["p99_ms"] <= stats["max_ms"]
+    assert stats["mean_iterations"] >= 1
+
+
+@pytest.mark.slow
+def test_default_laps_lakeside_fast_and_close() -> None:
+    """Two laps of the lakeside track on the dynamic plant with 100 ms delay (the second flying)."""
+    import sys
+    from pathlib import Path as _P
+
+    sys.path.insert(0, str(_P(__file__).resolve().parents[1]))
+    from benchmarks.mpc_quality import run_episode
+
+    r = run_episode("lakeside", MPCConfig.default(), laps=2)
+    assert r["laps"] == 2 and not r["off_track"]
+    assert r["mean_cte"] < 0.3
+    assert r["ratio"] < 1.10
