@@ -204,3 +204,26 @@ def test_same_run_same_numbers(tmp_path):
     for rec in (a, b):
         rec.pop("wall_time")
     assert a == b
+
+
+def _die_on_nonsense(task, out):
+    """A task function for the pool test: kills its worker on kind "die", echoes otherwise."""
+    import os
+
+    if task.kind == "die":
+        os._exit(3)
+    return {"kind": task.kind, "record": {"agent": task.agent, "error": None}}
+
+
+def test_pool_survives_a_dying_worker():
+    from benchmarks.suite.runner import _run_pool
+
+    class _Bar:
+        def update(self, n):
+            pass
+
+    items = [Task("ok", agent="a"), Task("die", agent="b"), Task("ok", agent="c"), Task("ok", agent="d")]
+    results = [None] * len(items)
+    _run_pool(items, list(range(len(items))), 2, None, results, _Bar(), fn=_die_on_nonsense)
+    assert results[1]["record"]["error"] == "RuntimeError: worker process died"
+    assert [results[i]["record"]["error"] for i in (0, 2, 3)] == [None, None, None]

@@ -183,26 +183,56 @@ def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = Non
                 results[i] = execute(items[i], out)
                 bar.update(1)
         else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(processes=min(jobs, max(len(items), 1)), initializer=_quiet) as pool:
-                pending = {i: pool.apply_async(execute, (items[i], out)) for i in order}
-                done: set[int] = set()
-                while len(done) < len(pending):
-                    for i, res in pending.items():
-                        if i in done or not res.ready():
-                            continue
-                        try:
-                            results[i] = res.get()
-                        except Exception as exc:  # noqa: BLE001 - a dead worker is a failed task
-                            results[i] = _crashed(items[i], exc)
-                        done.add(i)
-                        bar.update(1)
-                    time.sleep(0.05)
+            _run_pool(items, order, jobs, out, results, bar)
     finally:
         bar.close()
     return [r if r is not None else _crashed(t, RuntimeError("not run")) for r, t in zip(results, items)]
+
+
+def _run_pool(items: list[Task], order: list[int], jobs: int, out: str | None,
+              results: list[dict[str, Any] | None], bar: Any,
+              fn: Callable[[Task, str | None], dict[str, Any]] = execute) -> None:
+    """Run ``fn(task, out)`` for ``items`` (in ``order``) on spawned workers, ``jobs`` at a time.
+
+    A worker that dies (a crash in compiled code, the OOM killer) breaks the pool; the tasks
+    that were in flight are retried once in a fresh pool, and a task that breaks it twice is
+    recorded as failed ("worker process died").
+    """
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    queue = list(order)
+    tries = {i: 0 for i in order}
+    ctx = mp.get_context("spawn")
+    while queue:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(queue)), mp_context=ctx, initializer=_quiet) as pool:
+            running: dict[Any, int] = {}
+            broken = False
+            while (queue or running) and not broken:
+                while queue and len(running) < jobs:
+                    i = queue.pop(0)
+                    tries[i] += 1
+                    running[pool.submit(fn, items[i], out)] = i
+                finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = running.pop(fut)
+                    try:
+                        results[i] = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        running[fut] = i  # handled with the others below
+                        continue
+                    except Exception as exc:  # noqa: BLE001 - a failed task is a result
+                        results[i] = _crashed(items[i], exc)
+                    bar.update(1)
+            if broken:
+                for i in sorted(running.values(), key=order.index):
+                    if tries[i] >= 2:
+                        results[i] = _crashed(items[i], RuntimeError("worker process died"))
+                        bar.update(1)
+                    else:
+                        queue.insert(0, i)
 
 
 def _crashed(task: Task, exc: BaseException) -> dict[str, Any]:
