@@ -60,38 +60,49 @@ def _main_runs(document: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def plot_paths(folder: Path, track_spec: str, label: str, runs: list[dict[str, Any]]) -> Path | None:
-    """Track edges and every agent's path on one track."""
+    """Track edges and every agent's path on one track; beside it, a zoom on the tightest corner
+    (a box of ``max(60 m, 5 R)`` around the point of largest curvature), where the lines differ."""
     from mpc_gym.track_library import make_track
 
     plt = _plt()
     track = make_track(track_spec)
-    left, right = track.edges(spacing=max(track.length / 2000.0, 0.5))
-    fig, ax = plt.subplots(figsize=(7, 7))
-    ax.plot(left[:, 0], left[:, 1], color="0.35", lw=1.0)
-    ax.plot(right[:, 0], right[:, 1], color="0.35", lw=1.0)
-    centre = track.position(np.linspace(0, track.length, 1000))
-    ax.plot(centre[:, 0], centre[:, 1], color="0.75", lw=0.6, ls="--", label="centre line")
+    traces = [(r, _trace(folder, r)) for r in runs]
+    traces = [(r, tr) for r, tr in traces if tr is not None]
+    if not traces:
+        return None
+    left, right = track.edges(spacing=max(track.length / 4000.0, 0.25))
+    centre = track.position(np.linspace(0, track.length, 2000))
+    s_grid = np.linspace(0.0, track.length, 4000, endpoint=False)
+    s_tight = float(s_grid[np.argmax(np.abs(track.curvature(s_grid)))])
+    radius = 1.0 / max(abs(float(track.curvature(s_tight))), 1e-6)
+    half = max(30.0, 2.5 * radius)
+    cx, cy = (float(c) for c in track.position(s_tight))
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 6), gridspec_kw={"width_ratios": [1.6, 1]})
+    for axis, lw in ((ax, 0.9), (zoom, 1.6)):
+        axis.plot(left[:, 0], left[:, 1], color="0.35", lw=1.0)
+        axis.plot(right[:, 0], right[:, 1], color="0.35", lw=1.0)
+        axis.plot(centre[:, 0], centre[:, 1], color="0.7", lw=0.6, ls="--",
+                  label="centre line" if axis is ax else None)
+        for r, tr in traces:
+            tag = r["agent"] + (" (off track)" if r.get("off_track") else "")
+            axis.plot(tr["x"], tr["y"], lw=lw, color=AGENT_COLOURS.get(r["agent"]), alpha=0.85,
+                      label=tag if axis is ax else None)
+            if r.get("off_track"):
+                axis.plot(tr["x"][-1], tr["y"][-1], "x", color=AGENT_COLOURS.get(r["agent"]), ms=9, mew=2)
+        axis.set_aspect("equal")
+        axis.set_xlabel("x (m)")
     start = track.position(0.0)
     ax.plot(*start, marker="s", color="k", ms=5, label="start")
-    drawn = False
-    for r in runs:
-        tr = _trace(folder, r)
-        if tr is None:
-            continue
-        drawn = True
-        tag = f"{r['agent']}" + (" (off track)" if r.get("off_track") else "")
-        ax.plot(tr["x"], tr["y"], lw=1.0, color=AGENT_COLOURS.get(r["agent"]), label=tag, alpha=0.85)
-    if not drawn:
-        plt.close(fig)
-        return None
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
+    ax.add_patch(plt.Rectangle((cx - half, cy - half), 2 * half, 2 * half, fill=False, ec="k", lw=0.8, ls=":"))
+    zoom.set_xlim(cx - half, cx + half)
+    zoom.set_ylim(cy - half, cy + half)
+    zoom.set_title(f"tightest corner (R = {radius:.0f} m, s = {s_tight:.0f} m)", fontsize=10)
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{label}: driven paths ({runs[0]['plant']} plant, delay {runs[0]['delay']:.2f} s)")
+    ax.set_title(f"{label}: driven paths ({traces[0][0]['plant']} plant, delay {traces[0][0]['delay']:.2f} s)")
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     out = folder / f"paths_{_safe(label)}.png"
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
 
