@@ -227,3 +227,35 @@ def test_pool_survives_a_dying_worker():
     _run_pool(items, list(range(len(items))), 2, None, results, _Bar(), fn=_die_on_nonsense)
     assert results[1]["record"]["error"] == "RuntimeError: worker process died"
     assert [results[i]["record"]["error"] for i in (0, 2, 3)] == [None, None, None]
+
+
+def test_highway_delay_wrapper_holds_actions_back():
+    from benchmarks.suite.highway import DelayedAction, make_racetrack
+
+    env = DelayedAction(make_racetrack(seconds=5.0), delay=0.1, dt=0.05)
+    env.reset(seed=0)
+    sent = [np.array([0.1 * k, -0.1 * k], dtype=np.float32) for k in range(1, 6)]
+    applied = []
+    for a in sent:
+        env.step(a)
+        applied.append(env.applied.copy())
+    assert np.allclose(applied[0], 0) and np.allclose(applied[1], 0)  # neutral for two steps
+    assert np.allclose(applied[2], sent[0]) and np.allclose(applied[4], sent[2])
+    with pytest.raises(ValueError, match="multiple"):
+        DelayedAction(make_racetrack(seconds=5.0), delay=0.07, dt=0.05)
+    env.close()
+
+
+def test_highway_adapter_observation_follows_their_lane():
+    from benchmarks.suite.highway import HighwayRacetrackAdapter
+
+    ad = HighwayRacetrackAdapter(delay=0.1, seconds=5.0)
+    obs, info = ad.reset(seed=0)
+    assert obs["waypoints"].shape == (20, 2)
+    steps = np.hypot(*np.diff(obs["waypoints"], axis=0).T)
+    assert np.all(np.abs(steps - 5.0) < 0.5)  # 5 m apart along their lane
+    assert abs(info["lane_error"]) < 1e-6  # highway-env starts the car on its lane centre
+    # The rear-axle pose is half a car length behind their centre, heading along the lane.
+    assert np.hypot(*(obs["waypoints"][0] - obs["pose"][:2])) < 0.5
+    assert ad.lane.length > 300.0
+    ad.close()
