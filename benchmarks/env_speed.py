@@ -96,6 +96,7 @@ def main(argv: list[str] | None = None) -> None:
         ("single env, dynamic", single_env_rate("dynamic", args.seconds), 10_000),
         (f"batched {args.num_envs} envs, kinematic", batched_rate("kinematic", args.num_envs, args.seconds), None),
         (f"batched {args.num_envs} envs, dynamic", batched_rate("dynamic", args.num_envs, args.seconds), 500_000),
+        (f"batched {4 * args.num_envs} envs, dynamic", batched_rate("dynamic", 4 * args.num_envs, args.seconds), None),
         ("highway-env racetrack-v0", highway_racetrack_rate(args.seconds), None),
     ]
     reference = rows[-1][1]
