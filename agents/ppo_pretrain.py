@@ -10,6 +10,8 @@ policy's information (the raw observation and the commands still in the pipeline
    the data also covers recoveries) and record (raw features, driver action) pairs; the VecEnv's
    ``VecNormalize`` statistics warm up on the way;
 3. :func:`behaviour_clone` - fit the actor's mean to those actions (MSE) on normalised features;
+   :func:`dagger` then lets the cloned actor drive part of the cars and relabels the states it
+   visits with the driver's actions (DAgger), which removes most of plain cloning's drift;
 4. :func:`make_freeze_callback` - the first PPO updates train the critic only, so the first policy
    gradients use a sensible value baseline instead of wrecking the cloned actor.
 
@@ -25,7 +27,8 @@ import numpy as np
 
 from mpc_gym.wrappers import CommandHistory, delay_features
 
-__all__ = ["PursuitParams", "pursuit_actions", "collect_demonstrations", "behaviour_clone", "make_freeze_callback"]
+__all__ = ["PursuitParams", "pursuit_actions", "collect_demonstrations", "behaviour_clone", "dagger",
+           "make_freeze_callback"]
 
 
 @dataclass(frozen=True)
@@ -93,25 +96,54 @@ def pursuit_actions(obs: dict[str, np.ndarray], pending: np.ndarray, control_dt:
     return np.clip(np.stack([steer, throttle], axis=1), -1.0, 1.0).astype(np.float32)
 
 
-def collect_demonstrations(venv: Any, steps: int, noise: float = 0.15, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Drive ``venv`` (VecNormalize over VecMonitor over `BatchedSB3VecEnv`) with the driver.
+def collect_demonstrations(venv: Any, steps: int, noise: float = 0.15, seed: int = 0,
+                           student: Any = None, student_share: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Drive ``venv`` (VecNormalize over VecMonitor over `BatchedSB3VecEnv`) and label with the driver.
 
     Returns raw (unnormalised) features (N, D) and the driver's actions (N, 2). The executed
-    action is the driver's plus Gaussian noise of std ``noise`` (the label stays the clean one).
+    action is the driver's plus Gaussian noise of std ``noise`` (the label stays the clean one);
+    with a ``student`` (a function of the normalised features -> actions) a ``student_share`` of
+    the cars act with the student instead (DAgger: labels on the states the student visits).
     """
     base = venv.unwrapped if hasattr(venv, "unwrapped") else venv
     sim, hist = base.sim, base.history
     rng = np.random.default_rng(seed)
     venv.reset()
     feats, acts = [], []
+    by_student = rng.uniform(size=sim.num_envs) < student_share if student is not None else None
     for _ in range(int(steps)):
         raw_obs = sim.observation()
-        feats.append(delay_features(raw_obs, hist.commands))
+        f = delay_features(raw_obs, hist.commands)
+        feats.append(f)
         a = pursuit_actions(raw_obs, hist.commands, sim.control_dt)
         acts.append(a)
-        noisy = np.clip(a + rng.normal(0.0, noise, a.shape), -1.0, 1.0).astype(np.float32)
-        venv.step(noisy)
+        executed = np.clip(a + rng.normal(0.0, noise, a.shape), -1.0, 1.0).astype(np.float32)
+        if by_student is not None and by_student.any():
+            executed[by_student] = np.clip(student(venv.normalize_obs(f))[by_student], -1.0, 1.0)
+        venv.step(executed)
     return np.concatenate(feats), np.concatenate(acts)
+
+
+def dagger(model: Any, venv: Any, feats: np.ndarray, acts: np.ndarray, *, iterations: int, steps: int,
+           student_share: float, epochs: int, batch_size: int, lr: float, clip_obs: float,
+           seed: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+    """DAgger rounds: the cloned actor drives part of the cars, the driver labels, the actor refits.
+
+    Returns the aggregated data set and the last training loss.
+    """
+    loss = float("nan")
+
+    def student(z: np.ndarray) -> np.ndarray:
+        action, _ = model.predict(z.astype(np.float32), deterministic=True)
+        return action
+
+    for k in range(int(iterations)):
+        f_new, a_new = collect_demonstrations(venv, steps, noise=0.05, seed=seed + 1 + k, student=student,
+                                              student_share=student_share)
+        feats, acts = np.concatenate([feats, f_new]), np.concatenate([acts, a_new])
+        loss = behaviour_clone(model, feats, acts, venv.obs_rms, epochs=epochs, batch_size=batch_size, lr=lr,
+                               clip_obs=clip_obs, seed=seed + k)
+    return feats, acts, loss
 
 
 def behaviour_clone(model: Any, features: np.ndarray, actions: np.ndarray, obs_rms: Any, *, epochs: int = 10,

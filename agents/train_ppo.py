@@ -179,6 +179,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
         def _on_training_start(self) -> None:
             self.bar = tqdm(total=total, unit="step", unit_scale=True, smoothing=0.05, mininterval=2.0,
                             desc=f"PPO {cfg['task']} seed {run['seed']}")
+            if run.get("pretrain", {}).get("enabled", False):
+                self.evaluate()  # the behaviour-cloned actor is a candidate too
 
         def _on_step(self) -> bool:
             self.bar.update(self.num_timesteps - self.bar.n)
@@ -212,6 +214,10 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
                 writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
                 writer.writeheader()
                 writer.writerows(self.rows)
+            ckpt = run_dir / "checkpoints"
+            ckpt.mkdir(exist_ok=True)
+            self.model.save(ckpt / f"model_{self.num_timesteps}.zip")
+            venv.save(ckpt / f"vecnormalize_{self.num_timesteps}.pkl")
             if score > self.best:
                 self.best = score
                 self.best_step = self.num_timesteps
@@ -280,6 +286,13 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) 
         loss = behaviour_clone(model, feats, acts, venv.obs_rms, epochs=int(pre["epochs"]),
                                batch_size=int(cfg["ppo"]["batch_size"]), lr=float(pre["lr"]),
                                clip_obs=venv.clip_obs, seed=int(run["seed"]))
+        if int(pre.get("dagger_iterations", 0)) > 0:
+            from agents.ppo_pretrain import dagger
+
+            feats, acts, loss = dagger(model, venv, feats, acts, iterations=int(pre["dagger_iterations"]),
+                                       steps=int(pre["dagger_steps"]), student_share=float(pre["student_share"]),
+                                       epochs=int(pre["epochs"]), batch_size=int(cfg["ppo"]["batch_size"]),
+                                       lr=float(pre["lr"]), clip_obs=venv.clip_obs, seed=int(run["seed"]))
         bc_info = {"bc_samples": int(len(acts)), "bc_loss": round(loss, 5), "bc_wall_s": round(time.time() - t_pre, 1)}
         callbacks.append(make_freeze_callback(int(pre["critic_updates"])))
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))

@@ -6,7 +6,7 @@
 #   policy: policy_kwargs (net_arch, activation by name, log_std_init)
 default:
   run:
-    total_timesteps: 15_000_000
+    total_timesteps: 4_000_000
     seed: 0
     n_envs: 256
     vec_env: batched            # batched | dummy | subproc
@@ -18,9 +18,9 @@ default:
     refresh_every: 40           # steps between replacing one procedural track (0: fixed pool)
     reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0}
     normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-    eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11"]
+    eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11", "random:23", "random:42"]
     eval_laps: 2
-    eval_freq: 1_000_000        # env steps between deterministic evaluations
+    eval_freq: 500_000          # env steps between deterministic evaluations (each saved in checkpoints/)
     torch_threads: 1
     pretrain:                   # behaviour cloning of the pursuit driver (agents/ppo_pretrain.py)
       enabled: true
@@ -28,13 +28,16 @@ default:
       noise: 0.15               # std of the executed-action noise (labels stay clean)
       epochs: 10
       lr: 1.0e-3
-      critic_updates: 5         # first PPO updates train the critic only
+      dagger_iterations: 3      # DAgger rounds after plain cloning (0: none)
+      dagger_steps: 500         # VecEnv steps per round
+      student_share: 0.75       # fraction of cars driven by the cloned actor in a round
+      critic_updates: 10        # first PPO updates train the critic only
   ppo:
     n_steps: 64                 # per env: 256 x 64 = 16384 samples per update
     batch_size: 4096
     n_epochs: 4
-    learning_rate: 3.0e-4
-    lr_schedule: linear         # constant | linear (decays to 0 at the end)
+    learning_rate: 2.0e-5
+    lr_schedule: constant        # constant | linear (decays to 0 at the end)
     gamma: 0.995
     gae_lambda: 0.95
     clip_range: 0.2
@@ -44,7 +47,7 @@ default:
   policy:
     net_arch: {pi: [128, 128], vf: [128, 128]}
     activation_fn: tanh         # tanh | relu | elu
-    log_std_init: -1.5
+    log_std_init: -2.5          # small exploration noise: the actor starts from behaviour cloning
     ortho_init: true
 
 dynamic: {}
@@ -63,6 +66,6 @@ smoke:
     eval_tracks: [circle]
     eval_laps: 1
     eval_freq: 256
-    pretrain: {steps: 8, epochs: 1, critic_updates: 1}
+    pretrain: {steps: 8, epochs: 1, critic_updates: 1, dagger_iterations: 1, dagger_steps: 4}
   ppo: {n_steps: 32, batch_size: 64, n_epochs: 1}
   policy: {net_arch: {pi: [8], vf: [8]}}
