@@ -70,6 +70,7 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     out.mkdir(parents=True, exist_ok=True)
     jobs = jobs or os.cpu_count() or 1
     started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    load_start = machine()["load_average"]
     t0 = time.perf_counter()
     tasks = suite_tasks(suite)
     results = run_tasks(tasks, jobs, out, progress=progress)
@@ -77,7 +78,8 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     document: dict[str, Any] = {
         "version": 1,
         "vehicle": _vehicle(),
-        "environment": {"versions": versions(), **machine(), "jobs": jobs, "started": started,
+        "environment": {"versions": versions(), **machine(), "load_average_at_start": load_start,
+                        "jobs": jobs, "started": started,
                         "wall_time": wall, "command": command or " ".join(["python"] + sys.argv)},
         "suite": {**asdict(suite), "runs": sum(1 for t in tasks if t.kind == "run")},
         "runs": [r["record"] for r in results if r["kind"] == "run"],

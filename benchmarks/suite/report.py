@@ -234,6 +234,10 @@ def sweep_table(runs: list[dict[str, Any]], plant: str, track: str, agents: list
     return markdown_table(["agent"] + [f"{d:.2f} s" for d in delays], rows)
 
 
+def _load(values: Any) -> str:
+    return "/".join(f"{v:.1f}" for v in values) if values else "?"
+
+
 def solver_table(runs: list[dict[str, Any]]) -> str | None:
     """Solve times per agent over all its runs: medians of the run medians and p99s, worst max (ms),
     solves that fell back to the shifted plan or braking, and the solver's name."""
@@ -361,8 +365,11 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     solver = solver_table(runs)
     if solver:
         lines += ["", "## Solve times", "",
-                  "Wall time of each solve, measured by the agent around its solver call, over every run "
-                  "(machine shared with other work; see the MPC's own speed benchmark for quiet figures).",
+                  "Wall time of each solve, measured by the agent around its solver call, over every run, "
+                  f"with {env.get('jobs', '?')} benchmark processes on {env.get('cores', '?')} cores (load average "
+                 f"{_load(env.get('load_average_at_start'))} at the start, {_load(env.get('load_average'))} at the end): "
+                 "when processes outnumber cores, p99 and max include preemption by the scheduler; the "
+                 "MPC's own speed benchmark (`benchmarks/mpc_speed.py`) gives the figures on a quiet core.",
                   "", solver]
     checks = document.get("highway_check") or []
     lines += ["", "## External check: highway-env racetrack-v0", ""]

@@ -71,8 +71,13 @@ def _git_commit() -> str:
 
 
 def machine() -> dict[str, Any]:
-    """Core count and platform of this machine."""
-    return {"cores": os.cpu_count() or 1, "platform": platform.platform(), "processor": platform.machine()}
+    """Core count, platform and the 1/5/15-minute load averages of this machine (now)."""
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {"cores": os.cpu_count() or 1, "platform": platform.platform(), "processor": platform.machine(),
+            "load_average": load}
 
 
 def _clean(value: Any) -> Any:
