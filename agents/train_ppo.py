@@ -4,6 +4,7 @@
     python -m agents.train_ppo --timesteps 2e6 --seed 1 --out runs/ppo-s1
     python -m agents.train_ppo --task kinematic --delay 0.12
     python -m agents.train_ppo --set ppo.n_epochs=5 --set run.reward_weights.cte=0.05
+    python -m agents.train_ppo --config agents/policies/ppo_dynamic/config.yaml   # re-run a resolved config
 
 Hyperparameters come from ``agents/configs/ppo.yaml`` (``default`` deep-merged with the task
 entry, then the command line). Each run folder holds ``model.zip`` + ``vecnormalize.pkl`` (the
@@ -58,6 +59,11 @@ def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
                 sets: Sequence[str] = ()) -> dict[str, Any]:
     """The resolved config: ``default`` <- ``task`` entry <- ``sets`` ("a.b.c=value", YAML value)."""
     doc = yaml.safe_load(Path(path).read_text())
+    if isinstance(doc, dict) and "default" not in doc and {"run", "ppo", "policy"} <= set(doc):
+        # A resolved config saved by a run (config.yaml of a run or policy folder): use as is.
+        base = {k: doc[k] for k in ("run", "ppo", "policy")}
+        doc = {"default": base, doc.get("task", task): {}}
+        task = next(k for k in doc if k != "default")
     if "default" not in doc:
         raise ValueError(f"{path} has no 'default' entry")
     if task not in doc:

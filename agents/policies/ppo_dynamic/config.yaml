@@ -1,5 +1,5 @@
 run:
-  total_timesteps: 12000000
+  total_timesteps: 4000000
   seed: 0
   n_envs: 256
   vec_env: batched
@@ -17,9 +17,9 @@ run:
   refresh_every: 40
   reward_weights:
     progress: 0.1
-    cte: 0.04
-    action_rate: 0.05
-    off_track: 20.0
+    cte: 0.05
+    action_rate: 0.1
+    off_track: 50.0
   normalize:
     norm_obs: true
     norm_reward: true
@@ -33,16 +33,28 @@ run:
   - circle
   - random:7
   - random:11
+  - random:23
+  - random:42
   eval_laps: 2
-  eval_freq: 1000000
+  eval_freq: 500000
   torch_threads: 1
+  pretrain:
+    enabled: true
+    steps: 1000
+    noise: 0.15
+    epochs: 10
+    lr: 0.001
+    dagger_iterations: 3
+    dagger_steps: 500
+    student_share: 0.75
+    critic_updates: 10
 ppo:
   n_steps: 64
   batch_size: 4096
   n_epochs: 4
-  learning_rate: 0.0003
-  lr_schedule: linear
-  gamma: 0.99
+  learning_rate: 2.0e-05
+  lr_schedule: constant
+  gamma: 0.995
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
@@ -51,13 +63,13 @@ ppo:
 policy:
   net_arch:
     pi:
-    - 64
-    - 64
+    - 128
+    - 128
     vf:
-    - 64
-    - 64
+    - 128
+    - 128
   activation_fn: tanh
-  log_std_init: -1.0
+  log_std_init: -2.5
   ortho_init: true
 task: dynamic
 wrapper:
