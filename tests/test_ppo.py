@@ -155,6 +155,14 @@ def test_load_errors(smoke_run, tmp_path):
         PPOAgent.load(mismatched)
 
 
+def test_resolved_config_reruns_as_is(smoke_run):
+    from agents.train_ppo import load_config
+
+    saved = yaml.safe_load((smoke_run / "config.yaml").read_text())
+    cfg = load_config(smoke_run / "config.yaml")
+    assert cfg["task"] == "smoke" and all(cfg[k] == saved[k] for k in ("run", "ppo", "policy"))
+
+
 def test_config_rejects_unknown_keys():
     from agents.train_ppo import load_config
 
@@ -184,6 +192,7 @@ def test_pursuit_driver_laps_the_circle_through_the_delay():
         assert r["laps"] == 1 and not r["off_track"], r
 
 
-def test_smoke_run_behaviour_cloned(smoke_run):
+def test_smoke_run_behaviour_cloned_and_dagger(smoke_run):
     summary = yaml.safe_load((smoke_run / "summary.yaml").read_text())
-    assert summary["bc_samples"] == 8 * 8 and np.isfinite(summary["bc_loss"])
+    # 8 cars x (8 cloning steps + 4 DAgger steps)
+    assert summary["bc_samples"] == 8 * (8 + 4) and np.isfinite(summary["bc_loss"])
