@@ -118,6 +118,28 @@ def main_table(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, age
     return markdown_table(header, rows, "lrlrrrrrr")
 
 
+def scorecard_table(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, agents: list[str],
+                    tracks: list[str]) -> str:
+    """Tracks as rows, agents as columns; a cell is "best lap s (vs ref) · mean/max |cte| m · laps"."""
+    rows = []
+    for t in tracks:
+        ref = next((cells[(plant, delay, t, a)]["reference_lap_time"] for a in agents
+                    if (plant, delay, t, a) in cells and cells[(plant, delay, t, a)]["reference_lap_time"]), None)
+        row = [t, _fmt(ref, 1)]
+        for a in agents:
+            c = cells.get((plant, delay, t, a))
+            if c is None:
+                row.append("-")
+            elif c["errors"] and c["runs"] == len(c["errors"]):
+                row.append("error")
+            else:
+                lap = (f"{c['best_lap_time']:.2f} s ({c['over_reference']:+.1f}%)"
+                       if c["best_lap_time"] is not None and c["over_reference"] is not None else "no lap")
+                row.append(f"{lap} · {_fmt(c['mean_abs_cte'], 2)}/{_fmt(c['max_abs_cte'], 2)} m · {_completion(c)}")
+        rows.append(row)
+    return markdown_table(["track", "ref lap (s)"] + agents, rows, "lr" + "r" * len(agents))
+
+
 def summary_table(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, agents: list[str],
                   tracks: list[str]) -> str:
     """Agents as rows: tracks finished, mean % over reference, mean and worst |cte|, laps."""
@@ -351,8 +373,11 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
         for delay in sorted({float(r["delay"]) for r in main if r["plant"] == plant}):
             lines += ["", f"## {plant.capitalize()} plant, delay {delay:.2f} s", ""]
             lines.append(summary_paragraph(cells, plant, delay, agents, tracks))
-            lines += ["", summary_table(cells, plant, delay, agents, tracks), ""]
-            lines.append(main_table(cells, plant, delay, agents, tracks))
+            lines += ["", "Per track: best lap (over the reference lap) · mean / max |cte| · laps completed.", "",
+                      scorecard_table(cells, plant, delay, agents, tracks), "",
+                      "Per agent, over the tracks:", "", summary_table(cells, plant, delay, agents, tracks), "",
+                      "<details><summary>All figures, one row per track and agent</summary>", "",
+                      main_table(cells, plant, delay, agents, tracks), "", "</details>"]
     sweep = [r for r in runs if r.get("kind") == "sweep"]
     if sweep:
         track = sweep[0]["track"]
