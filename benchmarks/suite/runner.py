@@ -110,18 +110,20 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
     factory = make_agent or default_make_agent
     t0 = time.perf_counter()
     env = None
+    known: dict[str, Any] = {}
     try:
         env = gym.make("mpc_gym/TrackFollow-v0", track=spec.track, plant=spec.plant, delay=spec.delay,
                        laps=spec.laps)
         base = env.unwrapped
         vehicle_key = tuple(sorted((f, getattr(base.vehicle, f)) for f in base.vehicle.__dataclass_fields__))
         ref, length = reference_time(spec.track, vehicle_key)
+        known = {"reference_lap_time": ref, "track_length": length}
         agent = factory(spec.agent, env)
         record, trace = run_episode(agent, env, seed=spec.seed)
     except Exception as exc:  # noqa: BLE001 - a failed run is a result, not a crash
         tb = traceback.format_exc(limit=4)
         return failed_record(spec, f"{type(exc).__name__}: {exc}", traceback=tb,
-                             wall_time=time.perf_counter() - t0)
+                             wall_time=time.perf_counter() - t0, **known)
     finally:
         if env is not None:
             env.close()
