@@ -97,6 +97,7 @@ class BatchedTrackSim:
         self.lap = np.zeros(n, dtype=np.int64)
         self.last_crossing = np.full(n, np.nan)
         self.last_lap_time = np.full(n, np.nan)
+        self._last_waypoints: np.ndarray | None = None
         self._refresh_track_arrays()
 
     # Track bookkeeping -------------------------------------------------------------------------
@@ -130,8 +131,10 @@ class BatchedTrackSim:
         length = self.track_length[idx]
         if self.randomize_start:
             s0 = self.rng.uniform(0.0, 1.0, k) * length
-            half = np.array([min(float(self.tracks[t].width_left(s)), float(self.tracks[t].width_right(s)))
-                             for t, s in zip(self.track_index[idx], s0)])
+            half = np.empty(k)
+            for t in np.unique(self.track_index[idx]):
+                sel = self.track_index[idx] == t
+                half[sel] = np.minimum(self.tracks[t].width_left(s0[sel]), self.tracks[t].width_right(s0[sel]))
             n0 = self.rng.uniform(-1.0, 1.0, k) * half / 3.0
             h0 = self.rng.uniform(-0.1, 0.1, k)
             v0 = self.rng.uniform(0.0, 20.0, k)
@@ -170,7 +173,7 @@ class BatchedTrackSim:
         self.last_crossing[idx] = np.where(on_line, 0.0, np.nan)
         self.lap[idx] = 0
         self.last_lap_time[idx] = np.nan
-        return self.observation()
+        return self.observation(rows=idx)
 
     def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Step every car by one control period; returns (obs, reward, terminated, truncated, info).
@@ -218,13 +221,23 @@ class BatchedTrackSim:
         }
         return self.observation(), reward, terminated, truncated, info
 
-    def observation(self) -> dict[str, np.ndarray]:
-        """The single env's observation dictionary with a leading batch axis."""
-        n = self.num_envs
-        waypoints = np.empty((n, self.waypoint_count, 2))
-        for k, idx in self._groups:
-            waypoints[idx] = self.tracks[k].waypoints_ahead_many(self.s[idx], self.waypoint_count, self.waypoint_spacing)
+    def observation(self, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The single env's observation dictionary with a leading batch axis.
+
+        With ``rows`` (indices), only those cars' waypoints are recomputed and the others are
+        taken from the last observation: a reset of a few cars then costs a few cars' work.
+        """
         st = self.state
+        if rows is None or self._last_waypoints is None:
+            waypoints = np.empty((self.num_envs, self.waypoint_count, 2))
+            for k, idx in self._groups:
+                waypoints[idx] = self.tracks[k].waypoints_ahead_many(self.s[idx], self.waypoint_count, self.waypoint_spacing)
+        else:
+            waypoints = self._last_waypoints.copy()
+            for k in np.unique(self.track_index[rows]):
+                sel = rows[self.track_index[rows] == k]
+                waypoints[sel] = self.tracks[k].waypoints_ahead_many(self.s[sel], self.waypoint_count, self.waypoint_spacing)
+        self._last_waypoints = waypoints
         return {
             "waypoints": waypoints,
             "pose": np.stack([st[0], st[1], st[2]], axis=1),

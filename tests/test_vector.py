@@ -55,7 +55,10 @@ def test_partial_reset_only_touches_masked_cars():
         sim.step(np.tile([0.05, 0.5], (4, 1)))
     before = [c.copy() for c in sim.state]
     mask = np.array([False, True, False, False])
-    sim.reset(mask)
+    obs = sim.reset(mask)
+    full = sim.observation()  # recomputed for every car
+    for key in full:
+        np.testing.assert_array_equal(obs[key], full[key])
     for c_before, c_after in zip(before, sim.state):
         np.testing.assert_array_equal(c_before[~mask], c_after[~mask])
     assert sim.time[1] == 0.0 and sim.time[0] > 0.0
