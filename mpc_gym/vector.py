@@ -132,9 +132,8 @@ class BatchedTrackSim:
         if self.randomize_start:
             s0 = self.rng.uniform(0.0, 1.0, k) * length
             half = np.empty(k)
-            for t in np.unique(self.track_index[idx]):
-                sel = self.track_index[idx] == t
-                half[sel] = np.minimum(self.tracks[t].width_left(s0[sel]), self.tracks[t].width_right(s0[sel]))
+            for track, sel in self._split(idx):
+                half[sel] = np.minimum(track.width_left(s0[sel]), track.width_right(s0[sel]))
             n0 = self.rng.uniform(-1.0, 1.0, k) * half / 3.0
             h0 = self.rng.uniform(-0.1, 0.1, k)
             v0 = self.rng.uniform(0.0, 20.0, k)
@@ -146,17 +145,18 @@ class BatchedTrackSim:
         v0 = np.broadcast_to(np.asarray(options.pop("speed", v0), float), (k,))
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; allowed: s, n, heading, speed")
-        x0, y0, psi0 = np.empty(k), np.empty(k), np.empty(k)
-        for t in np.unique(self.track_index[idx]):
-            sel = self.track_index[idx] == t
-            pos = self.tracks[t].position(s0[sel], n0[sel])
+        x0, y0, heading0 = np.empty(k), np.empty(k), np.empty(k)
+        for track, sel in self._split(idx):
+            pos = track.position(s0[sel], n0[sel])
             x0[sel], y0[sel] = pos[:, 0], pos[:, 1]
-            psi0[sel] = _wrap(self.tracks[t].heading(s0[sel]) + h0[sel])
-        state = [np.array(c) for c in self.state]
-        state[0][idx], state[1][idx], state[2][idx], state[3][idx] = x0, y0, psi0, v0
+            heading0[sel] = track.heading(s0[sel])
+        # Every step makes new state arrays (observations hold copies), so writing in place is safe.
+        state = self.state
+        state[0][idx], state[1][idx], state[2][idx], state[3][idx] = x0, y0, _wrap(heading0 + h0), v0
         for c in state[4:]:
             c[idx] = 0.0
-        self.state = tuple(state)
+        # The start is on the line's normal at s0: its projection is known exactly.
+        self.s[idx], self.cte[idx], self.track_heading[idx] = s0, n0, heading0
         reset_mask = np.zeros(n, dtype=bool)
         reset_mask[idx] = True
         self._steer_line.reset(reset_mask)
@@ -164,7 +164,6 @@ class BatchedTrackSim:
         self.command[idx] = 0.0
         self.applied[idx] = 0.0
         self.time[idx] = 0.0
-        self._project(idx_only=idx, s_guess=s0)
         # Lap timing as LapTimer: a car on the line (s == 0) crosses it at t = 0.
         s_now = s0  # the requested start, as LapTimer: round-off must not skip the line
         self.distance[idx] = s_now
@@ -234,9 +233,9 @@ class BatchedTrackSim:
                 waypoints[idx] = self.tracks[k].waypoints_ahead_many(self.s[idx], self.waypoint_count, self.waypoint_spacing)
         else:
             waypoints = self._last_waypoints.copy()
-            for k in np.unique(self.track_index[rows]):
-                sel = rows[self.track_index[rows] == k]
-                waypoints[sel] = self.tracks[k].waypoints_ahead_many(self.s[sel], self.waypoint_count, self.waypoint_spacing)
+            for track, sel in self._split(rows):
+                cars = rows[sel]
+                waypoints[cars] = track.waypoints_ahead_many(self.s[cars], self.waypoint_count, self.waypoint_spacing)
         self._last_waypoints = waypoints
         return {
             "waypoints": waypoints,
@@ -252,24 +251,22 @@ class BatchedTrackSim:
         return np.stack([self._steer_line.pending, self._throttle_line.pending], axis=2)
 
     # Internals ---------------------------------------------------------------------------------
-    def _project(self, s_guess: np.ndarray, idx_only: np.ndarray | None = None) -> None:
+    def _split(self, rows: np.ndarray) -> list[tuple[Track, Any]]:
+        """(track, selector into ``rows``) for each track the cars ``rows`` drive on."""
+        if len(self.tracks) == 1:
+            return [(self.tracks[0], slice(None))]
+        on = self.track_index[rows]
+        return [(self.tracks[t], on == t) for t in np.unique(on)]
+
+    def _project(self, s_guess: np.ndarray) -> None:
         x, y = self.state[0], self.state[1]
-        if idx_only is None:
-            s_new = np.empty(self.num_envs)
-            n_new = np.empty(self.num_envs)
-            h_new = np.empty(self.num_envs)
-            for k, idx in self._groups:
-                xy = np.stack([x[idx], y[idx]], axis=1)
-                s_new[idx], n_new[idx], h_new[idx] = self.tracks[k].project_many(xy, s_guess[idx])
-            self.s, self.cte, self.track_heading = s_new, n_new, h_new
-            return
-        guess = np.asarray(s_guess, float)
-        for t in np.unique(self.track_index[idx_only]):
-            sel = self.track_index[idx_only] == t
-            rows = idx_only[sel]
-            xy = np.stack([x[rows], y[rows]], axis=1)
-            s_k, n_k, h_k = self.tracks[t].project_many(xy, guess[sel])
-            self.s[rows], self.cte[rows], self.track_heading[rows] = s_k, n_k, h_k
+        s_new = np.empty(self.num_envs)
+        n_new = np.empty(self.num_envs)
+        h_new = np.empty(self.num_envs)
+        for k, idx in self._groups:
+            xy = np.stack([x[idx], y[idx]], axis=1)
+            s_new[idx], n_new[idx], h_new[idx] = self.tracks[k].project_many(xy, s_guess[idx])
+        self.s, self.cte, self.track_heading = s_new, n_new, h_new
 
     def _advance_laps(self, ds: np.ndarray, t_prev: np.ndarray) -> None:
         before = self.distance
