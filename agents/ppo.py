@@ -6,7 +6,8 @@ its own pending-command history (:class:`mpc_gym.wrappers.CommandHistory`) to bu
 normalised with the run's saved ``VecNormalize`` statistics (``training=False``).
 
 A policy folder holds ``model.zip`` (SB3 PPO), ``vecnormalize.pkl`` and ``config.yaml`` (the
-resolved training config: plant, delay, control period, waypoints, pending slots)::
+resolved training config: plant, delay, control period, waypoints, pending slots and whether the
+delay is a feature)::
 
     env = gymnasium.make("mpc_gym/TrackFollow-v0", track="lakeside")
     agent = PPOAgent.load("agents/policies/ppo_dynamic", env=env)
@@ -54,7 +55,21 @@ class PPOAgent:
         wrap = config["wrapper"]
         self.waypoint_count = int(wrap["waypoint_count"])
         self.slots = int(wrap["slots"])
+        self.delay_feature = bool(wrap.get("delay_feature", False))
+        self.control_dt = float(wrap.get("control_dt", 0.05))
         self.history = CommandHistory(batch, self.slots)
+        self.delays = np.full(batch, float(config.get("run", {}).get("delay", 0.1)))
+
+    def set_delay(self, delay: float | np.ndarray) -> None:
+        """The actuation delay (s; scalar or per batch row) the agent drives with (delay-feature policies).
+
+        `check_env` sets it from the env; ValueError when it needs more pending slots than held.
+        """
+        d = np.broadcast_to(np.asarray(delay, dtype=float), (self.history.batch,)).copy()
+        need = int(np.max(np.ceil(d / self.control_dt - 1e-9)))
+        if need > self.slots:
+            raise ValueError(f"env delay {float(np.max(d))} s needs {need} pending commands; the policy holds {self.slots}")
+        self.delays = d
 
     # Loading ----------------------------------------------------------------------------------
     @classmethod
@@ -83,11 +98,12 @@ class PPOAgent:
         with open(folder / NORM_FILE, "rb") as fh:
             vecnorm = pickle.load(fh)
         wrap = config["wrapper"]
-        expected = feature_size(int(wrap["waypoint_count"]), int(wrap["slots"]))
+        expected = feature_size(int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)))
         shape = tuple(model.observation_space.shape or ())
         if shape != (expected,):
             raise ValueError(f"policy observation space {shape} does not match the wrapper config "
-                             f"({expected} features for {wrap['waypoint_count']} waypoints, {wrap['slots']} slots)")
+                             f"({expected} features for {wrap['waypoint_count']} waypoints, {wrap['slots']} slots, "
+                             f"delay feature {bool(wrap.get('delay_feature', False))})")
         if tuple(model.action_space.shape or ()) != (2,):
             raise ValueError(f"policy action space {model.action_space} is not Box(-1, 1, (2,))")
         if tuple(vecnorm.obs_rms.mean.shape) != (expected,):
@@ -116,6 +132,10 @@ class PPOAgent:
         act = env.action_space
         if tuple(act.shape) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
             raise ValueError(f"env action space {act} is not the policy's Box(-1, 1, (2,))")
+        if self.delay_feature:
+            if getattr(base, "steer_delay", base.delay) != base.delay or getattr(base, "throttle_delay", base.delay) != base.delay:
+                raise ValueError("this policy takes one delay as a feature; the env's steering and throttle delays differ")
+            self.set_delay(base.delay)
 
     # Acting -----------------------------------------------------------------------------------
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -124,7 +144,10 @@ class PPOAgent:
 
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Normalised policy input for a batched observation dict, (batch, features) float32."""
-        f = delay_features(obs, self.history.commands)
+        if self.delay_feature:
+            f = delay_features(obs, self.history.commands, self.delays, self.control_dt)
+        else:
+            f = delay_features(obs, self.history.commands)
         z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
@@ -279,6 +302,11 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     plant = args.plant or probe.config["run"]["plant"]
     delay = float(args.delay if args.delay is not None else probe.config["run"]["delay"])
     agent = PPOAgent.load(args.policy, batch=len(tracks))
+    if agent.delay_feature:
+        agent.set_delay(delay)
+    elif pending_slots(delay, agent.control_dt) > agent.slots:
+        raise ValueError(f"delay {delay} s needs {pending_slots(delay, agent.control_dt)} pending commands; "
+                         f"the policy holds {agent.slots}")
     t0 = time.time()
     results = evaluate_batched(agent.act_batch, agent.reset, tracks, plant=plant, delay=delay, laps=args.laps)
     print(f"policy {args.policy}: plant {plant}, delay {delay} s, {args.laps} laps, {time.time() - t0:.1f} s")

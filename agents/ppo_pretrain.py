@@ -54,23 +54,31 @@ class PursuitParams:
 
 
 def pursuit_actions(obs: dict[str, np.ndarray], pending: np.ndarray, control_dt: float = 0.05,
-                    p: PursuitParams | None = None) -> np.ndarray:
+                    p: PursuitParams | None = None, delay: np.ndarray | float | None = None) -> np.ndarray:
     """Actions (n, 2) of the pursuit driver for a batched raw observation and pending commands.
 
     The car is predicted forward through the pending steering commands (kinematic bicycle, speed
     held), the waypoints are taken into that predicted frame, the steering aims at the point one
     lookahead distance down the polyline and the throttle tracks the curvature speed profile.
+    ``delay`` (s, scalar or per car; default: every slot of ``pending`` is pending) limits the
+    prediction to each car's own ``ceil(delay / control_dt)`` newest commands.
     """
     p = p or PursuitParams()
     wp = np.asarray(obs["waypoints"], float)
     x, y, psi = (np.asarray(obs["pose"], float)[:, i].copy() for i in range(3))
     v = np.asarray(obs["speed"], float).reshape(-1)
     n, m = wp.shape[0], wp.shape[1]
-    for k in range(pending.shape[1]):  # predict through the delay line
+    slots = pending.shape[1]
+    if delay is None:
+        need = np.full(n, slots)
+    else:
+        need = np.ceil(np.broadcast_to(np.asarray(delay, float), (n,)) / control_dt - 1e-9).astype(np.int64)
+    for k in range(slots):  # predict through each car's delay line
+        live = k >= slots - need
         delta = pending[:, k, 0] * p.max_steer
-        psi = psi + v / p.wheelbase * np.tan(delta) * control_dt
-        x = x + v * np.cos(psi) * control_dt
-        y = y + v * np.sin(psi) * control_dt
+        psi = np.where(live, psi + v / p.wheelbase * np.tan(delta) * control_dt, psi)
+        x = np.where(live, x + v * np.cos(psi) * control_dt, x)
+        y = np.where(live, y + v * np.sin(psi) * control_dt, y)
     c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
     dx, dy = wp[..., 0] - x[:, None], wp[..., 1] - y[:, None]
     px, py = c * dx + s * dy, -s * dx + c * dy
@@ -89,7 +97,7 @@ def pursuit_actions(obs: dict[str, np.ndarray], pending: np.ndarray, control_dt:
     seg_len = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
     kappa = np.abs(turn) / (0.5 * (seg_len[:, 1:] + seg_len[:, :-1]))  # at points 1..m-2
     v_lim = np.sqrt(p.lateral_accel / np.maximum(kappa, 1e-4))
-    d = np.cumsum(seg_len, axis=1)[:, :-1] - v[:, None] * control_dt * pending.shape[1]
+    d = np.cumsum(seg_len, axis=1)[:, :-1] - (v * control_dt * need)[:, None]
     v_env = np.sqrt(v_lim ** 2 + 2.0 * p.brake_accel * np.maximum(d, 0.0))
     v_target = np.minimum(v_env.min(axis=1), p.top_speed)
     throttle = p.speed_gain * (v_target - v)
@@ -113,9 +121,9 @@ def collect_demonstrations(venv: Any, steps: int, noise: float = 0.15, seed: int
     by_student = rng.uniform(size=sim.num_envs) < student_share if student is not None else None
     for _ in range(int(steps)):
         raw_obs = sim.observation()
-        f = delay_features(raw_obs, hist.commands)
+        f = base.features(raw_obs) if hasattr(base, "features") else delay_features(raw_obs, hist.commands)
         feats.append(f)
-        a = pursuit_actions(raw_obs, hist.commands, sim.control_dt)
+        a = pursuit_actions(raw_obs, hist.commands, sim.control_dt, delay=sim.delays)
         acts.append(a)
         executed = np.clip(a + rng.normal(0.0, noise, a.shape), -1.0, 1.0).astype(np.float32)
         if by_student is not None and by_student.any():

@@ -86,6 +86,27 @@ def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
 
 
 # Building blocks ----------------------------------------------------------------------------------
+def wrapper_kwargs(run: dict[str, Any]) -> dict[str, Any]:
+    """Observation layout of a run: pending slots and the delay feature (randomised delay only).
+
+    With ``run.delay_choices`` the delay is a feature and the slots are ``run.max_pending``
+    (default: enough for the largest choice); otherwise ceil(delay / 0.05 s) slots, no delay feature.
+    """
+    from mpc_gym.wrappers import pending_slots
+
+    choices = run.get("delay_choices")
+    if choices is None:
+        slots = pending_slots(float(run["delay"]), 0.05)
+        if run.get("max_pending") is not None:
+            slots = max(slots, int(run["max_pending"]))
+        return {"slots": slots, "delay_feature": False}
+    need = pending_slots(max([float(run["delay"])] + [float(d) for d in choices]), 0.05)
+    slots = need if run.get("max_pending") is None else int(run["max_pending"])
+    if slots < need:
+        raise ValueError(f"run.max_pending={slots} cannot hold the {need} commands of a {max(choices)} s delay")
+    return {"slots": slots, "delay_feature": True}
+
+
 def make_training_env(cfg: dict[str, Any]):
     """The normalised training VecEnv (VecNormalize over VecMonitor over the chosen VecEnv)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
@@ -101,8 +122,11 @@ def make_training_env(cfg: dict[str, Any]):
             int(run["n_envs"]), run["train_tracks"], procedural=int(run["procedural"]),
             refresh_every=int(run["refresh_every"]), seed=int(run["seed"]), plant=run["plant"],
             delay=float(run["delay"]), laps=int(run["laps"]), reward_weights=weights,
+            delay_choices=run.get("delay_choices"), **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
+        if run.get("delay_choices") is not None:
+            raise ValueError("run.delay_choices (randomised delay) needs run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]
@@ -164,7 +188,6 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
     from tqdm import tqdm
 
     from agents.ppo import PPOAgent, evaluate_batched
-    from mpc_gym.wrappers import pending_slots
 
     run = cfg["run"]
     tracks = list(run["eval_tracks"])
@@ -202,6 +225,7 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
         def evaluate(self) -> None:
             agent = PPOAgent(self.model, venv.obs_rms, cfg, clip_obs=venv.clip_obs, epsilon=venv.epsilon,
                              batch=len(tracks))
+            agent.set_delay(float(run["delay"]))
             results = evaluate_batched(agent.act_batch, agent.reset, tracks, plant=run["plant"],
                                        delay=float(run["delay"]), laps=int(run["eval_laps"]))
             score = eval_score(results, ref)
@@ -232,8 +256,7 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.bar.set_postfix(score=f"{score:.3f}", best=f"{self.best:.3f}", off=row["off_track"])
             plot_learning_curve(run_dir)
 
-    cfg["wrapper"] = {"waypoint_count": 20, "waypoint_spacing": 5.0, "control_dt": 0.05,
-                      "slots": pending_slots(float(run["delay"]), 0.05)}
+    cfg["wrapper"] = {"waypoint_count": 20, "waypoint_spacing": 5.0, "control_dt": 0.05, **wrapper_kwargs(run)}
     return TrainCallback()
 
 

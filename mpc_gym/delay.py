@@ -101,12 +101,42 @@ class DelayLine:
 
 
 class BatchDelayLine:
-    """Delay line of one channel for ``batch`` independent cars (NumPy)."""
+    """Delay line of one channel for ``batch`` independent cars (NumPy).
 
-    def __init__(self, steps: int, batch: int, neutral: float = 0.0) -> None:
-        self.steps = int(steps)
+    ``steps`` is one lag for every car (an int: the fast path) or per-car lags (an int array of
+    shape (batch,)). With per-car lags the line keeps the last ``capacity`` issued values of every
+    car (``capacity`` >= every lag, default the largest lag) and car i reads its own lag back
+    from that window; :meth:`set_steps` changes lags, e.g. at a reset.
+    """
+
+    def __init__(self, steps: int | np.ndarray, batch: int, neutral: float = 0.0,
+                 capacity: int | None = None) -> None:
         self.neutral = float(neutral)
-        self._pending = np.full((batch, self.steps), self.neutral)
+        self.batch = int(batch)
+        if np.ndim(steps) == 0 and capacity is None:
+            self.per_car = False
+            self.steps = int(steps)
+            self.capacity = self.steps
+        else:
+            self.per_car = True
+            lags = np.broadcast_to(np.asarray(steps, dtype=np.int64), (self.batch,)).copy()
+            self.capacity = int(lags.max()) if capacity is None else int(capacity)
+            if lags.min() < 0 or lags.max() > self.capacity:
+                raise ValueError(f"per-car delay steps must lie in [0, {self.capacity}], got {lags}")
+            self.steps = lags
+        self._pending = np.full((self.batch, self.capacity), self.neutral)
+
+    def set_steps(self, steps: int | np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Set the lags of the cars in ``mask`` (all when None); per-car lines only."""
+        if not self.per_car:
+            raise ValueError("set_steps needs a line built with per-car steps")
+        lags = np.asarray(steps, dtype=np.int64)
+        if lags.size and (lags.min() < 0 or lags.max() > self.capacity):
+            raise ValueError(f"per-car delay steps must lie in [0, {self.capacity}], got {lags}")
+        if mask is None:
+            self.steps[:] = lags
+        else:
+            self.steps[mask] = lags
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Refill the lines of the cars in ``mask`` (all when None) with the neutral command."""
@@ -117,13 +147,24 @@ class BatchDelayLine:
 
     def feed(self, value: np.ndarray, repeat: int) -> np.ndarray:
         """Issue ``value`` (batch,) for ``repeat`` physics steps; return applied values (repeat, batch)."""
-        if self.steps == 0:
+        if self.capacity == 0:
             return np.broadcast_to(value, (repeat, value.shape[0]))
         line = np.concatenate([self._pending, np.repeat(value[:, None], repeat, axis=1)], axis=1)
         self._pending = line[:, repeat:]
-        return line[:, :repeat].T
+        if not self.per_car:
+            return line[:, :repeat].T
+        # Car i's value applied at physics step k was issued steps[i] steps before it.
+        cols = (self.capacity - self.steps)[:, None] + np.arange(repeat)[None, :]
+        return np.take_along_axis(line, cols, axis=1).T
 
     @property
     def pending(self) -> np.ndarray:
-        """Issued values not applied yet, (batch, steps), oldest first."""
-        return self._pending.copy()
+        """Issued values not applied yet, (batch, capacity), oldest first.
+
+        With per-car lags car i's last ``steps[i]`` entries are its pending values and the older
+        ones (already applied) read as the neutral value.
+        """
+        out = self._pending.copy()
+        if self.per_car:
+            out[np.arange(self.capacity)[None, :] < (self.capacity - self.steps)[:, None]] = self.neutral
+        return out

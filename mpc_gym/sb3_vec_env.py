@@ -36,7 +36,10 @@ class BatchedSB3VecEnv(VecEnv):
 
     ``tracks``: fixed track specs. ``procedural``: how many "random:<seed>" tracks to add, drawn
     from ``seed`` on; with ``refresh_every`` > 0 one of them is replaced every that many steps.
-    ``slots``: pending-command slots (default ceil(delay / control_dt)).
+    ``slots``: pending-command slots (default ceil(delay / control_dt)). ``delay_feature``: the
+    layout for one policy across delays (each car's own delay as a feature, its older slots
+    zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
+    ``slots`` = max_pending.
     """
 
     def __init__(
@@ -47,6 +50,7 @@ class BatchedSB3VecEnv(VecEnv):
         procedural: int = 0,
         refresh_every: int = 0,
         slots: int | None = None,
+        delay_feature: bool = False,
         seed: int = 0,
         **sim_kwargs: Any,
     ) -> None:
@@ -68,7 +72,8 @@ class BatchedSB3VecEnv(VecEnv):
         if self.slots < need:
             raise ValueError(f"slots={self.slots} < {need} commands in a {self.sim.delay} s pipeline")
         self.history = CommandHistory(num_envs, self.slots)
-        obs_space = features_space(self.sim.waypoint_count, self.slots)
+        self.delay_feature = bool(delay_feature)
+        obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         super().__init__(num_envs, obs_space, act_space)
         self._actions: np.ndarray | None = None
@@ -84,6 +89,14 @@ class BatchedSB3VecEnv(VecEnv):
             except ValueError:  # a seed whose design does not close cleanly: take the next one
                 continue
 
+    def features(self, obs: dict[str, np.ndarray], rows: np.ndarray | None = None) -> np.ndarray:
+        """The policy features of a (batched) raw observation of the cars ``rows`` (all when None)."""
+        hist = self.history.commands if rows is None else self.history.commands[rows]
+        if not self.delay_feature:
+            return delay_features(obs, hist)
+        delays = self.sim.delays if rows is None else self.sim.delays[rows]
+        return delay_features(obs, hist, delays, self.sim.control_dt)
+
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
         if self._seed is not None:
@@ -91,7 +104,7 @@ class BatchedSB3VecEnv(VecEnv):
         obs = self.sim.reset()
         self.history.reset()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return delay_features(obs, self.history.commands)
+        return self.features(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 2)
@@ -107,7 +120,7 @@ class BatchedSB3VecEnv(VecEnv):
             self._refresh_cursor += 1
             self.sim.tracks[k] = self._new_procedural()
             truncated |= self.sim.track_index == k
-        features = delay_features(obs, self.history.commands)
+        features = self.features(obs)
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():
@@ -117,7 +130,7 @@ class BatchedSB3VecEnv(VecEnv):
                 infos[i]["lap"] = int(info["lap"][i])
             new_obs = self.sim.reset(done)
             self.history.reset(done)
-            fresh = delay_features({k: v[done] for k, v in new_obs.items()}, self.history.commands[done])
+            fresh = self.features({k: v[done] for k, v in new_obs.items()}, done)
             features[done] = fresh
         return features, reward.astype(np.float32), done, infos
 

@@ -6,6 +6,11 @@ semantics, projection, rewards and episode ends as `TrackFollowEnv`. Observation
 environment's dictionary with a leading batch axis. Cars may drive different tracks (a pool);
 a car draws a new track from the pool at each reset when ``resample_tracks`` is on.
 
+The actuation delay is one value for every car or per car: ``delay`` may be a sequence of
+``num_envs`` values, and with ``delay_choices`` each car draws its delay from those values (from
+the simulation's rng) at each of its resets, for training on randomised latency. ``delays`` holds
+the per-car values (s), ``delay`` the largest delay a car can have.
+
 Resetting is explicit (`reset(mask)`); the Stable-Baselines3 `VecEnv` adapter in
 `mpc_gym.sb3_vec_env` adds the auto-reset and the terminal observations SB3 expects.
 """
@@ -16,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .delay import PHYSICS_DT, BatchDelayLine, resolve_timing
+from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .rewards import RewardWeights, reward_terms
 from .track import Track
 from .track_library import make_track
@@ -42,7 +47,7 @@ class BatchedTrackSim:
         num_envs: int,
         tracks: str | Track | Sequence[str | Track] = "lakeside",
         plant: str = "dynamic",
-        delay: float = 0.1,
+        delay: float | Sequence[float] = 0.1,
         laps: int = 3,
         *,
         control_dt: float = 0.05,
@@ -56,6 +61,7 @@ class BatchedTrackSim:
         randomize_start: bool = True,
         resample_tracks: bool = False,
         seed: int | None = None,
+        delay_choices: Sequence[float] | None = None,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -70,11 +76,40 @@ class BatchedTrackSim:
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
         self.physics_dt = PHYSICS_DT
-        timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
-        self.control_dt, self.substeps = timing.control_dt, timing.substeps
-        self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
-        self._steer_line = BatchDelayLine(timing.steer_steps, num_envs)
-        self._throttle_line = BatchDelayLine(timing.throttle_steps, num_envs)
+        self.per_car_delay = np.ndim(delay) > 0 or delay_choices is not None
+        if not self.per_car_delay:
+            timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
+            self.control_dt, self.substeps = timing.control_dt, timing.substeps
+            self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
+            self._steer_line = BatchDelayLine(timing.steer_steps, num_envs)
+            self._throttle_line = BatchDelayLine(timing.throttle_steps, num_envs)
+            self.delay_choices: np.ndarray | None = None
+            self._delay_steps = np.full(num_envs, timing.steer_steps if timing.steer_steps == timing.throttle_steps else -1)
+        else:
+            if steer_delay is not None or throttle_delay is not None:
+                raise ValueError("per-car delays (a delay sequence or delay_choices) act on both channels; "
+                                 "steer_delay and throttle_delay must be None")
+            if delay_choices is not None:
+                values = [float(d) for d in delay_choices]
+                if not values:
+                    raise ValueError("delay_choices must hold at least one delay")
+                cars = np.full(num_envs, values[0])
+            else:
+                cars = np.asarray(delay, dtype=float).reshape(-1)
+                if cars.shape != (num_envs,):
+                    raise ValueError(f"a per-car delay needs {num_envs} values, got {cars.shape[0]}")
+                values = list(cars)
+            steps = [resolve_timing(control_dt, d, None, None, PHYSICS_DT) for d in values]
+            timing = steps[0]
+            self.control_dt, self.substeps = timing.control_dt, timing.substeps
+            self.delay_choices = None if delay_choices is None else np.array([t.delay for t in steps])
+            self._choice_steps = np.array([t.steer_steps for t in steps], dtype=np.int64)
+            capacity = int(self._choice_steps.max())
+            self.delay = self.steer_delay = self.throttle_delay = capacity * PHYSICS_DT
+            lags = np.array([delay_steps(d, PHYSICS_DT) for d in cars], dtype=np.int64)
+            self._steer_line = BatchDelayLine(lags, num_envs, capacity=capacity)
+            self._throttle_line = BatchDelayLine(lags, num_envs, capacity=capacity)
+            self._delay_steps = lags.copy()
         self.laps = int(laps)
         self._max_time_arg = max_time
         self.waypoint_count = int(waypoint_count)
@@ -145,6 +180,11 @@ class BatchedTrackSim:
         v0 = np.broadcast_to(np.asarray(options.pop("speed", v0), float), (k,))
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; allowed: s, n, heading, speed")
+        if self.delay_choices is not None:
+            lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
+            self._delay_steps[idx] = lags
+            self._steer_line.set_steps(lags, idx)
+            self._throttle_line.set_steps(lags, idx)
         x0, y0, heading0 = np.empty(k), np.empty(k), np.empty(k)
         for track, sel in self._split(idx):
             pos = track.position(s0[sel], n0[sel])
@@ -246,8 +286,18 @@ class BatchedTrackSim:
         }
 
     @property
+    def delays(self) -> np.ndarray:
+        """Each car's actuation delay, s, (num_envs,) (NaN when steering and throttle delays differ)."""
+        return np.where(self._delay_steps >= 0, self._delay_steps * PHYSICS_DT, np.nan)
+
+    @property
     def pending_commands(self) -> np.ndarray:
-        """Commands issued but not applied yet (num_envs, steps, 2), oldest first (equal delays only)."""
+        """Commands issued but not applied yet (num_envs, steps, 2), oldest first (equal delays only).
+
+        ``steps`` is the delay in physics steps; with per-car delays it is the largest delay's and
+        car i's pending commands are its last ``delays[i] / physics_dt`` rows, the older rows
+        left-padded with the neutral command (0, 0).
+        """
         return np.stack([self._steer_line.pending, self._throttle_line.pending], axis=2)
 
     # Internals ---------------------------------------------------------------------------------

@@ -6,7 +6,8 @@ not Markov. :func:`delay_features` turns the observation *and the agent's own la
 into one flat ``float32`` vector, so the policy sees nothing the MPC agent could not see (the MPC
 keeps the same history to predict through the latency).
 
-Feature vector (``feature_size(M, K)`` = 5 + 2 M + (M - 2) + 2 K entries, in this order):
+Feature vector (``feature_size(M, K, delay_feature)`` = 5 + 2 M + (M - 2) + 2 K (+ 1) entries, in
+this order):
 
 ==============  =========  ==================================================================
 name            entries    meaning (scaled so values are of order one)
@@ -21,7 +22,14 @@ curvature       M - 2      discrete curvature of the waypoint polyline, 1/m, tim
 actuators       2          steering and throttle acting now (from the observation)
 pending         2 K        the last K commands sent (clipped to [-1, 1]), oldest first: the
                            commands still in the delay pipeline, K = ceil(delay / control_dt)
+delay           0 or 1     only with ``delay_feature``: the car's actuation delay / 0.1 s
 ==============  =========  ==================================================================
+
+One policy for many delays (``delay_feature``): K is then a fixed number of slots ``max_pending``
+(6 = 0.3 s at 0.05 s control), each car's ``ceil(delay / control_dt)`` newest commands are its
+pending ones and the older slots read zero (already applied: the "actuators" entries show the one
+acting now), and the delay itself is a feature, so the state stays Markov for every delay up to
+``max_pending`` control periods.
 
 One definition serves both worlds: :func:`delay_features` takes a batch (leading axis), the
 single-env :class:`DelayFeatureObservation` wrapper calls it with a batch of one, and the
@@ -42,6 +50,8 @@ __all__ = [
     "CTE_SCALE",
     "POINT_SCALE",
     "CURVATURE_SCALE",
+    "DELAY_SCALE",
+    "mask_pending",
     "pending_slots",
     "feature_size",
     "feature_names",
@@ -58,6 +68,8 @@ POINT_SCALE = 50.0
 """Car-frame waypoint divisor, m."""
 CURVATURE_SCALE = 10.0
 """Curvature multiplier, m (so a 10 m radius reads 1)."""
+DELAY_SCALE = 0.1
+"""Delay divisor, s (so 100 ms reads 1)."""
 
 
 def pending_slots(delay: float, control_dt: float) -> int:
@@ -70,19 +82,35 @@ def pending_slots(delay: float, control_dt: float) -> int:
     return int(math.ceil(delay / control_dt - 1e-9))
 
 
-def feature_size(waypoint_count: int, slots: int) -> int:
+def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False) -> int:
     """Length of the feature vector for ``waypoint_count`` waypoints and ``slots`` pending commands."""
-    return 5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots
+    return 5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots + int(bool(delay_feature))
 
 
-def feature_names(waypoint_count: int, slots: int) -> list[str]:
+def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False) -> list[str]:
     """Names of the feature vector's entries, in order (for logs and docs)."""
     names = ["speed", "cte", "epsi"]
     names += [f"point{i}_{ax}" for i in range(waypoint_count) for ax in ("x", "y")]
     names += [f"curvature{i}" for i in range(1, waypoint_count - 1)]
     names += ["steering_now", "throttle_now"]
     names += [f"pending{k}_{a}" for k in range(slots) for a in ("steer", "throttle")]
+    if delay_feature:
+        names.append("delay")
     return names
+
+
+def mask_pending(pending: np.ndarray, delay: np.ndarray | float, control_dt: float) -> np.ndarray:
+    """``pending`` (n, K, 2) with the slots older than each car's ``ceil(delay / control_dt)`` zeroed."""
+    pend = np.asarray(pending, dtype=float)
+    n, k = pend.shape[0], pend.shape[1]
+    d = np.broadcast_to(np.asarray(delay, dtype=float), (n,))
+    need = np.ceil(d / control_dt - 1e-9).astype(np.int64)
+    if np.any(need > k):
+        raise ValueError(f"a delay of {d.max()} s needs {need.max()} pending slots at {control_dt} s; only {k} held")
+    if np.all(need == k):
+        return pend
+    keep = np.arange(k)[None, :] >= (k - need)[:, None]
+    return np.where(keep[:, :, None], pend, 0.0)
 
 
 class CommandHistory:
@@ -114,12 +142,16 @@ class CommandHistory:
             self.commands = np.concatenate([self.commands[:, 1:], a[:, None, :]], axis=1)
 
 
-def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray) -> np.ndarray:
+def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.ndarray | float | None = None,
+                   control_dt: float = 0.05) -> np.ndarray:
     """Flat car-frame features of a batch of observations, (n, feature_size) float32.
 
     ``obs`` is the environment's observation dictionary with a leading batch axis n (waypoints
     (n, M, 2) m, pose (n, 3) m/m/rad, speed/steering/throttle (n, 1)); ``pending`` (n, K, 2) the
-    agents' last K commands, oldest first (:class:`CommandHistory`). See the module docstring.
+    agents' last K commands, oldest first (:class:`CommandHistory`). With ``delay`` (s, a scalar
+    or (n,)) the layout is the delay-feature one: slots older than each car's delay zeroed
+    (:func:`mask_pending`, ``control_dt`` s) and delay / ``DELAY_SCALE`` appended. See the module
+    docstring.
     """
     wp = np.asarray(obs["waypoints"], dtype=float)
     pose = np.asarray(obs["pose"], dtype=float)
@@ -141,7 +173,10 @@ def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray) -> np.ndarra
     epsi = (psi[:, 0] - heading0 + np.pi) % (2 * np.pi) - np.pi
     curvature = turn / (0.5 * (seg_len[:, 1:] + seg_len[:, :-1]))
     points = np.stack([px, py], axis=2).reshape(n, -1)
+    if delay is not None:
+        pending = mask_pending(pending, delay, control_dt)
     pend = np.asarray(pending, dtype=float).reshape(n, -1)
+    extra = [] if delay is None else [np.broadcast_to(np.asarray(delay, dtype=float), (n,))[:, None] / DELAY_SCALE]
     out = np.concatenate(
         [
             np.asarray(obs["speed"], dtype=float).reshape(n, 1) / SPEED_SCALE,
@@ -152,27 +187,29 @@ def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray) -> np.ndarra
             np.asarray(obs["steering"], dtype=float).reshape(n, 1),
             np.asarray(obs["throttle"], dtype=float).reshape(n, 1),
             pend,
+            *extra,
         ],
         axis=1,
     )
     return out.astype(np.float32)
 
 
-def features_space(waypoint_count: int, slots: int) -> spaces.Box:
+def features_space(waypoint_count: int, slots: int, delay_feature: bool = False) -> spaces.Box:
     """The Box of the feature vector, float32 (the scaled features stay far inside +-100)."""
-    return spaces.Box(-100.0, 100.0, shape=(feature_size(waypoint_count, slots),), dtype=np.float32)
+    return spaces.Box(-100.0, 100.0, shape=(feature_size(waypoint_count, slots, delay_feature),), dtype=np.float32)
 
 
 class DelayFeatureObservation(gym.Wrapper):
     """Single-env wrapper: flat :func:`delay_features` observation with its own command history.
 
-    ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env; pass a larger value to
-    share one policy across delays. ``reset_options`` are used when ``reset`` gets none (e.g.
+    ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env. ``delay_feature``
+    selects the layout for one policy across delays (see the module docstring; ``slots`` is then
+    ``max_pending``, e.g. 6). ``reset_options`` are used when ``reset`` gets none (e.g.
     ``{"randomize": True}`` for training).
     """
 
     def __init__(self, env: gym.Env, slots: int | None = None,
-                 reset_options: dict[str, Any] | None = None) -> None:
+                 reset_options: dict[str, Any] | None = None, delay_feature: bool = False) -> None:
         super().__init__(env)
         base = env.unwrapped
         need = pending_slots(base.delay, base.control_dt)
@@ -185,7 +222,10 @@ class DelayFeatureObservation(gym.Wrapper):
         self.waypoint_count = int(env.observation_space["waypoints"].shape[0])
         self.history = CommandHistory(1, self.slots)
         self.reset_options = dict(reset_options) if reset_options else None
-        self.observation_space = features_space(self.waypoint_count, self.slots)
+        self.delay_feature = bool(delay_feature)
+        if self.delay_feature and (base.steer_delay != base.delay or base.throttle_delay != base.delay):
+            raise ValueError("delay_feature needs equal steering and throttle delays")
+        self.observation_space = features_space(self.waypoint_count, self.slots, self.delay_feature)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options if options is not None else self.reset_options)
@@ -199,4 +239,7 @@ class DelayFeatureObservation(gym.Wrapper):
 
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+        if self.delay_feature:
+            base = self.env.unwrapped
+            return delay_features(batch, self.history.commands, base.delay, base.control_dt)[0]
         return delay_features(batch, self.history.commands)[0]

@@ -71,3 +71,21 @@ def test_lap_timer_mid_track_start_waits_for_the_line_and_ignores_reversing():
     assert timer.laps == 0
     timer.advance(100.0, 3.0, 4.0)
     assert timer.laps == 1
+
+
+def test_batch_line_with_per_car_lags_matches_scalar_lines():
+    lags = np.array([0, 3, 7, 5])
+    batch = BatchDelayLine(lags, 4, capacity=9)
+    singles = [DelayLine(k) for k in lags]
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        v = rng.uniform(-1, 1, 4)
+        applied = batch.feed(v, 5)
+        for i, line in enumerate(singles):
+            np.testing.assert_array_equal(applied[:, i], line.feed(float(v[i]), 5))
+            np.testing.assert_array_equal(batch.pending[i, 9 - lags[i]:], line.pending)
+            assert np.all(batch.pending[i, :9 - lags[i]] == 0.0)
+    batch.set_steps(np.array([9, 9]), np.array([0, 1]))
+    assert list(batch.steps) == [9, 9, 7, 5]
+    with pytest.raises(ValueError, match="per-car"):
+        batch.set_steps(10)

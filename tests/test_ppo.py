@@ -196,3 +196,61 @@ def test_smoke_run_behaviour_cloned_and_dagger(smoke_run):
     summary = yaml.safe_load((smoke_run / "summary.yaml").read_text())
     # 8 cars x (8 cloning steps + 4 DAgger steps)
     assert summary["bc_samples"] == 8 * (8 + 4) and np.isfinite(summary["bc_loss"])
+
+
+def test_batched_vec_env_with_random_delays_matches_the_wrapper():
+    """Per-car delay as a feature: each car's features are the single-env wrapper's at its delay."""
+    from mpc_gym.wrappers import DELAY_SCALE
+
+    venv = BatchedSB3VecEnv(6, ["circle"], delay_choices=[0.0, 0.1, 0.3], slots=6, delay_feature=True, seed=2)
+    obs = venv.reset()
+    assert obs.shape == (6, feature_size(20, 6, True))
+    delays = venv.sim.delays.copy()
+    np.testing.assert_allclose(obs[:, -1], delays / DELAY_SCALE, rtol=1e-6)
+    sim = venv.sim
+    starts = {"s": sim.s.copy(), "n": sim.cte.copy(), "speed": sim.state[3].copy(),
+              "heading": sim.state[2] - sim.track_heading}
+    singles = []
+    for i in range(6):
+        env = DelayFeatureObservation(TrackFollowEnv("circle", delay=float(delays[i])), slots=6, delay_feature=True)
+        env.reset(options={k: float(v[i]) for k, v in starts.items()})
+        singles.append(env)
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        a = rng.uniform(-0.3, 0.6, (6, 2)).astype(np.float32)
+        venv.step_async(a)
+        obs, _, done, _ = venv.step_wait()
+        assert not done.any()
+        for i, env in enumerate(singles):
+            f, *_ = env.step(a[i])
+            np.testing.assert_allclose(obs[i], f, atol=1e-5)
+
+
+def test_pursuit_driver_through_per_car_delays():
+    from agents.ppo_pretrain import pursuit_actions
+    from mpc_gym.vector import BatchedTrackSim
+    from mpc_gym.wrappers import CommandHistory
+
+    sim = BatchedTrackSim(3, "oval", delay=[0.0, 0.15, 0.3], randomize_start=False, laps=1)
+    obs = sim.reset()
+    hist = CommandHistory(3, 6)
+    for _ in range(1200):
+        a = pursuit_actions(obs, hist.commands, sim.control_dt, delay=sim.delays)
+        hist.push(a)
+        obs, _, term, trunc, info = sim.step(a)
+        assert not term.any()
+        if trunc.all():
+            break
+    assert np.all(info["lap"] == 1)
+
+
+def test_delay_feature_agent_takes_the_env_delay_and_rejects_longer_ones():
+    from agents.ppo import PPOAgent
+
+    cfg = {"run": {"delay": 0.1}, "wrapper": {"waypoint_count": 20, "slots": 6, "delay_feature": True,
+                                              "control_dt": 0.05, "waypoint_spacing": 5.0}}
+    agent = PPOAgent(None, None, cfg)
+    agent.check_env(TrackFollowEnv("circle", delay=0.25))
+    assert agent.delays[0] == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="needs 7 pending commands; the policy holds 6"):
+        agent.check_env(TrackFollowEnv("circle", delay=0.35))

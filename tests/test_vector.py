@@ -81,3 +81,45 @@ def test_bad_batched_actions():
         sim.step(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="finite"):
         sim.step(np.array([[0.0, np.nan], [0.0, 0.0]]))
+
+
+def test_per_car_delays_match_single_envs_with_those_delays():
+    delays = [0.0, 0.1, 0.25]
+    cars, steps = 3, 150
+    sim = BatchedTrackSim(cars, "lakeside", plant="dynamic", delay=delays, randomize_start=False)
+    np.testing.assert_allclose(sim.delays, delays)
+    assert sim.delay == pytest.approx(0.25)
+    obs_b = sim.reset(options=STARTS)
+    singles = [TrackFollowEnv("lakeside", plant="dynamic", delay=d) for d in delays]
+    obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
+    for k in range(steps):
+        for i in range(cars):
+            for key in obs_s[i]:
+                np.testing.assert_allclose(obs_b[key][i], obs_s[i][key], rtol=0, atol=1e-9, err_msg=f"{key} step {k}")
+            lag = round(delays[i] / sim.physics_dt)
+            pend = sim.pending_commands[i]
+            assert np.all(pend[: pend.shape[0] - lag] == 0.0)
+            single = np.stack([singles[i]._steer_line.pending, singles[i]._throttle_line.pending], axis=1).reshape(lag, 2)
+            np.testing.assert_array_equal(pend[pend.shape[0] - lag:], single)
+        actions = follow(obs_b, k)
+        obs_b, rew_b, term_b, trunc_b, info_b = sim.step(actions)
+        for i in range(cars):
+            obs_s[i], rew, term, trunc, info = singles[i].step(actions[i])
+            assert rew_b[i] == pytest.approx(rew, abs=1e-9)
+            assert term_b[i] == term and trunc_b[i] == trunc
+
+
+def test_delay_choices_are_drawn_per_car_at_reset():
+    sim = BatchedTrackSim(64, "circle", delay_choices=[0.0, 0.1, 0.3], seed=3)
+    sim.reset()
+    assert set(np.round(sim.delays, 9)) == {0.0, 0.1, 0.3}
+    assert sim.delay == pytest.approx(0.3) and sim.pending_commands.shape == (64, 30, 2)
+    first = sim.delays.copy()
+    mask = np.zeros(64, dtype=bool)
+    mask[:8] = True
+    sim.reset(mask)
+    np.testing.assert_array_equal(sim.delays[8:], first[8:])
+    with pytest.raises(ValueError, match="steer_delay"):
+        BatchedTrackSim(2, "circle", delay=[0.1, 0.2], steer_delay=0.1)
+    with pytest.raises(ValueError, match="2 values"):
+        BatchedTrackSim(2, "circle", delay=[0.1, 0.2, 0.3])

@@ -112,3 +112,31 @@ def test_one_definition_for_single_and_batch():
 def test_wrapper_rejects_too_few_slots():
     with pytest.raises(ValueError, match="slots"):
         DelayFeatureObservation(TrackFollowEnv("circle", delay=0.2), slots=2)
+
+
+def test_delay_feature_layout_masks_older_slots_and_appends_the_delay():
+    from mpc_gym.wrappers import DELAY_SCALE, mask_pending
+
+    assert feature_size(M, 6, delay_feature=True) == feature_size(M, 6) + 1
+    names = feature_names(M, 6, delay_feature=True)
+    assert names[-1] == "delay" and len(names) == feature_size(M, 6, True)
+    pend = np.arange(2 * 6 * 2, dtype=float).reshape(2, 6, 2) + 1.0
+    masked = mask_pending(pend, np.array([0.1, 0.3]), 0.05)
+    assert np.all(masked[0, :4] == 0.0) and np.all(masked[0, 4:] == pend[0, 4:])
+    np.testing.assert_array_equal(masked[1], pend[1])
+    with pytest.raises(ValueError, match="slots"):
+        mask_pending(pend, 0.35, 0.05)
+    env = DelayFeatureObservation(TrackFollowEnv("circle", delay=0.15), slots=6, delay_feature=True)
+    assert env.observation_space.shape == (feature_size(M, 6, True),)
+    f, _ = env.reset(options={"speed": 5.0})
+    assert f[-1] == pytest.approx(0.15 / DELAY_SCALE)
+    rng = np.random.default_rng(0)
+    sent = []
+    for _ in range(5):
+        a = rng.uniform(-0.5, 0.5, 2).astype(np.float32)
+        sent.append(a)
+        f, *_ = env.step(a)
+    pending = f[names.index("pending0_steer"):names.index("delay")].reshape(6, 2)
+    assert np.all(pending[:3] == 0.0)  # 0.15 s = 3 control periods: older slots read zero
+    np.testing.assert_allclose(pending[3:], np.array(sent[-3:]), atol=1e-6)
+    check_env(env, skip_render_check=True)

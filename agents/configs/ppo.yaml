@@ -11,7 +11,10 @@ default:
     n_envs: 256
     vec_env: batched            # batched | dummy | subproc
     plant: dynamic
-    delay: 0.1                  # s, actuation delay of every training car
+    delay: 0.1                  # s, actuation delay of every training car (and of the evaluations)
+    delay_choices: null         # list of s: each car draws its delay from these at every reset
+                                # (then the delay is a policy feature; needs vec_env: batched)
+    max_pending: null           # pending-command slots (default: enough for the largest delay)
     laps: 3                     # episode truncated after this many laps (and a time limit)
     train_tracks: [lakeside, oval, technical, sweeper, kidney, circle]
     procedural: 8               # "random:<seed>" tracks in the rolling pool
@@ -54,6 +57,12 @@ dynamic: {}
 
 kinematic:
   run: {plant: kinematic}
+
+# One policy for every delay of the benchmark's sweep: randomised per-car delay 0-0.3 s, 6 slots.
+dynamic_delays:
+  run:
+    delay_choices: [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
+    max_pending: 6
 
 # A few hundred steps with a tiny network (tests, CI).
 smoke:
