@@ -1,10 +1,19 @@
 run:
   total_timesteps: 4000000
-  seed: 0
+  seed: 1
   n_envs: 256
   vec_env: batched
   plant: dynamic
   delay: 0.1
+  delay_choices:
+  - 0.0
+  - 0.05
+  - 0.1
+  - 0.15
+  - 0.2
+  - 0.25
+  - 0.3
+  max_pending: 6
   laps: 3
   train_tracks:
   - lakeside
@@ -71,9 +80,10 @@ policy:
   activation_fn: tanh
   log_std_init: -2.5
   ortho_init: true
-task: dynamic
+task: dynamic_delays
 wrapper:
   waypoint_count: 20
   waypoint_spacing: 5.0
   control_dt: 0.05
-  slots: 2
+  slots: 6
+  delay_feature: true

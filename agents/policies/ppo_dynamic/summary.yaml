@@ -1,8 +1,8 @@
-wall_time_s: 249.6
+wall_time_s: 280.1
 timesteps: 4014080
-steps_per_s: 21034.2
-best_score: 1.457606885741061
-best_timesteps: 4000000
+steps_per_s: 18525.8
+best_score: 1.4558476266151859
+best_timesteps: 4014080
 bc_samples: 640000
-bc_loss: 0.00406
-bc_wall_s: 58.7
+bc_loss: 0.00376
+bc_wall_s: 63.4
