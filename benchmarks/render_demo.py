@@ -2,19 +2,18 @@
 
     python benchmarks/render_demo.py                      # docs/screenshot.png: the MPC on "lakeside"
     python benchmarks/render_demo.py --track technical --camera track --out /tmp/shot.png
-    python benchmarks/render_demo.py --agent pursuit      # no MPC: a small pure-pursuit driver
+    python benchmarks/render_demo.py --agent pursuit      # no MPC: the pure-pursuit baseline drives
     python benchmarks/render_demo.py --time               # ms per rgb_array frame, both cameras
 
 With ``--agent mpc`` (default) the car is driven by ``agents.mpc.MPCAgent`` and its overlays
 (predicted path in green, fitted reference) are drawn. With ``--agent pursuit`` a pure-pursuit
-controller drives and the green "prediction" is the kinematic model rolled forward 1.5 s under
+baseline (``agents.pure_pursuit``) drives and the green "prediction" is the kinematic model rolled forward 1.5 s under
 the current command. Both go through ``env.unwrapped.set_overlay``, the API any agent can use.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -24,19 +23,13 @@ import numpy as np
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless: no window is ever opened
 
 
-def pure_pursuit(obs: dict[str, np.ndarray], wheelbase: float, max_steer: float, target_speed: float) -> np.ndarray:
-    """Normalised [steering, throttle] that steer towards a waypoint ~0.8 s ahead (m, m/s)."""
-    x, y, psi = obs["pose"]
-    v = float(obs["speed"][0])
-    rel = obs["waypoints"] - np.array([x, y])
-    local = rel @ np.array([[math.cos(psi), -math.sin(psi)], [math.sin(psi), math.cos(psi)]])
-    dist = np.hypot(local[:, 0], local[:, 1])
-    lookahead = max(8.0, 0.8 * v)
-    ahead = np.flatnonzero((dist >= lookahead) & (local[:, 0] > 0))
-    tx, ty = local[ahead[0]] if len(ahead) else local[-1]
-    delta = math.atan2(2.0 * wheelbase * ty, tx * tx + ty * ty)
-    throttle = float(np.clip(0.3 * (target_speed - v), -1.0, 1.0))
-    return np.array([np.clip(delta / max_steer, -1.0, 1.0), throttle], dtype=np.float32)
+def pursuit_driver(env: Any, target_speed: float) -> Any:
+    """The project's pure-pursuit baseline, capped at ``target_speed`` m/s."""
+    from dataclasses import replace
+
+    from agents.pure_pursuit import PurePursuitAgent, PurePursuitConfig
+
+    return PurePursuitAgent.for_env(env, replace(PurePursuitConfig(), v_max=target_speed))
 
 
 def predicted_path(obs: dict[str, np.ndarray], action: np.ndarray, vehicle: Any, horizon: float = 1.5) -> np.ndarray:
@@ -82,12 +75,12 @@ def write_screenshot(
         from agents.mpc import MPCAgent
 
         mpc = MPCAgent.for_env(env)
+        driver = mpc
+    else:
+        driver = pursuit_driver(env, target_speed)
     action = np.zeros(2, dtype=np.float32)
     for _ in range(steps):
-        if mpc is not None:
-            action, _ = mpc.predict(obs, deterministic=True)
-        else:
-            action = pure_pursuit(obs, vehicle.wheelbase, vehicle.max_steer, target_speed)
+        action, _ = driver.predict(obs, deterministic=True)
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
             break
@@ -121,10 +114,11 @@ def time_frames(track: Any = "lakeside", frames: int = 400, size: tuple[int, int
         env = gym.make("mpc_gym/TrackFollow-v0", track=track, render_mode="rgb_array", render_size=size, camera=camera)
         base = env.unwrapped
         vehicle = base.vehicle
+        driver = pursuit_driver(env, 15.0)
         obs, _ = env.reset(seed=0)
         elapsed = 0.0
         for _ in range(frames):
-            action = pure_pursuit(obs, vehicle.wheelbase, vehicle.max_steer, 15.0)
+            action, _ = driver.predict(obs, deterministic=True)
             obs, _, terminated, truncated, _ = env.step(action)
             base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
             start = time.perf_counter()
@@ -132,6 +126,7 @@ def time_frames(track: Any = "lakeside", frames: int = 400, size: tuple[int, int
             elapsed += time.perf_counter() - start
             if terminated or truncated:
                 obs, _ = env.reset()
+                driver.reset()
         env.close()
         result[camera] = elapsed / frames * 1e3
     return result

@@ -273,8 +273,6 @@ def test_record_video_end_to_end(circle: Track, tmp_path: Path) -> None:
 
 def test_render_demo_writes_a_png(circle: Track, tmp_path: Path) -> None:
     demo = Path(__file__).resolve().parents[1] / "benchmarks" / "render_demo.py"
-    if not demo.exists():
-        pytest.skip("benchmarks/render_demo.py not present")
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("render_demo", demo)
