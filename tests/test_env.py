@@ -32,7 +32,8 @@ def test_gymnasium_check_env(plant):
 
 
 def test_sb3_check_env():
-    sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    from stable_baselines3.common import env_checker as sb3_env_checker  # the rl extra
+
     env = TrackFollowEnv(track="circle")
     sb3_env_checker.check_env(env, warn=True)
 

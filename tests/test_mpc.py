@@ -295,7 +295,8 @@ def test_presets_differ_as_documented() -> None:
 
 # With the environment ------------------------------------------------------------------------
 def test_for_env_and_a_lap_of_the_circle() -> None:
-    gym = pytest.importorskip("gymnasium")
+    import gymnasium as gym
+
     import mpc_gym  # noqa: F401
 
     env = gym.make("mpc_gym/TrackFollow-v0", track="circle", plant="dynamic", delay=0.1, laps=1)

@@ -7,14 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
-pytest.importorskip("stable_baselines3")
-import torch  # noqa: E402
-
-from mpc_gym.env import TrackFollowEnv  # noqa: E402
-from mpc_gym.sb3_vec_env import BatchedSB3VecEnv, make_single_vec_env  # noqa: E402
-from mpc_gym.wrappers import DelayFeatureObservation, feature_size  # noqa: E402
+from mpc_gym.env import TrackFollowEnv
+from mpc_gym.sb3_vec_env import BatchedSB3VecEnv, make_single_vec_env
+from mpc_gym.wrappers import DelayFeatureObservation, feature_size
 
 torch.set_num_threads(1)
 D = feature_size(20, 2)

@@ -11,17 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("pygame")
-
-from mpc_gym.render import (  # noqa: E402
+from mpc_gym.render import (
     ASPHALT,
     OFF_TRACK_COLOUR,
     REFERENCE_COLOUR,
     RenderView,
     TrackRenderer,
 )
-from mpc_gym.track import Track  # noqa: E402
-from mpc_gym.vehicle import VehicleParams  # noqa: E402
+from mpc_gym.track import Track
+from mpc_gym.vehicle import VehicleParams
 
 RADIUS = 60.0  # m, centre-line radius of the test circle
 HALF_WIDTH = 5.0  # m
@@ -251,13 +249,10 @@ def test_importing_the_render_module_does_not_import_pygame() -> None:
 
 
 def test_record_video_end_to_end(circle: Track, tmp_path: Path) -> None:
-    gym = pytest.importorskip("gymnasium")
-    pytest.importorskip("moviepy")
-    import mpc_gym  # noqa: F401  (registers the environment)
+    import gymnasium as gym
+    from gymnasium.wrappers import RecordVideo  # needs moviepy, from the dev extra
 
-    if "mpc_gym/TrackFollow-v0" not in gym.registry:
-        pytest.skip("mpc_gym/TrackFollow-v0 is not registered")
-    from gymnasium.wrappers import RecordVideo
+    import mpc_gym  # noqa: F401  (registers the environment)
 
     env = gym.make("mpc_gym/TrackFollow-v0", track=circle, render_mode="rgb_array", laps=1)
     env = RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda episode: True, disable_logger=True)
