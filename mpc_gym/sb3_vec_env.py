@@ -118,7 +118,7 @@ class BatchedSB3VecEnv(VecEnv):
         if self.refresh_every > 0 and self._proc_slots and self._steps % self.refresh_every == 0:
             k = self._proc_slots[self._refresh_cursor % len(self._proc_slots)]
             self._refresh_cursor += 1
-            self.sim.tracks[k] = self._new_procedural()
+            self.sim.replace_track(k, self._new_procedural())
             truncated |= self.sim.track_index == k
         features = self.features(obs)
         done = terminated | truncated

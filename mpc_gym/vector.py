@@ -136,6 +136,17 @@ class BatchedTrackSim:
         self._refresh_track_arrays()
 
     # Track bookkeeping -------------------------------------------------------------------------
+    def replace_track(self, k: int, track: str | Track) -> None:
+        """Put ``track`` in slot ``k`` of the pool (e.g. a fresh procedural track).
+
+        The cars on slot ``k`` keep their state until they are reset: reset them (the SB3 adapter
+        truncates them) before reading their projection on the new track.
+        """
+        if not 0 <= k < len(self.tracks):
+            raise ValueError(f"track slot must be in [0, {len(self.tracks) - 1}], got {k}")
+        self.tracks[k] = make_track(track)
+        self._refresh_track_arrays()
+
     def _refresh_track_arrays(self) -> None:
         lengths = np.array([t.length for t in self.tracks])
         self.track_length = lengths[self.track_index]

@@ -123,3 +123,18 @@ def test_delay_choices_are_drawn_per_car_at_reset():
         BatchedTrackSim(2, "circle", delay=[0.1, 0.2], steer_delay=0.1)
     with pytest.raises(ValueError, match="2 values"):
         BatchedTrackSim(2, "circle", delay=[0.1, 0.2, 0.3])
+
+
+def test_replace_track_updates_the_pool_and_its_cars():
+    sim = BatchedTrackSim(4, ["circle", "oval"], seed=0)
+    sim.reset()
+    sim.replace_track(1, "random:7")
+    on_new = sim.track_index == 1
+    obs = sim.reset(on_new)
+    new = sim.tracks[1]
+    assert new.name != "oval"
+    np.testing.assert_allclose(sim.track_length[on_new], new.length)
+    s, n, _ = new.project_many(obs["pose"][on_new, :2], sim.s[on_new])
+    assert np.all(np.abs(n) < new.width_left(s) + new.width_right(s))
+    with pytest.raises(ValueError, match="slot"):
+        sim.replace_track(2, "circle")
