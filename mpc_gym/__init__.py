@@ -12,6 +12,7 @@ from gymnasium.envs.registration import register
 
 from .reference import reference_lap_time, speed_profile
 from .rewards import RewardWeights
+from .task import TaskSpec
 from .track import Track
 from .track_library import BUILTIN_TRACKS, make_track
 from .vehicle import VehicleParams
@@ -23,6 +24,7 @@ __all__ = [
     "make_track",
     "BUILTIN_TRACKS",
     "VehicleParams",
+    "TaskSpec",
     "RewardWeights",
     "reference_lap_time",
     "speed_profile",

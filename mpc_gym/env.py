@@ -12,6 +12,7 @@ from gymnasium import spaces
 from .delay import PHYSICS_DT, DelayLine, resolve_timing
 from .laps import LapTimer
 from .rewards import RewardWeights, reward_terms
+from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
 from .track import Track
 from .track_library import make_track
 from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
@@ -101,18 +102,18 @@ class TrackFollowEnv(gym.Env):
         self,
         track: str | Track = "lakeside",
         plant: str = "dynamic",
-        delay: float = 0.1,
+        delay: float = DEFAULT_DELAY,
         laps: int = 3,
         render_mode: str | None = None,
         *,
-        control_dt: float = 0.05,
+        control_dt: float = CONTROL_DT,
         steer_delay: float | None = None,
         throttle_delay: float | None = None,
         vehicle: VehicleParams | None = None,
         reward_weights: RewardWeights | None = None,
         max_time: float | None = None,
-        waypoint_count: int = 20,
-        waypoint_spacing: float = 5.0,
+        waypoint_count: int = WAYPOINT_COUNT,
+        waypoint_spacing: float = WAYPOINT_SPACING,
         render_size: tuple[int, int] = (800, 600),
         camera: str = "follow",
     ) -> None:
@@ -144,6 +145,11 @@ class TrackFollowEnv(gym.Env):
         self._camera = camera
         self._renderer: Any = None
         self._step_fn = PLANTS[plant]
+        self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
+                             steer_delay=self.steer_delay, throttle_delay=self.throttle_delay,
+                             waypoint_count=self.waypoint_count, waypoint_spacing=self.waypoint_spacing,
+                             physics_dt=self.physics_dt)
+        """What an agent may know about this task (`mpc_gym.task.TaskSpec`); agents are built from it."""
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         big = 1e6

@@ -1,12 +1,20 @@
 """Named reward terms shared by the single environment and the batched simulation.
 
-The functions use only arithmetic operators, so they take Python floats and NumPy arrays alike.
+The functions take Python floats and NumPy arrays alike (scalars come back as NumPy floats).
+
+The ``tracking`` term makes driving on the line pay: it takes back the share
+``1 - exp(-|cte| / tracking_scale)`` of the metres just gained, so with ``tracking <= progress``
+the per-step reward for driving forward never goes negative (stopping never beats driving) and
+its slope at the centre line is not zero (unlike the squared ``cte`` term, which vanishes there
+and outgrows the progress term at large errors).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from typing import Any
+
+import numpy as np
 
 __all__ = ["RewardWeights", "reward_terms"]
 
@@ -23,12 +31,18 @@ class RewardWeights:
     """Penalty per squared change of the normalised command between control steps."""
     off_track: float = 10.0
     """One-off penalty when the car leaves the track (episode terminates)."""
+    tracking: float = 0.0
+    """Reward per metre of progress taken back at large cross-track error, 1/m (see the module)."""
+    tracking_scale: float = 1.0
+    """Cross-track error at which the tracking term takes back 63% of the progress, m."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if not isinstance(value, (int, float)) or value < 0:
                 raise ValueError(f"RewardWeights.{f.name} must be a non-negative number, got {value!r}")
+        if not self.tracking_scale > 0:
+            raise ValueError(f"RewardWeights.tracking_scale must be > 0 m, got {self.tracking_scale!r}")
 
 
 def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_track: Any,
@@ -40,6 +54,7 @@ def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_tra
     """
     return {
         "progress": w.progress * progress,
+        "tracking": -w.tracking * np.maximum(progress, 0.0) * (1.0 - np.exp(-np.abs(cte) / w.tracking_scale)),
         "cte": -w.cte * cte * cte,
         "action_rate": -w.action_rate * (d_steer * d_steer + d_throttle * d_throttle),
         "off_track": -w.off_track * off_track,

@@ -23,6 +23,7 @@ import numpy as np
 
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .rewards import RewardWeights, reward_terms
+from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
 from .track import Track
 from .track_library import make_track
 from .vehicle import NUMPY_OPS, PLANTS, VehicleParams
@@ -47,17 +48,17 @@ class BatchedTrackSim:
         num_envs: int,
         tracks: str | Track | Sequence[str | Track] = "lakeside",
         plant: str = "dynamic",
-        delay: float | Sequence[float] = 0.1,
+        delay: float | Sequence[float] = DEFAULT_DELAY,
         laps: int = 3,
         *,
-        control_dt: float = 0.05,
+        control_dt: float = CONTROL_DT,
         steer_delay: float | None = None,
         throttle_delay: float | None = None,
         vehicle: VehicleParams | None = None,
         reward_weights: RewardWeights | None = None,
         max_time: float | None = None,
-        waypoint_count: int = 20,
-        waypoint_spacing: float = 5.0,
+        waypoint_count: int = WAYPOINT_COUNT,
+        waypoint_spacing: float = WAYPOINT_SPACING,
         randomize_start: bool = True,
         resample_tracks: bool = False,
         seed: int | None = None,
@@ -118,6 +119,11 @@ class BatchedTrackSim:
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
         self._step_fn = PLANTS[plant]
+        # With per-car delays the contract carries the largest one; `delays` holds each car's.
+        self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
+                             steer_delay=self.steer_delay, throttle_delay=self.throttle_delay,
+                             waypoint_count=self.waypoint_count, waypoint_spacing=self.waypoint_spacing,
+                             physics_dt=self.physics_dt)
         n = self.num_envs
         self.track_index = np.arange(n) % len(self.tracks)
         self.state: tuple[np.ndarray, ...] = tuple(np.zeros(n) for _ in range(4 if plant == "kinematic" else 6))
@@ -260,7 +266,7 @@ class BatchedTrackSim:
 
         off_track = self._off_track()
         rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
-        reward = rewards["progress"] + rewards["cte"] + rewards["action_rate"] + rewards["off_track"]
+        reward = sum(rewards.values())
         terminated = off_track
         truncated = (self.lap >= self.laps) | (self.time >= self.max_time - 1e-9)
         info = {
