@@ -90,17 +90,18 @@ def wrapper_kwargs(run: dict[str, Any]) -> dict[str, Any]:
     """Observation layout of a run: pending slots and the delay feature (randomised delay only).
 
     With ``run.delay_choices`` the delay is a feature and the slots are ``run.max_pending``
-    (default: enough for the largest choice); otherwise ceil(delay / 0.05 s) slots, no delay feature.
+    (default: enough for the largest choice); otherwise ceil(delay / control_dt) slots, no delay feature.
     """
+    from mpc_gym.task import CONTROL_DT
     from mpc_gym.wrappers import pending_slots
 
     choices = run.get("delay_choices")
     if choices is None:
-        slots = pending_slots(float(run["delay"]), 0.05)
+        slots = pending_slots(float(run["delay"]), CONTROL_DT)
         if run.get("max_pending") is not None:
             slots = max(slots, int(run["max_pending"]))
         return {"slots": slots, "delay_feature": False}
-    need = pending_slots(max([float(run["delay"])] + [float(d) for d in choices]), 0.05)
+    need = pending_slots(max([float(run["delay"])] + [float(d) for d in choices]), CONTROL_DT)
     slots = need if run.get("max_pending") is None else int(run["max_pending"])
     if slots < need:
         raise ValueError(f"run.max_pending={slots} cannot hold the {need} commands of a {max(choices)} s delay")
@@ -166,11 +167,9 @@ def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
 
 
 def _reference_times(tracks: Sequence[str]) -> dict[str, float]:
-    try:
-        from mpc_gym.reference import reference_lap_time
-        from mpc_gym.track_library import make_track
-    except ImportError:  # pragma: no cover - reference module not available
-        return {}
+    from mpc_gym.reference import reference_lap_time
+    from mpc_gym.track_library import make_track
+
     return {t: float(reference_lap_time(make_track(t))) for t in tracks}
 
 
@@ -216,7 +215,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += int(run["eval_freq"])
                 self.evaluate()
-            return True
+            budget = run.get("max_wall_s")
+            return budget is None or time.time() - self.t0 < float(budget)  # False stops the training
 
         def _on_training_end(self) -> None:
             self.evaluate()
@@ -256,7 +256,10 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.bar.set_postfix(score=f"{score:.3f}", best=f"{self.best:.3f}", off=row["off_track"])
             plot_learning_curve(run_dir)
 
-    cfg["wrapper"] = {"waypoint_count": 20, "waypoint_spacing": 5.0, "control_dt": 0.05, **wrapper_kwargs(run)}
+    from mpc_gym.task import CONTROL_DT, WAYPOINT_COUNT, WAYPOINT_SPACING
+
+    cfg["wrapper"] = {"waypoint_count": WAYPOINT_COUNT, "waypoint_spacing": WAYPOINT_SPACING, "control_dt": CONTROL_DT,
+                      **wrapper_kwargs(run)}
     return TrainCallback()
 
 

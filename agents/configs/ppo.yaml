@@ -19,12 +19,13 @@ default:
     train_tracks: [lakeside, oval, technical, sweeper, kidney, circle]
     procedural: 8               # "random:<seed>" tracks in the rolling pool
     refresh_every: 40           # steps between replacing one procedural track (0: fixed pool)
-    reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0}
+    reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0, tracking: 0.0, tracking_scale: 1.0}
     normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11", "random:23", "random:42"]
     eval_laps: 2
     eval_freq: 500_000          # env steps between deterministic evaluations (each saved in checkpoints/)
     torch_threads: 1
+    max_wall_s: null            # stop training after this many seconds of learning (null: no limit)
     pretrain:                   # behaviour cloning of the pursuit driver (agents/ppo_pretrain.py)
       enabled: true
       steps: 1000               # VecEnv steps of demonstrations (x n_envs samples)
@@ -63,6 +64,25 @@ dynamic_delays:
   run:
     delay_choices: [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
     max_pending: 6
+
+# PPO from scratch: no cloning, no teacher, only the environment's reward (see the policy card).
+scratch:
+  run:
+    total_timesteps: 30_000_000
+    max_wall_s: 1740            # 29 min of learning: the 30-minute budget with the final evaluation
+    delay_choices: [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
+    max_pending: 6
+    reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 5.0}
+    eval_freq: 2_000_000
+    pretrain: {enabled: false}
+  ppo:
+    learning_rate: 3.0e-4
+    lr_schedule: linear
+    gamma: 0.99
+    n_epochs: 5
+  policy:
+    log_std_init: -1.0
+    net_arch: {pi: [256, 256], vf: [256, 256]}
 
 # A few hundred steps with a tiny network (tests, CI).
 smoke:
