@@ -1,37 +1,13 @@
-"""Closed tracks: an arc-length parametrised centre line with widths, and fast projection.
+"""The :class:`Track`: a closed centre line as a periodic cubic spline in arc length, with widths.
 
-A :class:`Track` is built once from waypoints of a closed loop and then queried at every
-environment step, so the work is split accordingly:
-
-* **construction** fits a periodic parametric spline through (or, with ``smoothing``, near)
-  the waypoints, measures its arc length, resamples it every ~0.5 m and fits a periodic cubic
-  spline in arc length ``s`` through those samples. That second spline *is* the track: its
-  per-segment polynomial coefficients are kept as a NumPy array (batched queries) and as a
-  list of Python tuples (the scalar fast path of :meth:`Track.project`).
-* **queries** (``position``, ``heading``, ``curvature``, ``project``...) evaluate those cubics
-  directly; there is no per-call spline object overhead.
-
-Conventions: SI units (m, rad, 1/m). ``s`` is arc length along the direction of travel, wrapped
-modulo :attr:`Track.length`; ``n`` is the signed lateral offset, positive to the *left* of the
-direction of travel; curvature is positive when the centre line turns left (counter-clockwise).
-
-Input rules (a ``ValueError`` says what was wrong and how to fix it, nothing is half-built):
-
-* waypoints ``(N, 2)``, finite; a repeated closing point (last == first) is dropped;
-* consecutive duplicates are dropped (surveyed files often repeat a point; points closer
-  than 0.1 % of the median spacing count as repeats, they would only put a kink in the
-  curve); if fewer than 4 distinct points remain, or the points are collinear, or the fitted
-  curve has a cusp, the input is rejected as degenerate;
-* widths are scalars or one value per waypoint, finite and strictly positive.
-
-A centre line that crosses itself is *not* rejected (a figure of eight with a bridge is a
-track); :meth:`Track.is_self_intersecting` tells, and the built-in and procedural tracks
-never do.
+Construction fits the spline (through the checked waypoints of :mod:`.validation`, or near them
+after :mod:`.smoothing`); queries evaluate its per-segment cubics directly: position, heading,
+curvature, widths, the nearest point (projection, scalar and batched) and points ahead. File
+parsing is in :mod:`.formats`. Conventions and input rules: see :mod:`mpc_gym.track`.
 """
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from pathlib import Path
@@ -41,32 +17,17 @@ import numpy as np
 from scipy.interpolate import CubicSpline, splev, splprep
 from scipy.spatial import cKDTree
 
+from .formats import read_waypoint_csv
+from .polyline import polyline_self_intersects
+from .smoothing import auto_smoothing, smooth_loop
+from .validation import as_waypoints, as_width, drop_repeats
+
 __all__ = ["Track"]
 
 _TABLE_SPACING = 0.5
 """Target spacing of the arc-length lookup table / spline knots, m."""
 _NEWTON_TOL = 1e-9
 """Stop the projection's Newton iterations once the step is below this, m."""
-
-
-def _as_width(value: float | Sequence[float] | np.ndarray, n_points: int, which: str) -> np.ndarray:
-    """Validate a width argument (scalar or one per waypoint) and return it per waypoint, m."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n_points, float(arr))
-    elif arr.shape != (n_points,):
-        raise ValueError(
-            f"{which} must be a scalar or have one value per waypoint ({n_points}), got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{which} contains NaN or inf; give finite widths in metres")
-    if np.any(arr <= 0.0):
-        bad = int(np.flatnonzero(arr <= 0.0)[0])
-        raise ValueError(
-            f"{which} must be strictly positive (m), got {arr[bad]!r} at waypoint {bad}; "
-            "every point of the track needs road on both sides of the centre line"
-        )
-    return arr
 
 
 class Track:
@@ -121,15 +82,10 @@ class Track:
         smoothing: float = 0.0,
         radius_floor: float | None = None,
     ) -> None:
-        pts = np.array(xy, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            raise ValueError(f"track waypoints must have shape (N, 2), got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
-            raise ValueError(f"track waypoint {bad} is not finite ({pts[bad].tolist()}); remove or fix it")
+        pts = as_waypoints(xy)
         n_in = len(pts)
-        wl = _as_width(width_left, n_in, "width_left")
-        wr = _as_width(width_right, n_in, "width_right")
+        wl = as_width(width_left, n_in, "width_left")
+        wr = as_width(width_right, n_in, "width_right")
         smoothing = float(smoothing)
         if not math.isfinite(smoothing) or smoothing < 0.0:
             raise ValueError(f"smoothing is a filter length in metres and must be >= 0, got {smoothing!r}")
@@ -137,32 +93,12 @@ class Track:
             radius_floor = float(radius_floor)
             if not math.isfinite(radius_floor) or radius_floor <= 0.0:
                 raise ValueError(f"radius_floor must be a positive radius in metres or None, got {radius_floor!r}")
-
-        # Drop consecutive duplicates and a repeated closing point (wrap-around duplicate).
-        if n_in >= 2:
-            gaps = np.hypot(*np.diff(pts, axis=0).T)
-            positive = gaps[gaps > 0.0]
-            tol = 1e-3 * float(np.median(positive)) if len(positive) else 0.0
-            keep = np.ones(n_in, dtype=bool)
-            keep[1:] = gaps > tol
-            pts, wl, wr = pts[keep], wl[keep], wr[keep]
-            while len(pts) > 1 and math.hypot(*(pts[-1] - pts[0])) <= tol:
-                pts, wl, wr = pts[:-1], wl[:-1], wr[:-1]
-        if len(pts) < 4:
-            raise ValueError(
-                f"a closed track needs at least 4 distinct waypoints, got {len(pts)} "
-                f"(from {n_in} given, after dropping repeated points)"
-            )
-        centred = pts - pts.mean(axis=0)
-        sv = np.linalg.svd(centred, compute_uv=False)
-        if sv[-1] <= 1e-9 * sv[0]:
-            raise ValueError("track waypoints are collinear: a closed loop needs points that enclose an area")
-
+        pts, wl, wr = drop_repeats(pts, wl, wr)
         self.name = str(name)
         self.smoothing = smoothing
         self.radius_floor = radius_floor
         if smoothing > 0.0 or radius_floor is not None:
-            fit_pts, w_frac = _smooth_loop(pts, smoothing, radius_floor)
+            fit_pts, w_frac = smooth_loop(pts, smoothing, radius_floor)
         else:
             fit_pts, w_frac = pts, None
         self._build(fit_pts, wl, wr, w_frac)
@@ -515,7 +451,7 @@ class Track:
         """Whether the centre line crosses itself (checked on a polyline every ``spacing`` m)."""
         count = max(16, int(math.ceil(self.length / spacing)))
         p = self.position(np.linspace(0.0, self.length, count, endpoint=False))
-        return _polyline_self_intersects(p)
+        return polyline_self_intersects(p)
 
     def __getstate__(self) -> dict:
         # Pickle (e.g. to subprocess vector envs) without the rebuildable fast-path structures.
@@ -559,7 +495,7 @@ class Track:
         defaults to the file stem.
         """
         p = Path(path)
-        xy, wr, wl = _read_waypoint_csv(p)
+        xy, wr, wl = read_waypoint_csv(p)
         if wl is None:
             dw = float(default_width)
             if not math.isfinite(dw) or dw <= 0.0:
@@ -573,200 +509,4 @@ class Track:
                    radius_floor=radius_floor)
 
 
-def auto_smoothing(xy: np.ndarray) -> tuple[float, float | None]:
-    """Default ``(smoothing, radius_floor)`` (m) for waypoints ``xy``, by their median spacing.
-
-    Over 8 m apart: hand-placed waypoints, interpolated as they are (``(0, None)``). Denser:
-    a survey with GPS jitter, ``(6.0, 10.0)`` (see :meth:`Track.from_csv`).
-    """
-    xy = np.asarray(xy, dtype=float)
-    if len(xy) < 8 or not np.all(np.isfinite(xy)):
-        return 0.0, None
-    spacing = float(np.median(np.hypot(*np.diff(xy, axis=0).T)))
-    if spacing > 8.0:
-        return 0.0, None
-    return 6.0, 10.0
-
-
-def _smooth_loop(pts: np.ndarray, smoothing: float,
-                 radius_floor: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """Resample the loop every ~1 m, low-pass filter it, relax turns tighter than the floor.
-
-    Returns the processed points (closing point not repeated, every ~2 m) and, for each
-    input waypoint, its fraction of the way round the loop (to place its widths).
-    """
-    closed = np.vstack([pts, pts[:1]])
-    u_in = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
-    try:
-        tck, _ = splprep(closed.T, u=u_in, s=0.0, per=1, k=3, quiet=2)
-    except Exception as exc:
-        raise ValueError(f"could not fit a closed spline through the waypoints: {exc}") from exc
-    total = float(u_in[-1])
-    n = max(64, int(math.ceil(total / 1.0)))
-    h = total / n
-    x, y = splev(np.arange(n) * h, tck)
-    z = np.asarray(x) + 1j * np.asarray(y)
-    if smoothing > 0.0:
-        # Periodic Whittaker-Henderson smoother: minimises |z - data|^2 + lam |D2 z|^2, which
-        # for uniform samples of a loop is a circulant system, solved exactly by FFT.
-        omega = 2.0 * np.pi * np.fft.fftfreq(n)
-        lam = (smoothing / h) ** 4
-        z = np.fft.ifft(np.fft.fft(z) / (1.0 + lam * (2.0 - 2.0 * np.cos(omega)) ** 2))
-    if radius_floor is not None:
-        z = _limit_curvature(z, radius_floor)
-    step = 2 if n >= 128 else 1
-    z = z[::step]
-    return np.column_stack([z.real, z.imag]), u_in[:-1] / total
-
-
-def _limit_curvature(z: np.ndarray, radius: float, blend: float = 50.0) -> np.ndarray:
-    """Spread the turn of a closed polyline (complex points) so no vertex turns tighter than ``radius``.
-
-    The turn at each vertex in excess of ``segment length / radius`` is passed half to each
-    neighbour until none exceeds it (the total turn of each tight spot is preserved, so the
-    loop beyond it keeps its heading). Rebuilt from the new headings, the loop beyond a relaxed
-    spot is shifted a little; that shift is blended out smoothly over ``blend`` m either side
-    of each spot, so the rest of the loop stays exactly where the data put it.
-    """
-    seg = np.roll(z, -1) - z  # segment i: p_i -> p_i+1
-    length = np.abs(seg)
-    turn0 = np.angle(seg / np.roll(seg, 1))  # turn at vertex i, from segment i-1 to segment i
-    limit = 0.5 * (length + np.roll(length, 1)) / radius
-    if np.all(np.abs(turn0) <= limit):
-        return z
-    if float(np.sum(length)) < 2.0 * np.pi * radius:
-        raise ValueError(f"the loop is too short ({np.sum(length):.1f} m) for radius_floor={radius} m")
-    turn = turn0.copy()
-    for _ in range(100_000):
-        over = np.abs(turn) - limit
-        mask = over > 1e-4 * limit
-        if not mask.any():
-            break
-        excess = np.where(mask, np.sign(turn) * over, 0.0)
-        turn = turn - excess + 0.5 * (np.roll(excess, 1) + np.roll(excess, -1))
-    else:
-        raise ValueError(f"could not relax the centre line to radius_floor={radius} m; use a smaller floor")
-    heading = np.angle(seg[0]) + np.concatenate([[0.0], np.cumsum(turn[1:])])
-    steps = length * np.exp(1j * heading)
-    out = z[0] + np.concatenate([[0.0], np.cumsum(steps)[:-1]])
-    shift = out - z  # constant between relaxed spots
-    # Vertices within `blend` of a relaxed one get a smooth blend of the shifts either side.
-    n = len(z)
-    width = int(math.ceil(blend / float(np.mean(length))))
-    touched = np.abs(turn - turn0) > 1e-12
-    near = np.convolve(np.concatenate([touched[-width:], touched, touched[:width]]).astype(float),
-                       np.ones(2 * width + 1), mode="valid") > 0.0
-    if near.all():  # tight everywhere: spread the closing mismatch linearly instead
-        return out - np.sum(steps) * np.arange(n) / n
-    start = int(np.flatnonzero(~near)[0])
-    order = np.roll(np.arange(n), -start)  # begin on an untouched vertex
-    near_r = near[order]
-    shift_r = shift[order]
-    correction = shift_r.copy()
-    k = 0
-    while k < n:
-        if not near_r[k]:
-            k += 1
-            continue
-        a = k
-        while k < n and near_r[k]:
-            k += 1
-        left, right = shift_r[a - 1], shift_r[k % n]
-        u = (np.arange(a, k) - (a - 1)) / (k - (a - 1))
-        correction[a:k] = left + (right - left) * u * u * (3.0 - 2.0 * u)  # smoothstep
-    result = np.empty_like(z)
-    result[order] = out[order] - correction
-    return result
-
-
-def _polyline_self_intersects(p: np.ndarray) -> bool:
-    """Whether the closed polyline ``p`` (P, 2) has two non-adjacent segments that cross."""
-    a = p
-    b = np.roll(p, -1, axis=0)
-    count = len(p)
-    lo = np.minimum(a, b)
-    hi = np.maximum(a, b)
-    tree = cKDTree(0.5 * (a + b))
-    reach = float(np.max(np.hypot(*(b - a).T)))
-    for i, j in tree.query_pairs(reach * 1.01, output_type="ndarray"):
-        if abs(i - j) <= 1 or abs(i - j) == count - 1:
-            continue
-        if np.any(hi[i] < lo[j]) or np.any(hi[j] < lo[i]):
-            continue
-        d1 = _orient(a[j], b[j], a[i])
-        d2 = _orient(a[j], b[j], b[i])
-        d3 = _orient(a[i], b[i], a[j])
-        d4 = _orient(a[i], b[i], b[j])
-        if d1 * d2 < 0.0 and d3 * d4 < 0.0:
-            return True
-    return False
-
-
-def _orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
-    return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-
-
-_X_NAMES = ("x", "x_m")
-_Y_NAMES = ("y", "y_m")
-_WR_NAMES = ("w_tr_right_m", "w_right", "width_right", "w_right_m")
-_WL_NAMES = ("w_tr_left_m", "w_left", "width_left", "w_left_m")
-
-
-def _read_waypoint_csv(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Parse a waypoint CSV: ``(xy, width_right, width_left)``; widths ``None`` if absent."""
-    if not path.is_file():
-        raise ValueError(f"track file {str(path)!r} does not exist or is not a file")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"cannot read track file {str(path)!r}: {exc}") from exc
-    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
-    if not rows:
-        raise ValueError(f"track file {str(path)!r} is empty; expected 'x,y' waypoints")
-    header: list[str] | None = None
-    first = [c.strip() for c in rows[0]]
-    try:
-        [float(c) for c in first]
-    except ValueError:
-        header = [c.strip().lstrip("#").strip().lower() for c in rows[0]]
-        rows = rows[1:]
-    rows = [r for r in rows if not r[0].lstrip().startswith("#")]
-    if header is None:
-        ncol = len(first)
-        if ncol not in (2, 4):
-            raise ValueError(
-                f"track file {str(path)!r} has no header and {ncol} columns; expected 2 (x, y) "
-                "or 4 (x, y, right width, left width) columns, or a header naming them"
-            )
-        cols = {"x": 0, "y": 1}
-        if ncol == 4:
-            cols.update(wr=2, wl=3)
-    else:
-        cols = {}
-        for key, names in (("x", _X_NAMES), ("y", _Y_NAMES), ("wr", _WR_NAMES), ("wl", _WL_NAMES)):
-            for nm in names:
-                if nm in header:
-                    cols[key] = header.index(nm)
-                    break
-        if "x" not in cols or "y" not in cols:
-            raise ValueError(
-                f"track file {str(path)!r}: header {header} names no x/y columns; use 'x,y' or "
-                "'# x_m,y_m,w_tr_right_m,w_tr_left_m'"
-            )
-        if ("wr" in cols) != ("wl" in cols):
-            raise ValueError(f"track file {str(path)!r}: give both left and right widths or neither")
-    need = max(cols.values()) + 1
-    data = np.empty((len(rows), need))
-    for k, r in enumerate(rows):
-        if len(r) < need:
-            raise ValueError(f"track file {str(path)!r}, data row {k + 1}: expected {need} columns, got {len(r)}")
-        try:
-            data[k] = [float(c) for c in r[:need]]
-        except ValueError as exc:
-            raise ValueError(f"track file {str(path)!r}, data row {k + 1}: not a number ({exc})") from exc
-    if len(data) == 0:
-        raise ValueError(f"track file {str(path)!r} has a header but no waypoints")
-    xy = data[:, [cols["x"], cols["y"]]]
-    if "wr" in cols:
-        return xy, data[:, cols["wr"]], data[:, cols["wl"]]
-    return xy, None, None
+Track.__module__ = "mpc_gym.track"  # its public home (pickles and docs name mpc_gym.track.Track)
