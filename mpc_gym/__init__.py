@@ -6,6 +6,9 @@
     import mpc_gym
 
     env = gym.make("mpc_gym/TrackFollow-v0", track="lakeside", plant="dynamic", delay=0.1, laps=3)
+
+``track=`` takes a name from :func:`list_tracks` (built-in designs and the real circuits shipped
+in the package, e.g. ``"Spielberg"`` or ``"lake"``), ``"random:<seed>"``, a CSV path or a Track.
 """
 
 from gymnasium.envs.registration import register
@@ -14,7 +17,7 @@ from .reference import reference_lap_time, speed_profile
 from .rewards import RewardWeights
 from .task import TaskSpec
 from .track import Track
-from .track_library import BUILTIN_TRACKS, make_track
+from .track_library import BUILTIN_TRACKS, list_tracks, make_track
 from .vehicle import VehicleParams
 
 __version__ = "0.1.0"
@@ -22,6 +25,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Track",
     "make_track",
+    "list_tracks",
     "BUILTIN_TRACKS",
     "VehicleParams",
     "TaskSpec",

@@ -1,12 +1,16 @@
-"""Where tracks come from: built-in designs, seeded procedural tracks, highway-env, CSV files.
+"""Where tracks come from: built-in designs, shipped circuits, procedural tracks, highway-env, CSV files.
 
-:func:`make_track` turns any track spec the environment accepts into a :class:`Track`:
+:func:`make_track` turns any track spec the environment accepts into a :class:`Track`, and
+:func:`list_tracks` lists every name it accepts:
 
 ===========================  =========================================================
 spec                         track
 ===========================  =========================================================
 a :class:`Track`             returned as is
 a built-in name              :func:`builtin_track` (table below)
+a shipped circuit's name     :func:`~mpc_gym.track.shipped.shipped_track`: ``"lake"``
+                             (the Udacity lake track) and the 20 TUM circuits
+                             (``"Spielberg"``, ``"BrandsHatch"``, ...), package data
 ``"random:<seed>"``          :func:`procedural_track` (deterministic per integer seed)
 ``"racetrack-v0"``,          :func:`highway_env_track`: highway-env's racetracks,
 ``"racetrack-large-v0"``,    converted at run time from highway-env's own road network
@@ -36,6 +40,10 @@ name          length    width  min R   character
 ============  ========  =====  ======  =======================================================
 
 The exact figures are in :data:`BUILTIN_LENGTHS` (m).
+
+Names (built-in and shipped) are matched case-insensitively and before file paths: ``"Oval"`` is
+``"oval"``, ``"spielberg"`` is ``"Spielberg"``. :func:`track_name` tells the name a spec's track
+will carry (results and plots use it) without building the track.
 """
 
 from __future__ import annotations
@@ -49,6 +57,7 @@ from typing import Sequence
 import numpy as np
 
 from .track import Track
+from .track.shipped import SHIPPED_TRACKS, shipped_track, shipped_track_name
 
 __all__ = [
     "BUILTIN_TRACKS",
@@ -59,6 +68,8 @@ __all__ = [
     "procedural_track",
     "highway_env_track",
     "make_track",
+    "list_tracks",
+    "track_name",
     "segments_to_xy",
 ]
 
@@ -393,15 +404,56 @@ def _walk_loop(graph: dict) -> list[tuple[str, str]]:
 
 
 # Dispatch -----------------------------------------------------------------------------------
+def list_tracks() -> list[str]:
+    """Every track name ``make_track`` / ``gym.make(..., track=...)`` accepts, as they are spelled.
+
+    The built-ins (:data:`BUILTIN_TRACKS`, ``"lakeside"`` first), then the circuits shipped in the
+    package (:data:`~mpc_gym.track.shipped.SHIPPED_TRACKS`: ``"lake"``, the Udacity lake track,
+    and the 20 TUM circuits). Names match case-insensitively. Not listed but accepted too:
+    ``"random:<seed>"`` (a procedural track per non-negative integer seed), the highway-env
+    racetrack ids (:data:`HIGHWAY_ENV_TRACKS`), a path to a CSV file, or a :class:`Track`.
+    """
+    return [*BUILTIN_TRACKS, *SHIPPED_TRACKS]
+
+
+_NAMES: dict[str, str] = {name.lower(): name for name in list_tracks()}
+"""Lower-cased name -> name, for the case-insensitive lookup (the tests check no two collide)."""
+
+
+def _is_csv_path(text: str) -> bool:
+    return text.lower().endswith(".csv") or Path(text).is_file()
+
+
+def track_name(spec: Track | str | os.PathLike[str]) -> str:
+    """The name of the track ``make_track(spec)`` gives, without building it.
+
+    A built-in's name, a shipped circuit's file stem (``"Spielberg"``; ``"lake"`` gives
+    ``"lake_track_waypoints"``), a CSV path's file stem, a :class:`Track`'s name, otherwise the
+    spec itself (``"random:7"``, ``"racetrack-v0"``).
+    """
+    if isinstance(spec, Track):
+        return spec.name
+    if isinstance(spec, os.PathLike):
+        return Path(spec).stem
+    text = str(spec)
+    name = _NAMES.get(text.lower())
+    if name is not None:
+        return name if name in BUILTIN_TRACKS else shipped_track_name(name)
+    return Path(text).stem if _is_csv_path(text) else text
+
+
 def make_track(spec: Track | str | os.PathLike[str]) -> Track:
-    """Turn a track spec (see the module table) into a :class:`Track`."""
+    """Turn a track spec (see the module table and :func:`list_tracks`) into a :class:`Track`."""
     if isinstance(spec, Track):
         return spec
     if isinstance(spec, os.PathLike):
         return Track.from_csv(spec)
     if isinstance(spec, str):
-        if spec in BUILTIN_TRACKS:
-            return builtin_track(spec)
+        name = _NAMES.get(spec.lower())
+        if name in BUILTIN_TRACKS:
+            return builtin_track(name)
+        if name is not None:
+            return shipped_track(name)
         if spec in HIGHWAY_ENV_TRACKS:
             return highway_env_track(spec)
         if spec.startswith("random:"):
@@ -413,9 +465,10 @@ def make_track(spec: Track | str | os.PathLike[str]) -> Track:
             if seed < 0:
                 raise ValueError(f"procedural track spec {spec!r} needs a non-negative integer seed, e.g. 'random:42'")
             return procedural_track(seed)
-        if spec.lower().endswith(".csv") or Path(spec).is_file():
+        if _is_csv_path(spec):
             return Track.from_csv(spec)
     raise ValueError(
         f"unknown track {spec!r}; valid choices: a Track, a built-in name ({', '.join(BUILTIN_TRACKS)}), "
+        f"a shipped circuit ({', '.join(SHIPPED_TRACKS)}), "
         f"'random:<seed>', a highway-env racetrack ({', '.join(HIGHWAY_ENV_TRACKS)}), or a path to a CSV file"
     )
