@@ -1,28 +1,107 @@
-"""The one evaluation loop for every agent: drive one episode, measure it, return a plain record.
+"""The one evaluation loop for every agent, and its one record schema.
 
-Any agent with stable-baselines3's ``predict(obs, state, episode_start, deterministic)`` works
-(the MPC, PPO and pure-pursuit agents of this package, or an SB3 model). The loop reads the
-metrics from the environment's ``info`` only (and the pose from the observation, for path
-plots), so every agent is measured the same way.
+Batched is the general case: :func:`drive` steps a batch of cars that start together until each
+car's episode ends, and :class:`EpisodeBook` keeps the per-car bookkeeping (laps and lap times,
+|cte| mean/rms/max, off track, stall, distance, time) in arrays. Both evaluations are thin
+callers of these two:
 
-Units: metres, seconds, m/s. A record is a dict of plain Python values (JSON-ready); the
-per-step trace is returned beside it as NumPy arrays.
+* :func:`run_episode` drives one agent on one Gymnasium-style env (``TrackFollowEnv``, or any
+  env exposing ``unwrapped.task``, ``unwrapped.track.length`` and ``unwrapped.laps`` and our
+  ``info`` keys, such as the highway-env adapter) as a batch of one, through the agent's
+  stable-baselines3 ``predict(obs, state, episode_start, deterministic)`` (the MPC, PPO and
+  pure-pursuit agents of this package, or an SB3 model), and returns the per-step trace too;
+* :func:`evaluate_batched` / :func:`run_batch` drive a batched policy (``obs -> (n, 2)``) on a
+  :class:`mpc_gym.vector.BatchedTrackSim`, one car per track.
+
+The loop reads the metrics from the environment's ``info`` only (``s``, ``cte``, ``speed``,
+``lap``, ``last_lap_time`` or ``lap_times``, ``time``), so every agent is measured the same way,
+and both return :class:`EpisodeRecord`\\ s: plain Python values, JSON-ready. Units: metres,
+seconds, m/s.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence, TypedDict
 
 import numpy as np
 
-__all__ = ["start_options", "solve_summary", "run_episode", "TRACE_FIELDS"]
+from mpc_gym.task import DEFAULT_DELAY
+
+__all__ = [
+    "EpisodeRecord",
+    "RECORD_FIELDS",
+    "TRACE_FIELDS",
+    "STALL_TIME",
+    "EpisodeBook",
+    "drive",
+    "run_episode",
+    "run_batch",
+    "evaluate_batched",
+    "start_options",
+    "solve_summary",
+]
+
+STALL_TIME = 30.0
+"""Default stall window, s: an episode ends when the car gained less than 1 m along the track in
+this long (``stalled``)."""
+STALL_DISTANCE = 1.0
+"""Least progress along the track over the stall window, m."""
 
 TRACE_FIELDS = ("t", "s", "distance", "cte", "speed", "x", "y", "psi", "steering", "throttle")
 """Per-step trace columns: time (s), arc length (m), unwrapped distance along the centre line
 (m), signed cross-track error (m), speed (m/s), pose x, y (m), psi (rad), and the actuators
 acting (normalised)."""
+
+
+class EpisodeRecord(TypedDict):
+    """One episode of one car, measured from the environment's ``info`` (JSON-ready values).
+
+    Averages are over the control steps of the episode (the state at reset excluded).
+    """
+
+    track: str
+    """The track: the spec it was built from (batched) or the track's name (single env)."""
+    laps_completed: int
+    """Laps completed (timed laps: from the first start-line crossing)."""
+    lap_times: list[float]
+    """Each completed lap's time, s, crossing interpolated within the step."""
+    best_lap_time: float | None
+    """The shortest lap, s (None without a completed lap)."""
+    mean_speed: float
+    """Time-averaged speed, m/s."""
+    mean_abs_cte: float
+    """Mean absolute cross-track error, m."""
+    rms_cte: float
+    """Root mean square cross-track error, m."""
+    max_abs_cte: float
+    """Largest absolute cross-track error, m."""
+    off_track: bool
+    """The episode terminated: the car left the track."""
+    stalled: bool
+    """The episode ended because the car gained < 1 m along the track in the stall window."""
+    completion: float
+    """Distance driven over the distance of the laps asked for, clipped to [0, 1]."""
+    distance: float
+    """Distance driven along the centre line, m (unwrapped; negative when driven backwards)."""
+    sim_time: float
+    """Simulated time at the end of the episode, s."""
+    steps: int
+    """Control steps of the episode."""
+    wall_time: float
+    """Wall-clock time of the drive, s (of the whole batch for a batched evaluation)."""
+    solve_ms: dict[str, float | None] | None
+    """The agent's solve times ``{"median", "p99", "max"}``, ms (None without a solver)."""
+    failures: int
+    """Solver fallbacks and failed solves (0 without a solver)."""
+    solver: dict[str, Any] | None
+    """The agent's raw solver statistics (None without a solver)."""
+
+
+RECORD_FIELDS: tuple[str, ...] = tuple(EpisodeRecord.__annotations__)
+"""The keys of an :class:`EpisodeRecord`, in order."""
 
 
 def start_options(seed: int, lateral: float = 0.5, heading: float = 0.03) -> dict[str, float]:
@@ -38,14 +117,14 @@ def start_options(seed: int, lateral: float = 0.5, heading: float = 0.03) -> dic
             "heading": float(rng.uniform(-heading, heading)), "speed": 0.0}
 
 
-def solve_summary(agent: Any) -> tuple[dict[str, float] | None, int, dict[str, Any] | None]:
+def solve_summary(agent: Any) -> tuple[dict[str, float | None] | None, int, dict[str, Any] | None]:
     """``(solve_ms, failures, raw)`` from an agent's ``solve_stats()`` if it has a solver.
 
     ``solve_ms`` is ``{"median", "p99", "max"}`` in ms (None for agents without a solver);
     ``failures`` counts the solver fallbacks (shifted plan or safe braking) plus solves that
     reported failure; ``raw`` is the agent's full summary (or None).
     """
-    stats_fn = getattr(agent, "solve_stats", None)
+    stats_fn = getattr(agent, "solve_stats", None)  # an optional agent capability, not a task attribute
     if stats_fn is None:
         return None, 0, None
     raw = stats_fn()
@@ -73,6 +152,164 @@ def _plain(value: Any) -> Any:
     return value
 
 
+# The bookkeeping, written once -------------------------------------------------------------------
+class EpisodeBook:
+    """Per-car bookkeeping of ``n`` episodes that start together and end one by one.
+
+    Feed it every step's ``info`` with :meth:`update`; a car's episode ends when it terminates
+    (off track), truncates, or stalls, after which its steps are ignored. :meth:`records` turns
+    the books into :class:`EpisodeRecord`\\ s.
+
+    Arguments: ``s0`` start arc lengths (m, (n,)), ``track_length`` (m, scalar or (n,)), ``laps``
+    asked for (for ``completion``), ``control_dt`` (s), ``stall_time`` (s; None or 0: no stall
+    check). The distance is unwrapped from successive arc lengths, as the environment does.
+    """
+
+    def __init__(self, s0: np.ndarray, track_length: float | np.ndarray, laps: int, control_dt: float,
+                 stall_time: float | None = STALL_TIME) -> None:
+        s0 = np.asarray(s0, dtype=float).reshape(-1)
+        self.n = int(s0.size)
+        if self.n < 1:
+            raise ValueError("EpisodeBook needs at least one car (s0 is empty)")
+        self.length = np.broadcast_to(np.asarray(track_length, dtype=float), (self.n,)).copy()
+        if not np.all(self.length > 0):
+            raise ValueError(f"track_length must be > 0 m, got {track_length!r}")
+        if int(laps) < 1:
+            raise ValueError(f"laps must be >= 1, got {laps!r}")
+        if stall_time is not None and stall_time < 0:
+            raise ValueError(f"stall_time must be >= 0 s or None (no stall check), got {stall_time!r}")
+        self.laps = int(laps)
+        self.stall_steps = int(round(stall_time / control_dt)) if stall_time else 0
+        self.alive = np.ones(self.n, dtype=bool)
+        self.off_track = np.zeros(self.n, dtype=bool)
+        self.stalled = np.zeros(self.n, dtype=bool)
+        self.distance = np.zeros(self.n)
+        self.sim_time = np.zeros(self.n)
+        self.lap = np.zeros(self.n, dtype=np.int64)
+        self.lap_times: list[list[float]] = [[] for _ in range(self.n)]
+        self._s = s0.copy()
+        self._distances = [self.distance.copy()]  # after each step (index 0: the start)
+        self._live: list[np.ndarray] = []  # per step: the cars whose episode the step belongs to
+        self._cte: list[np.ndarray] = []
+        self._speed: list[np.ndarray] = []
+
+    def _column(self, info: Mapping[str, Any], key: str) -> np.ndarray:
+        return np.asarray(info[key], dtype=float).reshape(self.n)
+
+    def update(self, info: Mapping[str, Any], terminated: Any, truncated: Any) -> np.ndarray:
+        """Book one step for the cars still driving; return the mask of cars still driving after it.
+
+        ``info`` holds ``s``, ``cte`` (m), ``speed`` (m/s), ``lap`` (completed laps), ``time`` (s)
+        and the last lap's time ``last_lap_time`` (s, batched sim) or the list ``lap_times``
+        (single env), scalars or (n,) arrays. A lap lasts far longer than a step, so at most one
+        lap completes per step.
+        """
+        live = self.alive.copy()
+        s = self._column(info, "s")
+        ds = (s - self._s + 0.5 * self.length) % self.length - 0.5 * self.length
+        self._s = np.where(live, s, self._s)
+        self.distance = np.where(live, self.distance + ds, self.distance)
+        self._distances.append(self.distance.copy())
+        self._live.append(live)
+        self._cte.append(self._column(info, "cte"))
+        self._speed.append(self._column(info, "speed"))
+        lap = np.asarray(info["lap"], dtype=np.int64).reshape(self.n)
+        new_lap = np.flatnonzero(live & (lap > self.lap))
+        if new_lap.size:
+            if "last_lap_time" in info:
+                last = self._column(info, "last_lap_time")
+            else:  # the single env's info: the list of lap times so far
+                last = np.array([float(info["lap_times"][-1])])
+            for i in new_lap:
+                self.lap_times[i].append(float(last[i]))
+        self.lap = np.where(live, lap, self.lap)
+        self.sim_time = np.where(live, self._column(info, "time"), self.sim_time)
+        terminated = np.asarray(terminated, dtype=bool).reshape(self.n)
+        truncated = np.asarray(truncated, dtype=bool).reshape(self.n)
+        self.off_track |= live & terminated
+        k = len(self._live)
+        if self.stall_steps and k >= self.stall_steps:
+            self.stalled |= live & (self.distance - self._distances[k - self.stall_steps] < STALL_DISTANCE)
+        self.alive = live & ~(terminated | truncated | self.stalled)
+        return self.alive
+
+    def records(self, tracks: Sequence[str], wall_time: float,
+                solver: tuple[dict[str, float | None] | None, int, dict[str, Any] | None] = (None, 0, None),
+                ) -> list[EpisodeRecord]:
+        """One :class:`EpisodeRecord` per car; ``tracks`` labels them, ``solver`` is
+        :func:`solve_summary`'s triple (shared by the batch)."""
+        if len(tracks) != self.n:
+            raise ValueError(f"records needs one track label per car ({self.n}), got {len(tracks)}")
+        solve_ms, failures, raw = solver
+        if self._live:
+            live, cte, speed = np.stack(self._live), np.stack(self._cte), np.stack(self._speed)
+        else:
+            live, cte, speed = np.zeros((0, self.n), bool), np.zeros((0, self.n)), np.zeros((0, self.n))
+        out: list[EpisodeRecord] = []
+        for i in range(self.n):
+            rows = live[:, i]
+            c, v = np.abs(cte[rows, i]), speed[rows, i]
+            if c.size == 0:
+                c, v = np.full(1, math.nan), np.full(1, math.nan)
+            laps = self.lap_times[i]
+            out.append(EpisodeRecord(
+                track=str(tracks[i]),
+                laps_completed=int(self.lap[i]),
+                lap_times=list(laps),
+                best_lap_time=min(laps) if laps else None,
+                mean_speed=float(np.mean(v)),
+                mean_abs_cte=float(np.mean(c)),
+                rms_cte=float(np.sqrt(np.mean(c**2))),
+                max_abs_cte=float(np.max(c)),
+                off_track=bool(self.off_track[i]),
+                stalled=bool(self.stalled[i]),
+                completion=float(min(max(self.distance[i] / (self.laps * self.length[i]), 0.0), 1.0)),
+                distance=float(self.distance[i]),
+                sim_time=float(self.sim_time[i]),
+                steps=int(np.count_nonzero(rows)),
+                wall_time=float(wall_time),
+                solve_ms=solve_ms,
+                failures=int(failures),
+                solver=raw,
+            ))
+        return out
+
+
+# The loop, written once ---------------------------------------------------------------------------
+def drive(
+    policy: Callable[[Any, bool], Any],
+    step: Callable[[np.ndarray], tuple[Any, Any, Any, Mapping[str, Any]]],
+    obs: Any,
+    book: EpisodeBook,
+    *,
+    max_steps: int | None = None,
+    after_step: Callable[[Any, Mapping[str, Any]], None] | None = None,
+) -> float:
+    """Step a batch until every car's episode has ended; return the wall time of the loop, s.
+
+    ``policy(obs, first)`` gives the actions (``book.n`` x 2, or (2,) for one car; anything else
+    raises), ``first`` true on the episode's first step; cars whose episode has ended get the
+    neutral action (0, 0). ``step(actions (n, 2))`` returns ``(obs, terminated, truncated, info)``;
+    ``book.update`` books it, then ``after_step(obs, info)`` runs. At most ``max_steps`` steps.
+    """
+    t0 = time.perf_counter()
+    first = True
+    for _ in itertools.count() if max_steps is None else range(max_steps):
+        actions = np.asarray(policy(obs, first), dtype=float)
+        if actions.size != 2 * book.n:
+            raise ValueError(f"the policy returned actions of shape {actions.shape} for {book.n} car(s); "
+                             f"expected ({book.n}, 2)")
+        first = False
+        obs, terminated, truncated, info = step(np.where(book.alive[:, None], actions.reshape(book.n, 2), 0.0))
+        book.update(info, terminated, truncated)
+        if after_step is not None:
+            after_step(obs, info)
+        if not book.alive.any():
+            break
+    return time.perf_counter() - t0
+
+
+# The single env: a batch of one ------------------------------------------------------------------
 def run_episode(
     agent: Any,
     env: Any,
@@ -80,21 +317,16 @@ def run_episode(
     seed: int = 0,
     options: dict[str, Any] | None = None,
     on_step: Callable[[Any, Any, dict, dict], None] | None = None,
-    stall_time: float | None = 30.0,
-) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    stall_time: float | None = STALL_TIME,
+) -> tuple[EpisodeRecord, dict[str, np.ndarray]]:
     """Drive ``agent`` on ``env`` for one episode; return ``(record, trace)``.
 
+    ``agent.reset()`` and ``agent.reset_stats()`` when it has them, then
     ``env.reset(seed=seed, options=options or start_options(seed))``, then ``agent.predict``
-    (with ``episode_start`` true on the first step, after ``agent.reset()`` when it has one)
-    until the episode terminates or truncates. ``on_step(env, agent, obs, info)`` is called after
-    every step (rendering, overlays). With ``stall_time`` (s), the episode also ends when the car
-    has gained less than 1 m along the track over the last ``stall_time`` seconds (``stalled``).
-
-    The record holds: ``laps_completed``, ``lap_times`` (s), ``best_lap_time`` (s or None),
-    ``mean_speed`` (m/s, time average), ``mean_abs_cte``, ``rms_cte``, ``max_abs_cte`` (m),
-    ``off_track`` (bool), ``stalled`` (bool), ``completion`` (fraction of ``laps`` laps driven, 0-1), ``distance``
-    (m along the centre line), ``sim_time`` (s), ``steps``, ``wall_time`` (s), ``solve_ms``,
-    ``failures``, ``solver`` (raw solver statistics or None). The trace has :data:`TRACE_FIELDS`.
+    (``episode_start`` true on the first step) until the episode terminates, truncates or stalls
+    (see :class:`EpisodeBook`; ``stall_time`` s, None for no stall check). ``on_step(env, agent,
+    obs, info)`` is called after every step (rendering, overlays). The trace has
+    :data:`TRACE_FIELDS`, one row per step plus the state at reset.
     """
     base = env.unwrapped
     if hasattr(agent, "reset"):
@@ -102,59 +334,100 @@ def run_episode(
     if hasattr(agent, "reset_stats"):
         agent.reset_stats()
     obs, info = env.reset(seed=seed, options=options if options is not None else start_options(seed))
-    length = float(base.track.length)
+    book = EpisodeBook(np.array([float(info["s"])]), float(base.track.length), int(base.laps),
+                       float(base.task.control_dt), stall_time)
     rows: list[tuple[float, ...]] = []
-    distance = 0.0
-    s_prev = float(info["s"])
 
-    def record_row(o: dict, inf: dict) -> None:
+    def record_row(o: dict, inf: Mapping[str, Any]) -> None:
         pose = np.asarray(o["pose"], dtype=float).ravel()
-        rows.append((float(inf["time"]), float(inf["s"]), distance, float(inf["cte"]), float(inf["speed"]),
-                     pose[0], pose[1], pose[2], float(np.asarray(o["steering"]).ravel()[0]),
+        rows.append((float(inf["time"]), float(inf["s"]), float(book.distance[0]), float(inf["cte"]),
+                     float(inf["speed"]), pose[0], pose[1], pose[2], float(np.asarray(o["steering"]).ravel()[0]),
                      float(np.asarray(o["throttle"]).ravel()[0])))
 
-    record_row(obs, info)
-    episode_start = np.array([True])
-    terminated = truncated = stalled = False
-    stall_steps = int(round(stall_time / float(base.control_dt))) if stall_time else 0
-    wall0 = time.perf_counter()
-    while not (terminated or truncated or stalled):
-        action, _ = agent.predict(obs, state=None, episode_start=episode_start, deterministic=True)
-        episode_start = np.array([False])
-        obs, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32).reshape(2))
-        s_now = float(info["s"])
-        distance += (s_now - s_prev + 0.5 * length) % length - 0.5 * length
-        s_prev = s_now
-        record_row(obs, info)
-        if on_step is not None:
-            on_step(env, agent, obs, info)
-        if stall_steps and len(rows) > stall_steps and distance - rows[-1 - stall_steps][2] < 1.0:
-            stalled = True
-    wall = time.perf_counter() - wall0
+    def policy(o: Any, first: bool) -> np.ndarray:
+        action, _ = agent.predict(o, state=None, episode_start=np.array([first]), deterministic=True)
+        return np.asarray(action)
 
-    trace = {name: np.asarray(col, dtype=float) for name, col in zip(TRACE_FIELDS, zip(*rows))}
-    cte = trace["cte"][1:] if len(rows) > 1 else trace["cte"]
-    speed = trace["speed"][1:] if len(rows) > 1 else trace["speed"]
-    lap_times = [float(t) for t in info["lap_times"]]
-    laps_target = int(getattr(base, "laps", max(len(lap_times), 1)))
-    solve_ms, failures, raw = solve_summary(agent)
-    record = {
-        "laps_completed": int(info["lap"]),
-        "lap_times": lap_times,
-        "best_lap_time": min(lap_times) if lap_times else None,
-        "mean_speed": float(np.mean(speed)),
-        "mean_abs_cte": float(np.mean(np.abs(cte))),
-        "rms_cte": float(np.sqrt(np.mean(cte**2))),
-        "max_abs_cte": float(np.max(np.abs(cte))),
-        "off_track": bool(info["off_track"]),
-        "stalled": bool(stalled),
-        "completion": float(min(max(distance / (laps_target * length), 0.0), 1.0)),
-        "distance": float(distance),
-        "sim_time": float(info["time"]),
-        "steps": len(rows) - 1,
-        "wall_time": float(wall),
-        "solve_ms": solve_ms,
-        "failures": int(failures),
-        "solver": raw,
-    }
+    def step(actions: np.ndarray) -> tuple[Any, bool, bool, dict]:
+        o, _, terminated, truncated, inf = env.step(np.asarray(actions[0], dtype=np.float32))
+        return o, terminated, truncated, inf
+
+    def after_step(o: Any, inf: Mapping[str, Any]) -> None:
+        record_row(o, inf)
+        if on_step is not None:
+            on_step(env, agent, o, inf)
+
+    record_row(obs, info)
+    wall = drive(policy, step, obs, book, after_step=after_step)
+    name = base.track.name
+    (record,) = book.records([name], wall, solve_summary(agent))
+    trace = {field: np.asarray(col, dtype=float) for field, col in zip(TRACE_FIELDS, zip(*rows))}
     return record, trace
+
+
+# The batched simulation ----------------------------------------------------------------------------
+def run_batch(
+    act: Callable[[dict[str, np.ndarray]], np.ndarray],
+    sim: Any,
+    *,
+    reset: Callable[[], None] | None = None,
+    labels: Sequence[str] | None = None,
+    options: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+    stall_time: float | None = STALL_TIME,
+) -> list[EpisodeRecord]:
+    """Reset every car of ``sim`` (a :class:`mpc_gym.vector.BatchedTrackSim`) and drive them with
+    ``act`` (batched observation dict -> actions (n, 2)) until each episode has ended.
+
+    ``reset()`` clears the policy's memory first (e.g. ``PPOAgent.reset``); ``options`` go to
+    ``sim.reset``; ``labels`` name the cars' tracks (default: the tracks' names). Without
+    ``max_steps``, the longest time limit of the batch bounds the loop.
+    """
+    if reset is not None:
+        reset()
+    obs = sim.reset(options=options)
+    n = sim.num_envs
+    if labels is None:
+        labels = [sim.tracks[k].name for k in sim.track_index]
+    book = EpisodeBook(sim.s.copy(), sim.track_length, sim.laps, sim.task.control_dt, stall_time)
+    if max_steps is None:
+        max_steps = int(math.ceil(float(np.max(sim.max_time)) / sim.task.control_dt)) + 1
+
+    def step(actions: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray, dict]:
+        o, _, terminated, truncated, info = sim.step(actions)
+        return o, terminated, truncated, info
+
+    wall = drive(lambda o, first: act(o), step, obs, book, max_steps=max_steps)
+    if len(labels) != n:
+        raise ValueError(f"labels must name {n} cars, got {len(labels)}")
+    return book.records(list(labels), wall)
+
+
+def evaluate_batched(
+    act: Callable[[dict[str, np.ndarray]], np.ndarray],
+    reset: Callable[[], None],
+    tracks: Sequence[Any],
+    *,
+    plant: str = "dynamic",
+    delay: float | Sequence[float] = DEFAULT_DELAY,
+    laps: int = 3,
+    max_steps: int | None = None,
+    reward_weights: Any = None,
+    stall_time: float | None = STALL_TIME,
+) -> list[EpisodeRecord]:
+    """Drive one car per track from the start line at rest until ``laps`` laps, off track, a stall
+    or the time limit, all at once on the batched simulation (the single env's physics).
+
+    ``act`` maps a batched observation dict to actions (n, 2) (e.g. ``PPOAgent.act_batch``),
+    ``reset`` clears its history; ``delay`` (s) is one value or one per track. Returns one
+    :class:`EpisodeRecord` per track, ``track`` the spec as given (``str(tracks[i])``).
+    """
+    from mpc_gym.vector import BatchedTrackSim
+
+    tracks = list(tracks)
+    if not tracks:
+        raise ValueError("evaluate_batched needs at least one track")
+    sim = BatchedTrackSim(len(tracks), tracks, plant=plant, delay=delay, laps=laps, randomize_start=False,
+                          resample_tracks=False, reward_weights=reward_weights)
+    return run_batch(act, sim, reset=reset, labels=[str(t) for t in tracks], max_steps=max_steps,
+                     stall_time=stall_time)

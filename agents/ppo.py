@@ -173,71 +173,21 @@ class PPOAgent:
         return self.act_batch(batch, deterministic)[0], state
 
 
-def evaluate_batched(
-    act: Callable[[dict[str, np.ndarray]], np.ndarray],
-    reset: Callable[[], None],
-    tracks: Sequence[Any],
-    *,
-    plant: str = "dynamic",
-    delay: float = 0.1,
-    laps: int = 3,
-    max_steps: int | None = None,
-    reward_weights: Any = None,
-) -> list[dict[str, Any]]:
-    """Drive one car per track from the start line at rest until ``laps`` laps or off track.
-
-    ``act`` maps a batched observation dict to actions (n, 2) (e.g. ``PPOAgent.act_batch``),
-    ``reset`` clears its history. Returns per track: laps, lap_times (s), best_lap (s), mean_cte
-    and max_cte (m, |cte| over the drive), off_track (bool), progress (fraction of the laps
-    driven), time (s).
+def evaluate_batched(act: Callable[[dict[str, np.ndarray]], np.ndarray], reset: Callable[[], None],
+                     tracks: Sequence[Any], **kwargs: Any) -> list[dict[str, Any]]:
+    """`agents.evaluation.evaluate_batched` (same arguments), each record with the old key names
+    added until their readers switch: laps (= laps_completed), best_lap (s, NaN without a lap),
+    mean_cte / max_cte (= mean_abs_cte / max_abs_cte, m), progress (= completion), time (= sim_time, s).
     """
-    from mpc_gym.vector import BatchedTrackSim
+    from agents.evaluation import evaluate_batched as evaluate
 
-    n = len(tracks)
-    sim = BatchedTrackSim(n, list(tracks), plant=plant, delay=delay, laps=laps, randomize_start=False,
-                          resample_tracks=False, reward_weights=reward_weights)
-    obs = sim.reset()
-    reset()
-    alive = np.ones(n, dtype=bool)
-    off = np.zeros(n, dtype=bool)
-    abs_cte_sum = np.zeros(n)
-    max_cte = np.zeros(n)
-    count = np.zeros(n)
-    lap_times: list[list[float]] = [[] for _ in range(n)]
-    last_lap = np.zeros(n, dtype=np.int64)
-    limit = max_steps if max_steps is not None else int(math.ceil(float(np.max(sim.max_time)) / sim.control_dt)) + 1
-    final_time = np.zeros(n)
-    final_dist = np.zeros(n)
-    for _ in range(limit):
-        actions = act(obs)
-        obs, _, terminated, truncated, info = sim.step(np.where(alive[:, None], actions, 0.0))
-        c = np.abs(info["cte"])
-        abs_cte_sum += np.where(alive, c, 0.0)
-        max_cte = np.where(alive, np.maximum(max_cte, c), max_cte)
-        count += alive
-        for i in np.flatnonzero(alive & (info["lap"] > last_lap)):
-            lap_times[i].append(float(info["last_lap_time"][i]))
-        last_lap = np.where(alive, info["lap"], last_lap)
-        off |= alive & terminated
-        final_time = np.where(alive, info["time"], final_time)
-        final_dist = np.where(alive, sim.distance, final_dist)
-        alive &= ~(terminated | truncated)
-        if not alive.any():
-            break
-    results = []
-    for i in range(n):
-        results.append({
-            "track": str(tracks[i]),
-            "laps": len(lap_times[i]),
-            "lap_times": lap_times[i],
-            "best_lap": min(lap_times[i]) if lap_times[i] else float("nan"),
-            "mean_cte": float(abs_cte_sum[i] / max(count[i], 1)),
-            "max_cte": float(max_cte[i]),
-            "off_track": bool(off[i]),
-            "progress": float(min(final_dist[i] / (laps * sim.track_length[i]), 1.0)),
-            "time": float(final_time[i]),
-        })
-    return results
+    out = []
+    for r in evaluate(act, reset, tracks, **kwargs):
+        best = r["best_lap_time"]
+        out.append({**r, "laps": r["laps_completed"], "best_lap": math.nan if best is None else best,
+                    "mean_cte": r["mean_abs_cte"], "max_cte": r["max_abs_cte"], "progress": r["completion"],
+                    "time": r["sim_time"]})
+    return out
 
 
 def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
