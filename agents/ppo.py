@@ -215,16 +215,16 @@ def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
 
 # Command line: per-track evaluation of a policy folder ----------------------------------------------
 def _default_tracks(group: str) -> list[str]:
-    import glob
-    import os
+    """Track specs of an evaluation group: built-ins, the shipped lake track or TUM circuits, procedural."""
+    from mpc_gym.track.shipped import LAKE_TRACK, SHIPPED_TRACKS
+    from mpc_gym.track_library import BUILTIN_TRACKS
 
-    shared = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "tracks")
     if group == "builtin":
-        return ["lakeside", "oval", "technical", "sweeper", "kidney", "circle"]
+        return list(BUILTIN_TRACKS)
     if group == "lake":
-        return sorted(glob.glob(os.path.join(shared, "udacity", "*.csv")))
+        return [LAKE_TRACK]
     if group == "tumftm":
-        return sorted(glob.glob(os.path.join(shared, "tumftm", "*.csv")))
+        return [name for name in SHIPPED_TRACKS if name != LAKE_TRACK]
     if group == "procedural":
         return [f"random:{s}" for s in range(900_001, 900_011)]  # never in a training pool
     raise ValueError(f"unknown track group {group!r}")

@@ -14,10 +14,8 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.suite.highway import highway_check  # noqa: E402
-from benchmarks.suite.report import highway_paragraph, highway_table  # noqa: E402
+from benchmarks.suite.highway import highway_check
+from benchmarks.suite.report import highway_paragraph, highway_table
 
 
 def main(argv: list[str] | None = None) -> int:

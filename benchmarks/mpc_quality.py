@@ -13,7 +13,6 @@ the solver's median/p99 solve time (ms).
 from __future__ import annotations
 
 import argparse
-import glob
 import math
 import os
 import sys
@@ -26,8 +25,6 @@ import numpy as np
 
 import mpc_gym  # noqa: F401  (registers the environment)
 from agents.mpc import MPCAgent, MPCConfig
-
-SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "tracks")
 
 
 def reference_time(track: Any, vehicle: Any) -> float:
@@ -99,13 +96,10 @@ def switch_configs() -> list[tuple[str, MPCConfig]]:
 
 
 def default_tracks() -> list[str]:
-    """lakeside, the lake-track CSV and the TUM circuits (those present on this machine)."""
-    tracks = ["lakeside"]
-    lake = os.path.join(SHARED, "udacity", "lake_track_waypoints.csv")
-    if os.path.exists(lake):
-        tracks.append(lake)
-    tracks += sorted(glob.glob(os.path.join(SHARED, "tumftm", "*.csv")))
-    return tracks
+    """lakeside, then the circuits shipped in the package: the lake track and the 20 TUM circuits."""
+    from mpc_gym.track.shipped import SHIPPED_TRACKS
+
+    return ["lakeside", *SHIPPED_TRACKS]
 
 
 def _name(track: str) -> str:

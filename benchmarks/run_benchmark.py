@@ -11,11 +11,8 @@ The logic lives in :mod:`benchmarks.suite`; this file only calls it.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.suite.cli import main  # noqa: E402
+from benchmarks.suite.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

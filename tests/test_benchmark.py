@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,15 +14,12 @@ import mpc_gym  # noqa: F401
 from agents.evaluation import run_episode, start_options
 from agents.registry import agent_names, make_agent
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from benchmarks.suite import cli  # noqa: E402
-from benchmarks.suite.core import run_suite  # noqa: E402
-from benchmarks.suite.report import render_report  # noqa: E402
-from benchmarks.suite.results import load_results, validate_results  # noqa: E402
-from benchmarks.suite.runner import Task, run_one, run_tasks  # noqa: E402
-from benchmarks.suite.spec import RunSpec, Suite, default_suite, track_label  # noqa: E402
+from benchmarks.suite import cli
+from benchmarks.suite.core import run_suite
+from benchmarks.suite.report import render_report
+from benchmarks.suite.results import load_results, validate_results
+from benchmarks.suite.runner import Task, run_one, run_tasks
+from benchmarks.suite.spec import RunSpec, Suite, default_suite, track_label
 
 
 class _Raises:

@@ -355,10 +355,6 @@ def test_solve_statistics_summary(agent: MPCAgent) -> None:
 @pytest.mark.slow
 def test_default_laps_lakeside_fast_and_close() -> None:
     """Two laps of the lakeside track on the dynamic plant with 100 ms delay (the second flying)."""
-    import sys
-    from pathlib import Path as _P
-
-    sys.path.insert(0, str(_P(__file__).resolve().parents[1]))
     from benchmarks.mpc_quality import run_episode
 
     r = run_episode("lakeside", MPCConfig.default(), laps=2)

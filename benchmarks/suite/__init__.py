@@ -1,5 +1,8 @@
 """The benchmark as a library: ``python benchmarks/run_benchmark.py`` is a thin wrapper over it.
 
+Installed with the project (``pip install -e .`` puts ``benchmarks`` beside ``mpc_gym`` and
+``agents``), so scripts and tests import it as ``benchmarks.suite``, never through ``sys.path``.
+
 =============  ===============================================================================
 module         contents
 =============  ===============================================================================

@@ -38,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", type=_names, default=None,
                    help=f"comma-separated subset of {','.join(ALL_AGENTS)} (default: all)")
     p.add_argument("--tracks", type=_names, default=None,
-                   help="comma-separated built-in names, random:<seed> or CSV paths (a CSV's name is its stem)")
+                   help="comma-separated track names (built-ins and shipped circuits, e.g. lakeside,Spielberg,lake; "
+                        "see mpc_gym.list_tracks()), random:<seed> or CSV paths (a CSV's name is its stem)")
     p.add_argument("--plant", choices=("dynamic", "kinematic"), default=None, help="plant (default dynamic)")
     p.add_argument("--delays", type=_floats, default=None, help="actuation delays in s, e.g. 0.1,0.2 (default 0.1)")
     p.add_argument("--laps", type=int, default=None, help="laps per run (default 3; --quick: 1)")
@@ -65,8 +66,6 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
     changes: dict = {}
     if args.tracks:
         changes["tracks"] = args.tracks
-        if not args.quick:
-            changes["notes"] = ()
     if args.plant:
         changes["plant"] = args.plant
     if args.delays:

@@ -8,24 +8,25 @@ Units: seconds (delays), laps as counts.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
+
+from mpc_gym.track_library import track_name
 
 __all__ = [
     "RunSpec",
     "Suite",
     "track_label",
-    "optional_tracks",
     "default_suite",
     "quick_suite",
     "SWEEP_AGENTS",
     "SWEEP_DELAYS",
-    "SHARED_TRACKS",
+    "REAL_TRACKS",
 ]
 
-SHARED_TRACKS = Path(os.environ.get("MPC_GYM_SHARED_TRACKS", Path(__file__).resolve().parents[3] / "shared" / "tracks"))
-"""Folder of real tracks used when present (lake-track waypoints, TUM racetrack database)."""
+REAL_TRACKS = ("lake", "Spielberg", "BrandsHatch")
+"""Real circuits of the default suite, shipped in the package (:func:`mpc_gym.list_tracks`): the
+Udacity lake-track waypoints and two TUM circuits. In results they are labelled by their file
+stems: ``lake_track_waypoints``, ``Spielberg``, ``BrandsHatch``."""
 
 SWEEP_AGENTS = ("mpc", "mpc_nocomp", "ppo")
 """Agents of the delay sweep: MPC with and without latency compensation, and PPO."""
@@ -35,11 +36,13 @@ SWEEP_DELAYS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
 
 
 def track_label(spec: str) -> str:
-    """The name a track goes by in results: a CSV path's file stem, otherwise the spec itself."""
-    text = str(spec)
-    if text.lower().endswith(".csv"):
-        return Path(text).stem
-    return text
+    """The name a track goes by in results: the name of the track the spec builds.
+
+    A built-in's name, a shipped circuit's or a CSV path's file stem (``"lake"`` is
+    ``"lake_track_waypoints"``), otherwise the spec itself (``"random:7"``); see
+    :func:`mpc_gym.track_library.track_name`.
+    """
+    return track_name(spec)
 
 
 @dataclass(frozen=True)
@@ -49,7 +52,7 @@ class RunSpec:
     agent: str
     """Registered agent name (see :mod:`agents.registry`)."""
     track: str
-    """Track spec for the environment: built-in name, "random:<seed>" or CSV path."""
+    """Track spec for the environment: a name of :func:`mpc_gym.list_tracks`, "random:<seed>" or a CSV path."""
     plant: str = "dynamic"
     """"dynamic" or "kinematic"."""
     delay: float = 0.1
@@ -63,7 +66,7 @@ class RunSpec:
 
     @property
     def label(self) -> str:
-        """The track's name in results (CSV stem or built-in name)."""
+        """The track's name in results (see :func:`track_label`)."""
         return track_label(self.track)
 
     @property
@@ -71,18 +74,6 @@ class RunSpec:
         """A file-name-safe unique id of the run."""
         safe = self.label.replace(":", "-").replace("/", "-")
         return f"{self.agent}__{safe}__{self.plant}__d{int(round(self.delay * 1000)):03d}ms__s{self.seed}__{self.kind}"
-
-
-def optional_tracks(root: Path = SHARED_TRACKS) -> list[str]:
-    """The real tracks of the default suite that exist on this machine (CSV paths).
-
-    The lake-track waypoints and two real circuits of the TUM racetrack database (Spielberg,
-    Brands Hatch) when their files exist; an empty list otherwise. The project never needs them.
-    """
-    wanted = [root / "udacity" / "lake_track_waypoints.csv",
-              root / "tumftm" / "Spielberg.csv",
-              root / "tumftm" / "BrandsHatch.csv"]
-    return [str(p) for p in wanted if p.is_file()]
 
 
 @dataclass(frozen=True)
@@ -139,12 +130,10 @@ ALL_AGENTS = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit")
 
 def default_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
     """The default: every agent, 3 laps, dynamic plant, 100 ms and 200 ms, on lakeside, technical,
-    sweeper, oval and the real tracks of :func:`optional_tracks` when present, with the delay
-    sweep on lakeside (2 laps per point), the highway-env check and the MPC GIF."""
-    real = optional_tracks()
-    notes = () if real else (f"optional real tracks not found under {SHARED_TRACKS}; skipped",)
-    return Suite(agents=tuple(agents), tracks=("lakeside", "technical", "sweeper", "oval", *real),
-                 delays=(0.1, 0.2), sweep=True, gif=True, name="default", notes=notes)
+    sweeper, oval and the shipped real circuits of :data:`REAL_TRACKS`, with the delay sweep on
+    lakeside (2 laps per point), the highway-env check and the MPC GIF."""
+    return Suite(agents=tuple(agents), tracks=("lakeside", "technical", "sweeper", "oval", *REAL_TRACKS),
+                 delays=(0.1, 0.2), sweep=True, gif=True, name="default")
 
 
 def quick_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
