@@ -1,10 +1,12 @@
-"""Tests of mpc_gym.track (Track) and mpc_gym.track_library (built-ins, procedural, highway-env)."""
+"""Tests of mpc_gym.track (Track) and mpc_gym.track_library (built-ins, procedural, highway-env).
+
+The circuits shipped as package data: tests/test_track_shipped.py.
+"""
 
 from __future__ import annotations
 
 import functools
 import math
-import os
 import time
 from pathlib import Path
 
@@ -23,9 +25,6 @@ from mpc_gym.track_library import (
     make_track,
     procedural_track,
 )
-
-SHARED_TRACKS = Path(os.environ.get("MPC_GYM_SHARED_TRACKS", Path(__file__).resolve().parents[2] / "shared" / "tracks"))
-SHARED_FILES = sorted(SHARED_TRACKS.glob("*/*.csv")) if SHARED_TRACKS.is_dir() else []
 
 
 def circle_xy(radius: float = 50.0, count: int = 64, centre=(0.0, 0.0)) -> np.ndarray:
@@ -430,29 +429,3 @@ def test_make_track_dispatch_and_errors():
             assert "lakeside" in message and "random:<seed>" in message and "racetrack-oval-v0" in message
     with pytest.raises(ValueError, match="does not exist"):
         make_track("no/such/file.csv")
-
-
-# Real tracks (validation only; the project does not depend on them) --------------------------------
-@pytest.mark.skipif(not SHARED_FILES, reason=f"shared tracks not found at {SHARED_TRACKS}")
-@pytest.mark.parametrize("path", SHARED_FILES, ids=lambda p: p.stem)
-def test_shared_tracks_load_with_usable_curvature(path):
-    track = Track.from_csv(path)
-    assert track.name == path.stem
-    assert 1000.0 <= track.length <= 7500.0
-    assert track.min_radius() >= 8.0
-    np.testing.assert_allclose(track.position(0.0), track.position(track.length), atol=1e-9)
-    assert not track.is_self_intersecting()
-    # The centre line stays close to the surveyed points.
-    raw = np.loadtxt(path, delimiter=",", comments="#", skiprows=1 if path.read_text()[0] != "#" else 0)
-    _, n, _ = track.project_many(raw[:, :2])
-    assert np.percentile(np.abs(n), 95) < 1.0
-    s = np.linspace(0.0, track.length, 50, endpoint=False)
-    for s0 in s:
-        x, y = track.position(s0, 1.0)
-        assert circ_diff(track.project(x, y, s0 + 1.0)[0], s0, track.length) < 1e-6
-
-
-def test_shared_tracks_count():
-    if not SHARED_FILES:
-        pytest.skip(f"shared tracks not found at {SHARED_TRACKS}")
-    assert len(SHARED_FILES) == 21
