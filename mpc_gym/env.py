@@ -3,25 +3,65 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from .delay import PHYSICS_DT, DelayLine, resolve_timing
-from .laps import LapTimer
+from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
 from .track import Track
 from .track_library import make_track
 from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
 
-__all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle"]
+__all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle", "is_off_track", "random_starts", "default_max_time",
+           "episode_truncated"]
 
-def wrap_angle(angle: float) -> float:
-    """Wrap an angle to [-pi, pi), rad."""
+START_HEADING = 0.1
+"""Random starts: heading within +- this of the track's, rad."""
+START_SPEED = 20.0
+"""Random starts: speed drawn from [0, this), m/s."""
+
+
+def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an angle (a float or an array) to [-pi, pi), rad."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def is_off_track(track: Track, s: float | np.ndarray, n: float | np.ndarray) -> bool | np.ndarray:
+    """True where the point at arc length ``s`` (m), lateral offset ``n`` (m, positive left) is off ``track``."""
+    if np.ndim(n) == 0:  # the single env: plain floats, fast
+        return bool(n > track.width_left(s)) if n >= 0.0 else bool(-n > track.width_right(s))
+    return np.where(n >= 0.0, n > track.width_left(s), -n > track.width_right(s))
+
+
+def random_starts(rng: np.random.Generator, length: np.ndarray,
+                  half_width: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Draw random starts for ``len(length)`` cars: (s m, n m, heading rad relative to the track, speed m/s).
+
+    Anywhere along the track (``length`` m per car), within a third of the half width at ``s``
+    (``half_width(s)``, m) of the centre line, +-`START_HEADING`, speed in [0, `START_SPEED`).
+    """
+    k = length.shape[0]
+    s = rng.uniform(0.0, 1.0, k) * length
+    n = rng.uniform(-1.0, 1.0, k) * half_width(s) / 3.0
+    heading = rng.uniform(-START_HEADING, START_HEADING, k)
+    speed = rng.uniform(0.0, START_SPEED, k)
+    return s, n, heading, speed
+
+
+def default_max_time(laps: int, track_length: float | np.ndarray) -> float | np.ndarray:
+    """The default episode time limit: 60 s plus 1 s per 8 m of the laps to drive, s."""
+    return 60.0 + laps * track_length / 8.0
+
+
+def episode_truncated(laps_done: int | np.ndarray, laps: int, time: float | np.ndarray,
+                      max_time: float | np.ndarray) -> bool | np.ndarray:
+    """True where the episode is cut: ``laps`` laps completed or the time limit (s) reached."""
+    return (laps_done >= laps) | (time >= max_time - 1e-9)
 
 
 class TrackFollowEnv(gym.Env):
@@ -61,7 +101,7 @@ class TrackFollowEnv(gym.Env):
     plant, centre of gravity for the dynamic one.
 
     ## Actuation Delay
-    Commands pass through a FIFO at the physics resolution (0.01 s): a command issued at time t
+    Commands pass through a FIFO at the physics resolution (`PHYSICS_DT`, 0.01 s): a command issued at time t
     acts from t + `delay` on (separately for steering and throttle when `steer_delay` /
     `throttle_delay` are given). At reset the line holds the neutral command (0, 0). The
     observation's `steering`/`throttle` show what acts now, so the commands still in the pipeline
@@ -91,7 +131,7 @@ class TrackFollowEnv(gym.Env):
     ## Arguments
     `track` (built-in name, CSV path, "random:<seed>" or `Track`; default "lakeside"),
     `plant` ("dynamic" or "kinematic"), `delay` (s, default 0.1), `laps` (3), `render_mode`
-    (None, "human", "rgb_array"), `control_dt` (0.05 s), `steer_delay`/`throttle_delay` (s,
+    (None, "human", "rgb_array"), `control_dt` (`mpc_gym.task.CONTROL_DT`, 0.05 s), `steer_delay`/`throttle_delay` (s,
     default `delay`), `vehicle` (`VehicleParams`), `reward_weights` (`RewardWeights`),
     `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`.
     """
@@ -137,7 +177,7 @@ class TrackFollowEnv(gym.Env):
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
         self.laps = int(laps)
-        self.max_time = float(max_time) if max_time is not None else 60.0 + self.laps * self.track.length / 8.0
+        self.max_time = float(max_time if max_time is not None else default_max_time(self.laps, self.track.length))
         self.waypoint_count = int(waypoint_count)
         self.waypoint_spacing = float(waypoint_spacing)
         self.render_mode = render_mode
@@ -179,14 +219,9 @@ class TrackFollowEnv(gym.Env):
         options = dict(options or {})
         track = self.track
         if options.pop("randomize", False):
-            half = min(float(track.width_left(0.0)), float(track.width_right(0.0)))
-            rng = self.np_random
-            defaults = {
-                "s": float(rng.uniform(0.0, track.length)),
-                "n": float(rng.uniform(-half / 3.0, half / 3.0)),
-                "heading": float(rng.uniform(-0.1, 0.1)),
-                "speed": float(rng.uniform(0.0, 20.0)),
-            }
+            drawn = random_starts(self.np_random, np.array([track.length]),
+                                  lambda s: np.minimum(track.width_left(s), track.width_right(s)))
+            defaults = dict(zip(("s", "n", "heading", "speed"), (float(v[0]) for v in drawn)))
         else:
             defaults = {"s": 0.0, "n": 0.0, "heading": 0.0, "speed": 0.0}
         unknown = set(options) - set(defaults)
@@ -232,8 +267,7 @@ class TrackFollowEnv(gym.Env):
         s_prev = self._s
         track = self.track
         self._s, self._n, self._track_heading = track.project(state[0], state[1], s_prev + state[3] * self.control_dt)
-        length = track.length
-        ds = (self._s - s_prev + 0.5 * length) % length - 0.5 * length
+        ds = arc_step(s_prev, self._s, track.length)
         self._lap_timer.advance(ds, t_prev, self._time)
         self._trail.append((state[0], state[1]))
         if len(self._trail) > 400:
@@ -243,7 +277,7 @@ class TrackFollowEnv(gym.Env):
         rewards = reward_terms(ds, self._n, d_steer, d_throttle, off_track, self.reward_weights)
         reward = float(sum(rewards.values()))
         terminated = off_track
-        truncated = self._lap_timer.laps >= self.laps or self._time >= self.max_time - 1e-9
+        truncated = bool(episode_truncated(self._lap_timer.laps[0], self.laps, self._time, self.max_time))
         obs = self._observation()
         info = self._info(off_track, rewards)
         if self.render_mode == "human":
@@ -299,7 +333,7 @@ class TrackFollowEnv(gym.Env):
     @property
     def lap_times(self) -> list[float]:
         """Completed lap times, s."""
-        return list(self._lap_timer.lap_times)
+        return list(self._lap_timer.lap_times[0])
 
     # Internals -------------------------------------------------------------------------------
     def _validate_action(self, action) -> tuple[float, float]:
@@ -319,10 +353,7 @@ class TrackFollowEnv(gym.Env):
         return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
 
     def _is_off_track(self) -> bool:
-        n = self._n
-        if n >= 0.0:
-            return bool(n > self.track.width_left(self._s))
-        return bool(-n > self.track.width_right(self._s))
+        return is_off_track(self.track, self._s, self._n)
 
     def _observation(self) -> dict[str, np.ndarray]:
         x, y, psi = self._state[0], self._state[1], self._state[2]
@@ -340,8 +371,8 @@ class TrackFollowEnv(gym.Env):
             "cte": self._n,
             "epsi": wrap_angle(self._state[2] - self._track_heading),
             "speed": self._state[3],
-            "lap": self._lap_timer.laps,
-            "lap_times": list(self._lap_timer.lap_times),
+            "lap": int(self._lap_timer.laps[0]),
+            "lap_times": list(self._lap_timer.lap_times[0]),
             "off_track": off_track,
             "time": self._time,
             "rewards": rewards,
@@ -352,14 +383,14 @@ class TrackFollowEnv(gym.Env):
 
         x, y, psi = self._state[0], self._state[1], self._state[2]
         timer = self._lap_timer
-        laps = timer.lap_times
+        laps = timer.lap_times[0]
         return RenderView(
             x=x, y=y, psi=psi, speed=self._state[3],
             steering=self._applied[0], throttle=self._applied[1],
-            lap=timer.laps, laps=self.laps, lap_time=timer.current_lap_time(self._time),
+            lap=int(timer.laps[0]), laps=self.laps, lap_time=float(timer.current_lap_time(self._time)[0]),
             last_lap_time=laps[-1] if laps else None, best_lap_time=min(laps) if laps else None,
             cte=self._n, time=self._time, off_track=self._is_off_track(),
             trail=np.asarray(self._trail),
-            reference=self.track.waypoints_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
+            centre_line_ahead=self.track.waypoints_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
             overlays=dict(self._overlays),
         )

@@ -22,6 +22,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
+from .env import default_max_time, episode_truncated, is_off_track, random_starts, wrap_angle
+from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
 from .track import Track
@@ -29,10 +31,6 @@ from .track_library import make_track
 from .vehicle import NUMPY_OPS, PLANTS, VehicleParams
 
 __all__ = ["BatchedTrackSim"]
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 class BatchedTrackSim:
@@ -118,6 +116,7 @@ class BatchedTrackSim:
         self.randomize_start = bool(randomize_start)
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
+        """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
         self._step_fn = PLANTS[plant]
         # With per-car delays the contract carries the largest one; `delays` holds each car's.
         self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
@@ -133,13 +132,10 @@ class BatchedTrackSim:
         self.time = np.zeros(n)
         self.command = np.zeros((n, 2))
         self.applied = np.zeros((n, 2))
-        self.distance = np.zeros(n)  # unwrapped arc length since the start, m
-        self.next_line = np.zeros(n)
-        self.lap = np.zeros(n, dtype=np.int64)
-        self.last_crossing = np.full(n, np.nan)
-        self.last_lap_time = np.full(n, np.nan)
         self._last_waypoints: np.ndarray | None = None
         self._refresh_track_arrays()
+        self.lap_timer = LapTimer(self.track_length, n)
+        """Every car's lap count and times (`mpc_gym.laps.LapTimer`, the single env's timer)."""
 
     # Track bookkeeping -------------------------------------------------------------------------
     def replace_track(self, k: int, track: str | Track) -> None:
@@ -159,18 +155,23 @@ class BatchedTrackSim:
         if self._max_time_arg is not None:
             self.max_time = np.full(self.num_envs, float(self._max_time_arg))
         else:
-            self.max_time = 60.0 + self.laps * self.track_length / 8.0
+            self.max_time = default_max_time(self.laps, self.track_length)
         self._groups = [(k, np.flatnonzero(self.track_index == k)) for k in range(len(self.tracks))]
         self._groups = [(k, idx) for k, idx in self._groups if idx.size]
 
     # API ---------------------------------------------------------------------------------------
-    def reset(self, mask: np.ndarray | None = None, options: dict[str, Any] | None = None) -> dict[str, np.ndarray]:
+    def reset(self, mask: np.ndarray | None = None, options: dict[str, Any] | None = None, *,
+              seed: int | None = None) -> dict[str, np.ndarray]:
         """Reset the cars in ``mask`` (bool (num_envs,), all when None); return the full observation.
 
         ``options`` as `TrackFollowEnv.reset`: "s", "n", "heading", "speed" (scalars or arrays of
         the masked size) override the start; without them starts are random when
-        ``randomize_start`` else on the start line at rest.
+        ``randomize_start`` (or the option "randomize" for this reset) else on the start line at
+        rest. ``seed`` re-seeds `rng` once, as Gymnasium's ``reset(seed=)``: later resets without a
+        seed continue the stream (so they do not replay the same starts).
         """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
         n = self.num_envs
         idx = np.arange(n) if mask is None else np.flatnonzero(mask)
         if idx.size == 0:
@@ -181,14 +182,8 @@ class BatchedTrackSim:
         options = dict(options or {})
         k = idx.size
         length = self.track_length[idx]
-        if self.randomize_start:
-            s0 = self.rng.uniform(0.0, 1.0, k) * length
-            half = np.empty(k)
-            for track, sel in self._split(idx):
-                half[sel] = np.minimum(track.width_left(s0[sel]), track.width_right(s0[sel]))
-            n0 = self.rng.uniform(-1.0, 1.0, k) * half / 3.0
-            h0 = self.rng.uniform(-0.1, 0.1, k)
-            v0 = self.rng.uniform(0.0, 20.0, k)
+        if options.pop("randomize", self.randomize_start):
+            s0, n0, h0, v0 = random_starts(self.rng, length, lambda s: self._half_width(idx, s))
         else:
             s0, n0, h0, v0 = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
         s0 = np.broadcast_to(np.asarray(options.pop("s", s0), float), (k,)) % length
@@ -196,7 +191,7 @@ class BatchedTrackSim:
         h0 = np.broadcast_to(np.asarray(options.pop("heading", h0), float), (k,))
         v0 = np.broadcast_to(np.asarray(options.pop("speed", v0), float), (k,))
         if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; allowed: s, n, heading, speed")
+            raise ValueError(f"unknown reset options {sorted(options)}; allowed: s, n, heading, speed, randomize")
         if self.delay_choices is not None:
             lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
             self._delay_steps[idx] = lags
@@ -209,7 +204,7 @@ class BatchedTrackSim:
             heading0[sel] = track.heading(s0[sel])
         # Every step makes new state arrays (observations hold copies), so writing in place is safe.
         state = self.state
-        state[0][idx], state[1][idx], state[2][idx], state[3][idx] = x0, y0, _wrap(heading0 + h0), v0
+        state[0][idx], state[1][idx], state[2][idx], state[3][idx] = x0, y0, wrap_angle(heading0 + h0), v0
         for c in state[4:]:
             c[idx] = 0.0
         # The start is on the line's normal at s0: its projection is known exactly.
@@ -221,14 +216,8 @@ class BatchedTrackSim:
         self.command[idx] = 0.0
         self.applied[idx] = 0.0
         self.time[idx] = 0.0
-        # Lap timing as LapTimer: a car on the line (s == 0) crosses it at t = 0.
-        s_now = s0  # the requested start, as LapTimer: round-off must not skip the line
-        self.distance[idx] = s_now
-        on_line = s_now == 0.0
-        self.next_line[idx] = np.where(on_line, length, np.ceil(s_now / length) * length)
-        self.last_crossing[idx] = np.where(on_line, 0.0, np.nan)
-        self.lap[idx] = 0
-        self.last_lap_time[idx] = np.nan
+        # The requested start, as the single env: projection round-off must not skip the line.
+        self.lap_timer.reset(s0, 0.0, rows=idx, track_length=length)
         return self.observation(rows=idx)
 
     def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -260,22 +249,35 @@ class BatchedTrackSim:
         s_prev = self.s
         # Guess where the car went along the line: Newton then converges in one or two steps.
         self._project(s_guess=s_prev + state[3] * self.control_dt)
-        length = self.track_length
-        ds = (self.s - s_prev + 0.5 * length) % length - 0.5 * length
-        self._advance_laps(ds, t_prev)
+        ds = arc_step(s_prev, self.s, self.track_length)
+        self.lap_timer.advance(ds, t_prev, self.time)
 
         off_track = self._off_track()
         rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
         reward = sum(rewards.values())
         terminated = off_track
-        truncated = (self.lap >= self.laps) | (self.time >= self.max_time - 1e-9)
-        info = {
-            "s": self.s.copy(), "cte": self.cte.copy(), "epsi": _wrap(state[2] - self.track_heading),
-            "speed": state[3].copy(), "lap": self.lap.copy(), "last_lap_time": self.last_lap_time.copy(),
+        truncated = episode_truncated(self.lap_timer.laps, self.laps, self.time, self.max_time)
+        return self.observation(), reward, terminated, truncated, self.info(off_track, rewards)
+
+    def info(self, off_track: np.ndarray | None = None, rewards: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
+        last_lap_time (s, NaN before the first lap), off_track, time (s), one ``reward_<term>`` per term.
+
+        Without ``off_track``/``rewards`` (just after a reset) they are computed from the state as
+        the single env's reset info does: no progress and no change of command yet.
+        """
+        if off_track is None:
+            off_track = self._off_track()
+        if rewards is None:
+            zero = np.zeros(self.num_envs)
+            rewards = reward_terms(zero, self.cte, zero, zero, off_track, self.reward_weights)
+        timer = self.lap_timer
+        return {
+            "s": self.s.copy(), "cte": self.cte.copy(), "epsi": wrap_angle(self.state[2] - self.track_heading),
+            "speed": self.state[3].copy(), "lap": timer.laps.copy(), "last_lap_time": timer.last_lap_time.copy(),
             "off_track": off_track, "time": self.time.copy(),
-            **{f"reward_{name}": value for name, value in rewards.items()},
+            **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
         }
-        return self.observation(), reward, terminated, truncated, info
 
     def observation(self, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The single env's observation dictionary with a leading batch axis.
@@ -301,6 +303,21 @@ class BatchedTrackSim:
             "steering": self.applied[:, :1].copy(),
             "throttle": self.applied[:, 1:].copy(),
         }
+
+    @property
+    def lap(self) -> np.ndarray:
+        """Completed, timed laps of every car (num_envs,)."""
+        return self.lap_timer.laps
+
+    @property
+    def lap_times(self) -> list[list[float]]:
+        """Every car's completed lap times since its last reset, s."""
+        return self.lap_timer.lap_times
+
+    @property
+    def distance(self) -> np.ndarray:
+        """Unwrapped arc length driven since each car's start, from its start's s, m (num_envs,)."""
+        return self.lap_timer.distance
 
     @property
     def delays(self) -> np.ndarray:
@@ -335,25 +352,15 @@ class BatchedTrackSim:
             s_new[idx], n_new[idx], h_new[idx] = self.tracks[k].project_many(xy, s_guess[idx])
         self.s, self.cte, self.track_heading = s_new, n_new, h_new
 
-    def _advance_laps(self, ds: np.ndarray, t_prev: np.ndarray) -> None:
-        before = self.distance
-        self.distance = before + ds
-        crossed = self.distance >= self.next_line
-        if not crossed.any():
-            return
-        # At most one crossing per step: a lap takes far longer than a control period.
-        frac = np.where(ds > 0, (self.next_line - before) / np.where(ds > 0, ds, 1.0), 1.0)
-        t_cross = t_prev + frac * self.control_dt
-        timed = crossed & ~np.isnan(self.last_crossing)
-        self.last_lap_time = np.where(timed, t_cross - self.last_crossing, self.last_lap_time)
-        self.lap = self.lap + timed
-        self.last_crossing = np.where(crossed, t_cross, self.last_crossing)
-        self.next_line = np.where(crossed, self.next_line + self.track_length, self.next_line)
-
     def _off_track(self) -> np.ndarray:
         off = np.zeros(self.num_envs, dtype=bool)
         for k, idx in self._groups:
-            s, n = self.s[idx], self.cte[idx]
-            track = self.tracks[k]
-            off[idx] = np.where(n >= 0.0, n > track.width_left(s), -n > track.width_right(s))
+            off[idx] = is_off_track(self.tracks[k], self.s[idx], self.cte[idx])
         return off
+
+    def _half_width(self, rows: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The narrower half width (m) of the cars ``rows``' tracks at their arc lengths ``s`` (m)."""
+        half = np.empty(rows.size)
+        for track, sel in self._split(rows):
+            half[sel] = np.minimum(track.width_left(s[sel]), track.width_right(s[sel]))
+        return half

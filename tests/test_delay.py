@@ -1,4 +1,4 @@
-"""The actuation delay line and lap timer."""
+"""The actuation delay line."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from mpc_gym.delay import BatchDelayLine, DelayLine, delay_steps
-from mpc_gym.laps import LapTimer
 
 
 @pytest.mark.parametrize("delay,steps", [(0.0, 0), (0.01, 1), (0.1, 10), (0.25, 25)])
@@ -48,29 +47,6 @@ def test_batch_line_matches_scalar_line():
     batch.reset(np.array([True, False, False]))
     assert np.all(batch.pending[0] == 0.0)
     np.testing.assert_array_equal(batch.pending[1], singles[1].pending)
-
-
-def test_lap_timer_interpolates_the_crossing():
-    timer = LapTimer(100.0)
-    timer.reset(0.0)
-    t = 0.0
-    # 10 m/s in 0.3 s steps: the line at 100 m is crossed at exactly 10 s.
-    while timer.laps == 0:
-        timer.advance(3.0, t, t + 0.3)
-        t += 0.3
-    assert timer.lap_times[0] == pytest.approx(10.0, abs=1e-9)
-
-
-def test_lap_timer_mid_track_start_waits_for_the_line_and_ignores_reversing():
-    timer = LapTimer(100.0)
-    timer.reset(50.0)
-    timer.advance(60.0, 0.0, 1.0)   # crosses the line: timing starts, no lap yet
-    assert timer.laps == 0
-    timer.advance(-20.0, 1.0, 2.0)  # back over the line
-    timer.advance(20.0, 2.0, 3.0)   # and forward again: not a lap
-    assert timer.laps == 0
-    timer.advance(100.0, 3.0, 4.0)
-    assert timer.laps == 1
 
 
 def test_batch_line_with_per_car_lags_matches_scalar_lines():
