@@ -14,68 +14,38 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
-import time
 from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 import mpc_gym  # noqa: F401  (registers the environment)
+from agents.evaluation import run_episode
 from agents.mpc import MPCAgent, MPCConfig
+from mpc_gym.reference import reference_lap_time
+from mpc_gym.task import DEFAULT_DELAY
+from mpc_gym.track_library import BUILTIN_TRACKS, list_tracks, track_name
 
 
-def reference_time(track: Any, vehicle: Any) -> float:
-    """Reference lap time, s (NaN if the environment does not provide it)."""
-    try:
-        from mpc_gym.reference import reference_lap_time
-    except ImportError:
-        return math.nan
-    return float(reference_lap_time(track, vehicle))
+def mpc_run(track: Any, config: MPCConfig | None = None, plant: str = "dynamic", delay: float = DEFAULT_DELAY,
+            laps: int = 3, seed: int = 0) -> dict[str, Any]:
+    """Drive ``laps`` laps of ``track`` with the MPC from the start line at rest, on the centre line.
 
-
-def run_episode(track: Any, config: MPCConfig | None = None, plant: str = "dynamic", delay: float = 0.1,
-                laps: int = 3, seed: int = 0) -> dict[str, Any]:
-    """Drive ``laps`` laps of ``track`` with the MPC; returns lap and error figures (SI units)."""
+    Returns :func:`agents.evaluation.run_episode`'s record (no stall check: the episode ends at
+    ``laps`` laps, off track or the env's time limit) plus ``reference_lap_time`` (s, the same
+    car's quasi-steady-state lap, ``mpc_gym.reference_lap_time``) and ``best_lap_ratio``.
+    """
     env = gym.make("mpc_gym/TrackFollow-v0", track=track, plant=plant, delay=delay, laps=laps)
-    agent = MPCAgent.for_env(env, config)
-    obs, info = env.reset(seed=seed)
-    agent.reset()
-    ctes: list[float] = []
-    off_track = False
-    t0 = time.perf_counter()
-    while True:
-        action, _ = agent.predict(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        ctes.append(abs(float(info["cte"])))
-        if info.get("off_track"):
-            off_track = True
-        if terminated or truncated:
-            break
-    base = env.unwrapped
-    ref = reference_time(base.track, base.vehicle)
-    laps_done = list(info.get("lap_times", []))
-    best = min(laps_done) if laps_done else math.nan
-    stats = agent.solve_stats()
-    env.close()
-    return {
-        "laps": len(laps_done),
-        "lap_times": laps_done,
-        "best_lap": best,
-        "ref_lap": ref,
-        "ratio": best / ref if laps_done and ref == ref else math.nan,
-        "mean_cte": float(np.mean(ctes)) if ctes else math.nan,
-        "max_cte": float(np.max(ctes)) if ctes else math.nan,
-        "off_track": off_track,
-        "sim_time": float(info.get("time", math.nan)),
-        "wall": time.perf_counter() - t0,
-        "solve_median_ms": stats["median_ms"],
-        "solve_p99_ms": stats["p99_ms"],
-        "failures": stats["failures"],
-        "fallbacks": stats["fallbacks"],
-    }
+    try:
+        agent = MPCAgent.for_env(env, config)
+        record, _ = run_episode(agent, env, seed=seed, options={}, stall_time=None)
+        base = env.unwrapped
+        ref = float(reference_lap_time(base.track, base.task.vehicle))
+    finally:
+        env.close()
+    best = record["best_lap_time"]
+    return {**record, "reference_lap_time": ref, "best_lap_ratio": best / ref if best is not None else math.nan}
 
 
 def switch_configs() -> list[tuple[str, MPCConfig]]:
@@ -96,20 +66,22 @@ def switch_configs() -> list[tuple[str, MPCConfig]]:
 
 
 def default_tracks() -> list[str]:
-    """lakeside, then the circuits shipped in the package: the lake track and the 20 TUM circuits."""
-    from mpc_gym.track.shipped import SHIPPED_TRACKS
-
-    return ["lakeside", *SHIPPED_TRACKS]
+    """lakeside, then the circuits shipped in the package (the lake track, the TUM circuits)."""
+    return ["lakeside", *(t for t in list_tracks() if t not in BUILTIN_TRACKS)]
 
 
-def _name(track: str) -> str:
-    return os.path.splitext(os.path.basename(track))[0] if os.sep in track else track
+def _num(value: float | None) -> float:
+    return math.nan if value is None else float(value)
 
 
 def print_row(label: str, track: str, r: dict[str, Any]) -> None:
-    print(f"| {label:<22} | {_name(track):<22} | {r['laps']} | {r['best_lap']:8.2f} | {r['ref_lap']:8.2f} | "
-          f"{r['ratio']:5.3f} | {r['mean_cte']:5.3f} | {r['max_cte']:5.2f} | {'YES' if r['off_track'] else 'no':>3} | "
-          f"{r['solve_median_ms']:5.3f} | {r['solve_p99_ms']:5.3f} | {r['failures']}/{r['fallbacks']} |", flush=True)
+    """One markdown row of an :func:`mpc_run` record."""
+    solve = r["solve_ms"] or {}
+    solver = r["solver"] or {}
+    print(f"| {label:<22} | {track_name(track):<22} | {r['laps_completed']} | {_num(r['best_lap_time']):8.2f} | "
+          f"{r['reference_lap_time']:8.2f} | {r['best_lap_ratio']:5.3f} | {r['mean_abs_cte']:5.3f} | "
+          f"{r['max_abs_cte']:5.2f} | {'YES' if r['off_track'] else 'no':>3} | {_num(solve.get('median')):5.3f} | "
+          f"{_num(solve.get('p99')):5.3f} | {solver.get('failures', 0)}/{solver.get('fallbacks', 0)} |", flush=True)
 
 
 HEADER = ("| config                 | track                  | laps | best lap s | ref lap s | ratio | mean|cte| m "
@@ -122,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", nargs="*", default=["default", "udacity"], choices=["default", "udacity"])
     ap.add_argument("--laps", type=int, default=3)
     ap.add_argument("--plant", default="dynamic")
-    ap.add_argument("--delay", type=float, default=0.1)
+    ap.add_argument("--delay", type=float, default=DEFAULT_DELAY, help="s")
     ap.add_argument("--ablation", action="store_true", help="latency compensation on/off at 0.1 s and 0.2 s")
     ap.add_argument("--switches", action="store_true", help="the default with each improvement switched back")
     args = ap.parse_args(argv)
@@ -132,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.switches:
         for track in tracks:
             for label, cfg in switch_configs():
-                print_row(label, track, run_episode(track, cfg, args.plant, args.delay, args.laps))
+                print_row(label, track, mpc_run(track, cfg, args.plant, args.delay, args.laps))
         return 0
     if args.ablation:
         runs = [("default comp on 0.1s", MPCConfig.default(), 0.1),
@@ -141,12 +113,12 @@ def main(argv: list[str] | None = None) -> int:
                 ("default comp OFF 0.2s", MPCConfig.default(latency_compensation=False), 0.2)]
         for track in tracks:
             for label, cfg, delay in runs:
-                print_row(label, track, run_episode(track, cfg, args.plant, delay, args.laps))
+                print_row(label, track, mpc_run(track, cfg, args.plant, delay, args.laps))
         return 0
     for track in tracks:
         for preset in args.presets:
             cfg = MPCConfig.default() if preset == "default" else MPCConfig.udacity()
-            print_row(preset, track, run_episode(track, cfg, args.plant, args.delay, args.laps))
+            print_row(preset, track, mpc_run(track, cfg, args.plant, args.delay, args.laps))
     return 0
 
 

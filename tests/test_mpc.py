@@ -1,4 +1,4 @@
-"""Tests of the MPC agent (agents/mpc.py, mpc_model.py, mpc_solvers.py, waypoints.py).
+"""Tests of the MPC agent (agents/mpc.py, mpc_model.py, mpc_solvers.py) and agents/geometry.py.
 
 Analytic answers with tolerances; long drives belong to benchmarks/mpc_quality.py.
 """
@@ -14,7 +14,8 @@ import pytest
 from agents.mpc import MPCAgent, MPCConfig, MPCWeights
 from agents.mpc_model import build_problem, model_step_function, slip_model
 from agents.mpc_solvers import IpoptSolver, SolveResult, SQPSolver
-from agents.waypoints import Path, fit_poly3
+from agents.geometry import Path, fit_poly3
+from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, dynamic_rhs, kinematic_rhs, kinematic_step, rk2_step
 
 VEH = VehicleParams()
@@ -39,7 +40,7 @@ def straight_obs(x: float, y: float, psi: float, v: float, m: int = 20) -> dict[
 
 @pytest.fixture(scope="module")
 def agent() -> MPCAgent:
-    return MPCAgent(MPCConfig.default(reference_point_offset=0.0, tyre_slip=False))
+    return MPCAgent(MPCConfig.default(pose_offset=0.0, tyre_slip=False))
 
 
 # Model ---------------------------------------------------------------------------------------
@@ -155,11 +156,12 @@ def test_bounds_respected_under_every_solver(name: str) -> None:
 
 # Closed loop without the environment (kinematic plant, 100 ms delay) --------------------------
 def _drive_straight(cfg: MPCConfig, y0: float, seconds: float = 6.0) -> list[float]:
-    ag = MPCAgent(cfg)
+    task = TaskSpec(plant="kinematic")
+    ag = MPCAgent(cfg, task)
     state = (0.0, y0, 0.0, 10.0)
-    pipeline = [(0.0, 0.0)] * int(round(cfg.delay / cfg.control_dt))
+    pipeline = [(0.0, 0.0)] * task.pending_slots
     ctes = []
-    for _ in range(int(seconds / cfg.control_dt)):
+    for _ in range(int(seconds / task.control_dt)):
         action, _ = ag.predict(straight_obs(state[0], state[1], state[2], state[3]))
         pipeline.append((float(action[0]), float(action[1])))
         steer, thr = pipeline.pop(0)
@@ -177,17 +179,35 @@ def test_cte_decays_on_a_straight() -> None:
 
 
 def test_latency_state_uses_the_commands_in_the_pipeline() -> None:
-    cfg = MPCConfig.default(tyre_slip=False, delay=0.1, control_dt=0.05)
-    ag = MPCAgent(cfg)
-    ag._history.commands = [(0.9, 0.9), (0.3, 1.0), (-0.2, -0.5)]
+    cfg = MPCConfig.default(tyre_slip=False)
+    ag = MPCAgent(cfg, TaskSpec.from_delay(0.1))
+    for command in [(0.9, 0.9), (0.3, 1.0), (-0.2, -0.5)]:
+        ag.history.push(np.array([command]))
     got = ag._latency_state(15.0)
     # Acting during [0, 0.05): the command sent 0.1 s ago; during [0.05, 0.1): the last one.
     state = (0.0, 0.0, 0.0, 15.0)
     for steer, thr in [(0.3, 1.0)] * 5 + [(-0.2, -0.5)] * 5:
         state = rk2_step(kinematic_rhs, state, steer * VEH.max_steer, thr, 0.01, VEH, SCALAR_OPS)
     np.testing.assert_allclose(got, state, atol=1e-12)
-    off = MPCAgent(replace(cfg, latency_compensation=False))
+    off = MPCAgent(replace(cfg, latency_compensation=False), TaskSpec.from_delay(0.1))
     np.testing.assert_allclose(off._latency_state(15.0), (0, 0, 0, 15.0))
+    # Split delays: steering 0.15 s (three commands back), throttle 0.05 s (the last one, then held).
+    split = MPCAgent(cfg, TaskSpec(steer_delay=0.15, throttle_delay=0.05))
+    for command in [(0.9, 0.9), (0.3, 1.0), (-0.2, -0.5)]:
+        split.history.push(np.array([command]))
+    state = (0.0, 0.0, 0.0, 15.0)
+    for steer, thr in zip([0.9] * 5 + [0.3] * 5 + [-0.2] * 5, [-0.5] * 15):
+        state = rk2_step(kinematic_rhs, state, steer * VEH.max_steer, thr, 0.01, VEH, SCALAR_OPS)
+    np.testing.assert_allclose(split._latency_state(15.0), state, atol=1e-12)
+
+
+def test_batch_of_many_observations_raises(agent: MPCAgent) -> None:
+    obs = circle_obs(0.0, 0.3, 0.0, 15.0)
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    with pytest.raises(ValueError, match="one car"):
+        agent.predict(batch)
+    action, _ = agent.predict({k: v[:1] for k, v in batch.items()})
+    assert action.shape == (1, 2)
 
 
 # Robustness ----------------------------------------------------------------------------------
@@ -266,8 +286,8 @@ def test_poly3_fit_and_path() -> None:
 # Configuration -------------------------------------------------------------------------------
 @pytest.mark.parametrize("overrides", [
     dict(N=1), dict(N=2.5), dict(dt=0.0), dict(dt=-0.1), dict(ref_v=float("nan")),
-    dict(throttle_bounds=(0.5, -0.5)), dict(steer_bound=0.0), dict(steer_bound=1.5), dict(delay=-0.1),
-    dict(solver="osqp"), dict(qp_solver="gurobi"), dict(reference="spline"), dict(longitudinal="x"),
+    dict(throttle_bounds=(0.5, -0.5)), dict(steer_bound=0.0), dict(steer_bound=1.5), dict(pose_offset=-0.1),
+    dict(solver="osqp"), dict(qp_solver="gurobi"), dict(target="spline"), dict(longitudinal="x"),
     dict(max_iter=0), dict(tol=0.0),
 ])
 def test_bad_config_raises(overrides: dict) -> None:
@@ -282,13 +302,15 @@ def test_bad_weights_and_unknown_field() -> None:
         MPCConfig.default(horizon=10)  # misspelled keys fail loudly
     with pytest.raises(ValueError):
         MPCAgent(config="default")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="TaskSpec"):
+        MPCAgent(MPCConfig.default(), task=VEH)  # type: ignore[arg-type]
 
 
 def test_presets_differ_as_documented() -> None:
     classic, default = MPCConfig.udacity(), MPCConfig.default()
-    assert classic.reference == "poly3" and classic.small_angle and classic.longitudinal == "classic"
+    assert classic.target == "poly3" and classic.small_angle and classic.longitudinal == "classic"
     assert not classic.lateral_accel_limit and not classic.speed_profile
-    assert default.reference == "path" and default.lateral_accel_limit and default.speed_profile
+    assert default.target == "path" and default.lateral_accel_limit and default.speed_profile
     assert classic.ref_v < default.ref_v
     assert default.N == 10 and default.dt == pytest.approx(0.1)
 
@@ -302,9 +324,8 @@ def test_for_env_and_a_lap_of_the_circle() -> None:
     env = gym.make("mpc_gym/TrackFollow-v0", track="circle", plant="dynamic", delay=0.1, laps=1)
     ag = MPCAgent.for_env(env, MPCConfig.default(ref_v=15.0))
     base = env.unwrapped
-    assert ag.config.delay == pytest.approx(base.delay)
-    assert ag.config.control_dt == pytest.approx(base.control_dt)
-    assert ag.config.reference_point_offset == pytest.approx(base.vehicle.lr)
+    assert ag.task is base.task
+    assert ag.config.pose_offset == pytest.approx(base.vehicle.lr)
     obs, info = env.reset(seed=0)
     ctes = []
     for _ in range(2000):
@@ -318,21 +339,21 @@ def test_for_env_and_a_lap_of_the_circle() -> None:
     assert len(info["lap_times"]) == 1
     assert np.mean(ctes) < 0.3
     assert ag.predicted_path.shape == (ag.config.N + 1, 2)
-    assert np.all(np.isfinite(ag.reference_path))
+    assert np.all(np.isfinite(ag.target_path))
     stats = ag.solve_stats()
     assert stats["failures"] == 0 and stats["solves"] == len(ctes)
     env.close()
 
 
 def test_speed_profile_brakes_in_time() -> None:
-    from agents.waypoints import speed_profile
+    from agents.geometry import braking_speed_profile
 
     # 50 m straight, then a left circle of radius 20 m.
     straight = np.column_stack((np.arange(0.0, 50.0, 1.0), np.zeros(50)))
     th = np.arange(1, 60) * (1.0 / 20.0)
     arc = np.column_stack((50.0 + 20.0 * np.sin(th), 20.0 - 20.0 * np.cos(th)))
     path = Path(np.vstack((straight, arc)))
-    v = speed_profile(path, v_max=40.0, a_lat=8.0, a_brake=6.0)
+    v = braking_speed_profile(path.s, path.curvature(), v_max=40.0, a_lat=8.0, a_brake=6.0)
     v_corner = math.sqrt(8.0 * 20.0)
     assert v[-10] == pytest.approx(v_corner, rel=0.03)
     # 30 m before the corner: the braking parabola.
@@ -355,9 +376,9 @@ def test_solve_statistics_summary(agent: MPCAgent) -> None:
 @pytest.mark.slow
 def test_default_laps_lakeside_fast_and_close() -> None:
     """Two laps of the lakeside track on the dynamic plant with 100 ms delay (the second flying)."""
-    from benchmarks.mpc_quality import run_episode
+    from benchmarks.mpc_quality import mpc_run
 
-    r = run_episode("lakeside", MPCConfig.default(), laps=2)
-    assert r["laps"] == 2 and not r["off_track"]
-    assert r["mean_cte"] < 0.3
-    assert r["ratio"] < 1.10
+    r = mpc_run("lakeside", MPCConfig.default(), laps=2)
+    assert r["laps_completed"] == 2 and not r["off_track"]
+    assert r["mean_abs_cte"] < 0.3
+    assert r["best_lap_ratio"] < 1.10

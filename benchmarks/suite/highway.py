@@ -9,8 +9,9 @@ make our agents drive it unchanged:
 * :class:`LaneGeometry`, highway-env's lane objects of one lane walked round the loop: the
   followed lane's centre points ahead, arc length, lateral offset (their ``local_coordinates``);
 * :class:`HighwayRacetrackAdapter`, which turns their Kinematics observation (absolute x, y,
-  vx, vy, cos h, sin h of the ego car) and that geometry into our observation dict, and exposes
-  the attributes ``for_env`` constructors read (delay, control period, vehicle, plant).
+  vx, vy, cos h, sin h of the ego car) and that geometry into our observation dict and ``info``,
+  and exposes the task as our env does (``unwrapped.task``, a :class:`~mpc_gym.task.TaskSpec`),
+  so agents are built from it unchanged and :func:`agents.evaluation.run_episode` drives it.
 
 Their bicycle at its centre with ``beta = atan(tan(delta) / 2)`` is exactly a kinematic bicycle
 whose rear axle, half a length behind the centre, moves along the heading; so the adapter
@@ -29,7 +30,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mpc_gym.laps import LapTimer
+from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
+from mpc_gym.vehicle import VehicleParams
+
 __all__ = ["DelayedAction", "LaneGeometry", "HighwayRacetrackAdapter", "highway_check", "make_racetrack"]
+
+CAR_LENGTH = 5.0
+"""highway-env's car length, m (their bicycle's wheelbase, referenced at its centre)."""
 
 
 def make_racetrack(seconds: float = 60.0, policy_frequency: int = 20, simulation_frequency: int = 20) -> gym.Env:
@@ -100,6 +108,7 @@ class LaneGeometry:
         self.lengths = np.array([float(lane.length) for lane in self.lanes])
         self.starts = np.concatenate(([0.0], np.cumsum(self.lengths)[:-1]))
         self.length = float(np.sum(self.lengths))
+        self.name = f"racetrack-v0 lane {self.lane_id}"
         self.edge = 0
 
     def locate(self, position: np.ndarray) -> tuple[float, float]:
@@ -130,140 +139,166 @@ class LaneGeometry:
 
 
 class HighwayRacetrackAdapter:
-    """highway-env's racetrack seen through our observation and action conventions.
+    """highway-env's racetrack seen through our observation, action, ``info`` and task conventions.
 
     Our action [steering, throttle] in [-1, 1] becomes theirs [acceleration, steering] (same
     normalisation: their steering range is +-45 degrees, acceleration +-5 m/s^2) and passes
-    through :class:`DelayedAction`. ``unwrapped`` is the adapter itself, so ``MPCAgent.for_env``
-    and ``PurePursuitAgent.for_env`` configure themselves from it.
+    through :class:`DelayedAction`. ``unwrapped`` is the adapter itself and :attr:`task` the
+    :class:`~mpc_gym.task.TaskSpec` of this task (kinematic plant, their car as
+    ``VehicleParams``, their policy period as control and physics step, the delay), so agents
+    are built from it as from our env (``MPCAgent.for_env(adapter)``).
+
+    ``info`` holds our env's metrics: ``s`` (m along the followed lane from where the car
+    started, which is the start line), ``cte`` (m, their lane-centre offset at the car's centre,
+    positive left), ``speed`` (m/s, of the car's centre), ``lap``/``lap_times`` (laps of the
+    loop from the start, :class:`mpc_gym.laps.LapTimer`), ``off_track`` (not on their road),
+    ``crashed`` and ``time`` (s).
     """
 
-    plant = "kinematic"
-    physics_dt = 0.01
+    laps = 1
+    """Laps the check asks for (for ``completion``); the episode ends at their time limit."""
 
-    def __init__(self, delay: float = 0.1, seconds: float = 60.0, control_dt: float = 0.05,
-                 waypoint_count: int = 20, waypoint_spacing: float = 5.0) -> None:
-        from mpc_gym.vehicle import VehicleParams
-
+    def __init__(self, delay: float = DEFAULT_DELAY, seconds: float = 60.0, control_dt: float = CONTROL_DT,
+                 waypoint_count: int = WAYPOINT_COUNT, waypoint_spacing: float = WAYPOINT_SPACING) -> None:
         freq = int(round(1.0 / control_dt))
+        if freq < 1 or abs(1.0 / freq - control_dt) > 1e-9:
+            raise ValueError(f"control_dt must be 1 / (a whole number of Hz) for highway-env's policy_frequency, "
+                             f"got {control_dt!r} s")
+        step = 1.0 / freq  # their policy period, and (simulation_frequency = policy_frequency) their physics step
         self.env = DelayedAction(make_racetrack(seconds, policy_frequency=freq, simulation_frequency=freq),
-                                 delay, 1.0 / freq)
-        self.delay = float(delay)
-        self.steer_delay = self.throttle_delay = self.delay
-        self.control_dt = 1.0 / freq
-        base = self.env.unwrapped
-        self.car_length = 5.0
-        steer_range = math.pi / 4
+                                 delay, step)
+        self.car_length = CAR_LENGTH
         # Their car as our parameters: wheelbase = their length, no drag to speak of, symmetric +-5 m/s^2.
-        self.vehicle = VehicleParams(wheelbase=self.car_length, lf=self.car_length / 2, max_steer=steer_range,
-                                     max_drive_accel=5.0, max_brake_accel=5.0, top_speed=400.0,
-                                     rolling_resistance=0.01)
-        self.waypoint_count = waypoint_count
-        self.waypoint_spacing = waypoint_spacing
-        self.laps = 1
-        self._base = base
+        vehicle = VehicleParams(wheelbase=CAR_LENGTH, lf=CAR_LENGTH / 2, max_steer=math.pi / 4,
+                                max_drive_accel=5.0, max_brake_accel=5.0, top_speed=400.0,
+                                rolling_resistance=0.01)
+        self.task = TaskSpec(plant="kinematic", vehicle=vehicle, control_dt=step, steer_delay=float(delay),
+                             throttle_delay=float(delay), waypoint_count=int(waypoint_count),
+                             waypoint_spacing=float(waypoint_spacing), physics_dt=step)
+        """What an agent may know about this task."""
+        self._base = self.env.unwrapped
         self.lane: LaneGeometry | None = None
+        self._timer: LapTimer | None = None
+        self._s0 = 0.0
+        self._s = 0.0
+        self._steps = 0
+
+    # Transitional: the attributes agents read before they were built from `task` (issue 8).
+    # Delete these once MPCAgent.for_env and PurePursuitAgent.for_env read `env.unwrapped.task`.
+    plant = property(lambda self: self.task.plant)
+    vehicle = property(lambda self: self.task.vehicle)
+    delay = property(lambda self: self.task.delay)
+    steer_delay = property(lambda self: self.task.steer_delay)
+    throttle_delay = property(lambda self: self.task.throttle_delay)
+    control_dt = property(lambda self: self.task.control_dt)
+    physics_dt = property(lambda self: self.task.physics_dt)
 
     @property
     def unwrapped(self) -> "HighwayRacetrackAdapter":
         return self
 
-    def _observe(self, their_obs: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    @property
+    def track(self) -> LaneGeometry:
+        """The followed lane round the loop (``length`` m, ``name``); known after :meth:`reset`."""
+        if self.lane is None:
+            raise RuntimeError("the lane is known after reset(); call adapter.reset() first")
+        return self.lane
+
+    def _observe(self, their_obs: np.ndarray) -> tuple[dict[str, np.ndarray], float, float, float]:
+        """Our observation, and the car centre's (arc length m, lane offset m, speed m/s)."""
         x, y, vx, vy, ch, sh = (float(v) for v in np.asarray(their_obs, dtype=float).reshape(-1, 6)[0])
         psi = math.atan2(sh, ch)
         centre = np.array((x, y))
         applied = self.env.applied  # theirs: [acceleration, steering]
-        delta = float(applied[1]) * self.vehicle.max_steer
+        delta = float(applied[1]) * self.task.vehicle.max_steer
         beta = math.atan(0.5 * math.tan(delta))
         speed = math.hypot(vx, vy) * math.cos(beta)  # the rear axle's speed
         rear = centre - 0.5 * self.car_length * np.array((math.cos(psi), math.sin(psi)))
-        assert self.lane is not None
-        s_centre, lateral = self.lane.locate(centre)
+        lane = self.track
+        s_centre, lateral = lane.locate(centre)
         s_rear = s_centre - 0.5 * self.car_length
         obs = {
-            "waypoints": self.lane.points(s_rear, self.waypoint_count, self.waypoint_spacing),
+            "waypoints": lane.points(s_rear, self.task.waypoint_count, self.task.waypoint_spacing),
             "pose": np.array((rear[0], rear[1], psi)),
             "speed": np.array((speed,)),
             "steering": np.array((float(applied[1]),)),
             "throttle": np.array((float(applied[0]),)),
         }
-        return obs, {"s": s_centre, "lane_error": lateral, "speed": math.hypot(vx, vy)}
+        return obs, s_centre, lateral, math.hypot(vx, vy)
 
-    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        their_obs, _ = self.env.reset(seed=seed)
+    def _info(self, lateral: float, speed: float) -> dict[str, Any]:
+        assert self._timer is not None
         vehicle = self._base.vehicle
-        a, b, lane_id = vehicle.lane_index
+        return {"s": self._s, "cte": lateral, "speed": speed, "lap": self._timer.laps,
+                "lap_times": list(self._timer.lap_times), "off_track": not bool(vehicle.on_road),
+                "crashed": bool(vehicle.crashed), "time": self._steps * self.task.control_dt}
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Reset their env (``seed``: their start lane and position). ``options`` must be empty:
+        highway-env places the car itself."""
+        if options:
+            raise ValueError(f"highway-env places the car itself; reset options {sorted(options)} are not "
+                             "supported (pass options={} or None)")
+        their_obs, _ = self.env.reset(seed=seed)
+        a, b, lane_id = self._base.vehicle.lane_index
         self.lane = LaneGeometry(self._base.road.network, (a, b), int(lane_id))
-        return self._observe(their_obs)
+        self._timer = LapTimer(self.lane.length)
+        self._timer.reset(0.0)
+        self._steps = 0
+        obs, s_centre, lateral, speed = self._observe(their_obs)
+        self._s0, self._s = s_centre, 0.0
+        return obs, self._info(lateral, speed)
 
     def step(self, action: np.ndarray):
+        assert self._timer is not None, "call reset() first"
         a = np.asarray(action, dtype=np.float32).reshape(2)
-        their_obs, reward, terminated, truncated, info = self.env.step(np.array([a[1], a[0]], dtype=np.float32))
-        obs, extra = self._observe(their_obs)
-        extra["on_road"] = bool(self._base.vehicle.on_road)
-        extra["crashed"] = bool(self._base.vehicle.crashed)
-        return obs, reward, terminated, truncated, extra
+        their_obs, reward, terminated, truncated, _ = self.env.step(np.array([a[1], a[0]], dtype=np.float32))
+        obs, s_centre, lateral, speed = self._observe(their_obs)
+        length = self.track.length
+        t_prev = self._steps * self.task.control_dt
+        self._steps += 1
+        s_prev, self._s = self._s, (s_centre - self._s0) % length
+        ds = (self._s - s_prev + 0.5 * length) % length - 0.5 * length
+        self._timer.advance(ds, t_prev, self._steps * self.task.control_dt)
+        return obs, reward, terminated, truncated, self._info(lateral, speed)
 
     def close(self) -> None:
         self.env.close()
 
 
-def highway_check(agent: str = "mpc", seconds: float = 60.0, seed: int = 0, delay: float = 0.1,
+def highway_check(agent: str = "mpc", seconds: float = 60.0, seed: int = 0, delay: float = DEFAULT_DELAY,
                   make_agent: Any = None) -> dict[str, Any]:
     """Drive ``agent`` on highway-env's racetrack for ``seconds`` s; return the check's record.
 
-    Fields: ``agent``, ``delay`` (s), ``seed``, ``lane`` (followed lane id), ``lane_length`` (m),
-    ``mean_abs_lane_error``, ``rms_lane_error``, ``max_abs_lane_error`` (m, their
-    ``local_coordinates`` lateral offset at the car's centre), ``progress`` (m along the lane),
-    ``laps`` (progress over the lane's loop length), ``lap_times`` (s), ``mean_speed`` (m/s),
+    The episode is :func:`agents.evaluation.run_episode`'s (no stall check: their time limit or
+    leaving their road ends it), mapped to the check's fields: ``agent``, ``delay`` (s),
+    ``seed``, ``lane`` (followed lane id), ``lane_length`` (m), ``mean_abs_lane_error``,
+    ``rms_lane_error``, ``max_abs_lane_error`` (m, their ``local_coordinates`` lateral offset at
+    the car's centre), ``progress`` (m along the lane), ``laps`` (progress over the lane's loop
+    length), ``lap_times`` (s, full loops from the start point), ``mean_speed`` (m/s),
     ``off_road`` (their termination), ``sim_time`` (s), ``steps``, ``wall_time`` (s),
     ``solve_ms``, ``failures``, ``error`` (None).
     """
-    from agents.evaluation import solve_summary
+    from agents.evaluation import run_episode
     from agents.registry import make_agent as default_make_agent
 
     factory = make_agent or default_make_agent
     adapter = HighwayRacetrackAdapter(delay=delay, seconds=seconds)
     t0 = time.perf_counter()
     try:
-        obs, info = adapter.reset(seed=seed)
         policy = factory(agent, adapter)
-        if hasattr(policy, "reset"):
-            policy.reset()
-        assert adapter.lane is not None
-        s0 = info["s"]
-        s_prev, progress = s0, 0.0
-        errors, speeds, crossings = [], [], []
-        steps, terminated, truncated = 0, False, False
-        episode_start = np.array([True])
-        length = adapter.lane.length
-        while not (terminated or truncated):
-            action, _ = policy.predict(obs, state=None, episode_start=episode_start, deterministic=True)
-            episode_start = np.array([False])
-            obs, _, terminated, truncated, info = adapter.step(np.asarray(action, dtype=np.float32).reshape(2))
-            steps += 1
-            ds = (info["s"] - s_prev + 0.5 * length) % length - 0.5 * length
-            before = progress
-            progress += ds
-            s_prev = info["s"]
-            if math.floor(progress / length) > math.floor(before / length) and ds > 0:
-                frac = (math.floor(progress / length) * length - before) / ds
-                crossings.append((steps - 1 + frac) * adapter.control_dt)
-            errors.append(info["lane_error"])
-            speeds.append(info["speed"])
-        solve_ms, failures, _ = solve_summary(policy)
-        err = np.abs(np.asarray(errors))
-        lap_times = list(np.diff(crossings))  # full laps between start-line crossings
+        r, _ = run_episode(policy, adapter, seed=seed, options={}, stall_time=None)
+        lane = adapter.track
         return {
-            "agent": agent, "delay": float(delay), "seed": int(seed), "lane": adapter.lane.lane_id,
-            "lane_length": float(length),
-            "mean_abs_lane_error": float(err.mean()), "rms_lane_error": float(np.sqrt(np.mean(err**2))),
-            "max_abs_lane_error": float(err.max()), "progress": float(progress), "laps": float(progress / length),
-            "lap_times": [float(t) for t in lap_times],
-            "mean_speed": float(np.mean(speeds)), "off_road": bool(terminated),
-            "sim_time": float(steps * adapter.control_dt), "steps": steps,
-            "wall_time": float(time.perf_counter() - t0), "solve_ms": solve_ms, "failures": failures,
-            "error": None,
+            "agent": agent, "delay": float(delay), "seed": int(seed), "lane": lane.lane_id,
+            "lane_length": float(lane.length),
+            "mean_abs_lane_error": r["mean_abs_cte"], "rms_lane_error": r["rms_cte"],
+            "max_abs_lane_error": r["max_abs_cte"], "progress": r["distance"],
+            "laps": float(r["distance"] / lane.length), "lap_times": r["lap_times"],
+            "mean_speed": r["mean_speed"], "off_road": r["off_track"], "sim_time": r["sim_time"],
+            "steps": r["steps"], "wall_time": float(time.perf_counter() - t0), "solve_ms": r["solve_ms"],
+            "failures": r["failures"], "error": None,
         }
     finally:
         adapter.close()
