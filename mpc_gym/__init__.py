@@ -35,4 +35,8 @@ __all__ = [
     "__version__",
 ]
 
-register(id="mpc_gym/TrackFollow-v0", entry_point="mpc_gym.env:TrackFollowEnv")
+register(
+    id="mpc_gym/TrackFollow-v0",
+    entry_point="mpc_gym.env:TrackFollowEnv",
+    vector_entry_point="mpc_gym.vector_env:TrackFollowVectorEnv",  # gym.make_vec(..., num_envs=N)
+)

@@ -18,7 +18,7 @@ from .track_library import make_track
 from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
 
 __all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle", "is_off_track", "random_starts", "default_max_time",
-           "episode_truncated"]
+           "episode_truncated", "observation_space", "action_space"]
 
 START_HEADING = 0.1
 """Random starts: heading within +- this of the track's, rad."""
@@ -62,6 +62,25 @@ def episode_truncated(laps_done: int | np.ndarray, laps: int, time: float | np.n
                       max_time: float | np.ndarray) -> bool | np.ndarray:
     """True where the episode is cut: ``laps`` laps completed or the time limit (s) reached."""
     return (laps_done >= laps) | (time >= max_time - 1e-9)
+
+
+def action_space() -> spaces.Box:
+    """The action space: normalised [steering, throttle] in [-1, 1], float32."""
+    return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+
+def observation_space(task: TaskSpec) -> spaces.Dict:
+    """The observation space of one car on ``task`` (see `TrackFollowEnv`, Observation Space)."""
+    big = 1e6
+    return spaces.Dict(
+        {
+            "waypoints": spaces.Box(-big, big, shape=(task.waypoint_count, 2), dtype=np.float64),
+            "pose": spaces.Box(-big, big, shape=(3,), dtype=np.float64),
+            "speed": spaces.Box(0.0, 2.0 * task.vehicle.top_speed, shape=(1,), dtype=np.float64),
+            "steering": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
+            "throttle": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
+        }
+    )
 
 
 class TrackFollowEnv(gym.Env):
@@ -191,17 +210,8 @@ class TrackFollowEnv(gym.Env):
                              physics_dt=self.physics_dt)
         """What an agent may know about this task (`mpc_gym.task.TaskSpec`); agents are built from it."""
 
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        big = 1e6
-        self.observation_space = spaces.Dict(
-            {
-                "waypoints": spaces.Box(-big, big, shape=(self.waypoint_count, 2), dtype=np.float64),
-                "pose": spaces.Box(-big, big, shape=(3,), dtype=np.float64),
-                "speed": spaces.Box(0.0, 2.0 * self.vehicle.top_speed, shape=(1,), dtype=np.float64),
-                "steering": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
-                "throttle": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
-            }
-        )
+        self.action_space = action_space()
+        self.observation_space = observation_space(self.task)
         self._overlays: dict[str, tuple[np.ndarray, tuple[int, int, int]]] = {}
         self._trail: list[tuple[float, float]] = []
         self._lap_timer = LapTimer(self.track.length)

@@ -138,3 +138,31 @@ def test_replace_track_updates_the_pool_and_its_cars():
     assert np.all(np.abs(n) < new.width_left(s) + new.width_right(s))
     with pytest.raises(ValueError, match="slot"):
         sim.replace_track(2, "circle")
+
+
+def test_seeds_are_one_shot_like_gymnasium():
+    """The construction seed or reset(seed=) seeds the rng once; later resets continue the stream."""
+    a, b = BatchedTrackSim(4, "circle", seed=5), BatchedTrackSim(4, "circle", seed=5)
+    first, again = a.reset(), b.reset()
+    np.testing.assert_array_equal(first["pose"], again["pose"])
+    second = a.reset()
+    assert not np.allclose(second["pose"], first["pose"]), "a reset without a seed must draw new starts"
+    np.testing.assert_array_equal(a.reset(seed=5)["pose"], first["pose"])
+    np.testing.assert_array_equal(a.reset()["pose"], second["pose"])
+
+
+def test_sb3_adapter_seed_applies_at_the_next_reset_once():
+    from mpc_gym.sb3_vec_env import BatchedSB3VecEnv  # the rl extra
+
+    venv = BatchedSB3VecEnv(4, ["circle"], seed=0)
+    first = venv.reset()
+    second = venv.reset()
+    assert not np.allclose(first, second), "VecEnv resets must not replay the same starts"
+    assert venv.seed(0) == [0, 1, 2, 3]  # SB3: one seed per env, used at the next reset
+    np.testing.assert_array_equal(venv.reset(), first)
+    np.testing.assert_array_equal(venv.reset(), second)
+    venv.set_options({"s": np.array([0.0, 10.0, 20.0, 30.0]), "speed": 0.0})
+    venv.reset()
+    np.testing.assert_allclose(venv.sim.s, [0.0, 10.0, 20.0, 30.0], atol=1e-9)
+    venv.reset()
+    assert not np.allclose(venv.sim.s, [0.0, 10.0, 20.0, 30.0]), "options apply to one reset"
