@@ -229,8 +229,8 @@ class HighwayRacetrackAdapter:
     def _info(self, lateral: float, speed: float) -> dict[str, Any]:
         assert self._timer is not None
         vehicle = self._base.vehicle
-        return {"s": self._s, "cte": lateral, "speed": speed, "lap": self._timer.laps,
-                "lap_times": list(self._timer.lap_times), "off_track": not bool(vehicle.on_road),
+        return {"s": self._s, "cte": lateral, "speed": speed, "lap": int(self._timer.laps[0]),
+                "lap_times": list(self._timer.lap_times[0]), "off_track": not bool(vehicle.on_road),
                 "crashed": bool(vehicle.crashed), "time": self._steps * self.task.control_dt}
 
     def reset(self, *, seed: int | None = None,
