@@ -54,8 +54,7 @@ class BatchedSB3VecEnv(VecEnv):
         seed: int = 0,
         **sim_kwargs: Any,
     ) -> None:
-        self._seed = int(seed)
-        self._next_track_seed = 100_000 + 1000 * self._seed
+        self._next_track_seed = 100_000 + 1000 * int(seed)
         fixed = [make_track(t) for t in tracks]
         proc = [self._new_procedural() for _ in range(int(procedural))]
         pool = fixed + proc
@@ -99,9 +98,18 @@ class BatchedSB3VecEnv(VecEnv):
 
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
-        if self._seed is not None:
-            self.sim.rng = np.random.default_rng(self._seed)
-        obs = self.sim.reset()
+        """Reset every car. A seed from `seed` (SB3 semantics: it applies at the next reset, once) re-seeds
+        the simulation's one rng with ``seeds[0]``; without one the stream continues, so each reset
+        draws new starts. Options from `set_options` (one dict for all cars) go to `BatchedTrackSim.reset`.
+        """
+        options = self._options[0]
+        same = (o.keys() == options.keys() and all(np.array_equal(o[k], options[k]) for k in o) for o in self._options)
+        if not all(same):
+            raise ValueError("BatchedSB3VecEnv.set_options takes one dict for every car (the cars share one reset); "
+                             "for per-car starts pass arrays, e.g. set_options({'s': np.array([...])})")
+        obs = self.sim.reset(options=options or None, seed=self._seeds[0])
+        self._reset_seeds()
+        self._reset_options()
         self.history.reset()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self.features(obs)
@@ -136,10 +144,6 @@ class BatchedSB3VecEnv(VecEnv):
 
     def close(self) -> None:
         pass
-
-    def seed(self, seed: int | None = None) -> list[int | None]:
-        self._seed = seed if seed is not None else self._seed
-        return [seed] * self.num_envs
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         value = None if attr_name == "render_mode" else getattr(self.sim, attr_name)
