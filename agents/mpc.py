@@ -5,20 +5,25 @@ of the waypoints in the car frame, latency compensated by predicting the car for
 the preset :meth:`MPCConfig.udacity`. The default configuration (:meth:`MPCConfig.default`)
 adds, each behind its own switch:
 
-* ``reference="path"``: per-stage reference points and headings sampled along the waypoint
+* ``target="path"``: per-stage target points and headings sampled along the waypoint
   polyline at the predicted progress, instead of a cubic ``y(x)`` (hairpins, long horizons);
 * ``speed_profile=True``: a curvature-aware reference speed ``min(ref_v, sqrt(a_lat/|kappa|))``
   with a braking backward pass along the visible waypoints;
 * ``lateral_accel_limit=True``: the friction limit ``v^2 |kappa| <= a_lat_max`` on the curvature
-  of the reference at every stage (a stiff soft constraint, weight ``weights.speed_limit``);
+  of the target path at every stage (a stiff soft constraint, weight ``weights.speed_limit``);
 * ``longitudinal="throttle_map"``: the environment's own throttle/brake/drag map
   (:func:`mpc_gym.vehicle.longitudinal_accel`) instead of ``v' = throttle``;
 * ``small_angle=False``: ``psi' = v tan(delta) / L`` exactly as the plant;
 * the pose is converted to the rear axle the kinematic model is written for
-  (``reference_point_offset``, set from the plant by :meth:`MPCAgent.for_env`).
+  (``pose_offset``, set from the plant by :meth:`MPCAgent.from_task`).
+
+The agent is built from the task contract (:class:`mpc_gym.task.TaskSpec`: vehicle, plant,
+control and physics periods, steering and throttle delays): ``MPCAgent.from_task(task)``, or
+``MPCAgent.for_env(env)`` for ``env.unwrapped.task``. Latency compensation predicts the car
+through the delay with :func:`agents.pipeline.predict_through_delay`.
 
 The solver (``solver="sqp_c"``) is a condensed Gauss-Newton SQP generated as C and compiled once
-(see :mod:`agents.mpc_solvers`); IPOPT is the reference and fallback.
+(see :mod:`agents.mpc_solvers`); IPOPT is the accuracy baseline and fallback.
 
 Usage::
 
@@ -37,11 +42,15 @@ from typing import Any
 
 import numpy as np
 
-from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, rk2_step
+from mpc_gym.render import PREDICTION_COLOUR, TARGET_COLOUR
+from mpc_gym.task import TaskSpec
+from mpc_gym.vehicle import VehicleParams
+from mpc_gym.wrappers import CommandHistory
 
+from .geometry import Path, along_heading, braking_speed_profile, fit_poly3, rear_axle_offset, to_car_frame, to_world_frame
 from .mpc_model import NU, build_problem, make_rhs, slip_model
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
-from .waypoints import Path, fit_poly3, speed_profile, to_car_frame, to_world_frame
+from .pipeline import predict_through_delay
 
 __all__ = ["MPCWeights", "MPCConfig", "MPCAgent"]
 
@@ -94,9 +103,9 @@ class MPCWeights:
 class MPCConfig:
     """Configuration of :class:`MPCAgent`; override fields with :func:`dataclasses.replace`.
 
-    Use :meth:`default` (the fast, grip-aware controller) or :meth:`udacity` (the classic
-    lake-track formulation); :meth:`MPCAgent.for_env` fills in delay, control period and the
-    reference point from the environment.
+    Use :meth:`default` (the fast, grip-aware controller) or :meth:`udacity` (the Udacity
+    lake-track formulation); delays and periods come from the task (:meth:`MPCAgent.from_task`),
+    which also sets ``pose_offset`` and ``tyre_slip`` for the plant.
     """
 
     N: int = 10
@@ -125,16 +134,8 @@ class MPCConfig:
     """A solve that hits ``max_iter`` is still used when its last step is below this (counted as
     "not_converged"); above it the agent falls back to the previous plan."""
     latency_compensation: bool = True
-    """Predict the car through the delay with the commands still in the pipeline."""
-    delay: float = 0.1
-    """Actuation delay of steering, s (for the compensation)."""
-    throttle_delay: float | None = None
-    """Actuation delay of throttle, s; None = ``delay``."""
-    control_dt: float = 0.05
-    """Control period of the environment, s."""
-    physics_dt: float = 0.01
-    """Step used to predict through the delay, s."""
-    reference: str = "path"
+    """Predict the car through the task's delays with the commands still in the pipeline."""
+    target: str = "path"
     """"path" (points along the waypoints at the predicted progress) or "poly3" (classic cubic)."""
     tyre_slip: bool = True
     """Correct the kinematic model with the dynamic plant's steady-state tyre slip: the rear axle
@@ -142,7 +143,7 @@ class MPCConfig:
     steering command adds the understeer angle for the planned lateral acceleration
     (:class:`agents.mpc_model.SlipModel`)."""
     poly_fit_distance: float = 40.0
-    """With ``reference="poly3"``: fit the cubic to the waypoints within this arc length, m (the
+    """With ``target="poly3"``: fit the cubic to the waypoints within this arc length, m (the
     lake-track simulator sent six waypoints, a few tens of metres)."""
     small_angle: bool = False
     """Model ``psi' = v delta / L`` (classic) instead of ``v tan(delta) / L``."""
@@ -167,7 +168,7 @@ class MPCConfig:
     braking share that circle with cornering."""
     a_lat_max: float = 8.0
     """Lateral acceleration limit of that constraint, m/s^2."""
-    reference_point_offset: float = 0.0
+    pose_offset: float = 0.0
     """Distance from the rear axle forward to the pose point, m (the CoG ``lr`` on the dynamic
     plant, 0 on the kinematic one). Errors are measured at the pose point."""
     steer_rate_speed: float = 20.0
@@ -186,17 +187,15 @@ class MPCConfig:
             bad("substeps", "must be an integer >= 1")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             bad("max_iter", "must be an integer >= 1")
-        for name in ("dt", "ref_v", "control_dt", "physics_dt", "tol", "accept_tol", "poly_fit_distance", "a_lat_ref", "a_brake_ref",
+        for name in ("dt", "ref_v", "tol", "accept_tol", "poly_fit_distance", "a_lat_ref", "a_brake_ref",
                      "a_lat_max", "accel_gain"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 bad(name, "must be a finite number > 0")
-        for name in ("delay", "reference_point_offset", "steer_rate_speed", "throttle_smoothing"):
+        for name in ("pose_offset", "steer_rate_speed", "throttle_smoothing"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 bad(name, "must be a finite number >= 0")
-        if self.throttle_delay is not None and not (math.isfinite(self.throttle_delay) and self.throttle_delay >= 0):
-            bad("throttle_delay", "must be None or a finite number >= 0")
         if not isinstance(self.weights, MPCWeights):
             bad("weights", "must be an MPCWeights")
         if not (0 < self.steer_bound <= 1):
@@ -207,7 +206,7 @@ class MPCConfig:
         if not (-1 <= self.brake_fallback <= 0):
             bad("brake_fallback", "must be in [-1, 0]")
         choices = {"solver": ("sqp_c", "sqp", "ipopt"), "qp_solver": ("daqp", "qrqp"),
-                   "reference": ("path", "poly3"), "longitudinal": ("throttle_map", "classic")}
+                   "target": ("path", "poly3"), "longitudinal": ("throttle_map", "classic")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {allowed}")
@@ -224,11 +223,11 @@ class MPCConfig:
 
     @classmethod
     def udacity(cls, **overrides: Any) -> "MPCConfig":
-        """The classic lake-track controller: cubic fit, ``v/L delta``, ``v' = throttle``,
+        """The Udacity lake-track controller ("MPC around the lake track"): cubic fit, ``v/L delta``, ``v' = throttle``,
         constant reference speed, no friction constraint. Its reference speed (35 mph) is the
         one that "just makes all corners" of the lakeside track on the dynamic plant."""
         base = cls(
-            reference="poly3",
+            target="poly3",
             small_angle=True,
             longitudinal="classic",
             accel_gain=1.0,
@@ -243,8 +242,7 @@ class MPCConfig:
         return replace(base, **overrides)
 
 
-_RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, delay=0.0, throttle_delay=None, control_dt=1.0,
-                      physics_dt=1.0, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
+_RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
                       poly_fit_distance=1.0)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}
@@ -260,26 +258,24 @@ def _build(cfg: MPCConfig, vehicle: VehicleParams) -> tuple[Any, IpoptSolver | S
     return _BUILT[key]
 
 
-@dataclass
-class _History:
-    commands: list[tuple[float, float]] = field(default_factory=list)
-    """Model inputs of the commands sent, oldest first (normalised kinematic steering, throttle);
-    equal to the commands themselves unless ``tyre_slip`` adds the understeer angle."""
-
-
 class MPCAgent:
     """Model predictive controller with stable-baselines3's ``predict`` interface.
 
-    Attributes for the renderer (world frame, m): :attr:`predicted_path` (N+1, 2), the model's
-    predicted positions of the pose point, green overlay; :attr:`reference_path` (K, 2), the
-    fitted reference, yellow overlay. :attr:`last_result` is the last :class:`SolveResult`.
+    Built from a :class:`mpc_gym.task.TaskSpec` (:meth:`from_task`, :meth:`for_env`); it drives
+    one car. Attributes for the renderer (world frame, m): :attr:`predicted_path` (N+1, 2), the
+    model's predicted positions of the pose point, green overlay; :attr:`target_path` (K, 2), the
+    path the MPC tracks (the fitted cubic or the waypoint path), orange overlay.
+    :attr:`last_result` is the last :class:`SolveResult`.
     """
 
-    def __init__(self, config: MPCConfig | None = None, vehicle: VehicleParams | None = None) -> None:
+    def __init__(self, config: MPCConfig | None = None, task: TaskSpec | None = None) -> None:
         self.config = config if config is not None else MPCConfig.default()
         if not isinstance(self.config, MPCConfig):
             raise ValueError(f"config must be an MPCConfig, got {type(self.config).__name__}")
-        self.vehicle = vehicle if vehicle is not None else VehicleParams()
+        self.task = task if task is not None else TaskSpec()
+        if not isinstance(self.task, TaskSpec):
+            raise ValueError(f"task must be a mpc_gym.task.TaskSpec (env.unwrapped.task), got {type(self.task).__name__}")
+        self.vehicle: VehicleParams = self.task.vehicle
         cfg = self.config
         self.problem, self.solver = _build(cfg, self.vehicle)
         self.layout = self.problem.layout
@@ -287,45 +283,41 @@ class MPCAgent:
         self._slip = slip_model(self.vehicle) if cfg.tyre_slip else None
         self._v_apply = 0.0
         self._kappa_apply = 0.0
+        self._env: Any = None
         self.reset()
 
     @classmethod
-    def for_env(cls, env: Any, config: MPCConfig | None = None) -> "MPCAgent":
-        """An agent configured from ``env`` (delay, control period, vehicle, reference point).
-
-        When the environment renders, the agent feeds its overlays (green prediction, yellow
-        reference) through ``env.unwrapped.set_overlay`` after every solve. On the kinematic
-        plant (which does not slip) the tyre-slip correction is switched off.
-        """
-        base = env.unwrapped
+    def from_task(cls, task: TaskSpec, config: MPCConfig | None = None) -> "MPCAgent":
+        """An agent for ``task``: the pose offset of its plant (:func:`agents.geometry.rear_axle_offset`)
+        and, on the kinematic plant (which does not slip), no tyre-slip correction."""
         cfg = config if config is not None else MPCConfig.default()
-        vehicle: VehicleParams = getattr(base, "vehicle", VehicleParams())
-        plant = getattr(base, "plant", "dynamic")
-        steer_delay = float(getattr(base, "steer_delay", base.delay))
-        throttle_delay = float(getattr(base, "throttle_delay", base.delay))
-        cfg = replace(
-            cfg,
-            delay=steer_delay,
-            throttle_delay=throttle_delay,
-            control_dt=float(base.control_dt),
-            physics_dt=float(getattr(base, "physics_dt", 0.01)),
-            reference_point_offset=vehicle.lr if plant == "dynamic" else 0.0,
-        )
-        if plant != "dynamic" and cfg.tyre_slip:
+        cfg = replace(cfg, pose_offset=rear_axle_offset(task))
+        if task.plant != "dynamic" and cfg.tyre_slip:
             cfg = replace(cfg, tyre_slip=False)  # the kinematic plant does not slip
-        agent = cls(cfg, vehicle)
-        agent._env = base
+        return cls(cfg, task)
+
+    @classmethod
+    def for_env(cls, env: Any, config: MPCConfig | None = None) -> "MPCAgent":
+        """:meth:`from_task` for ``env.unwrapped.task``.
+
+        When the environment renders, the agent feeds its overlays (green prediction, orange
+        target path) through ``env.unwrapped.set_overlay`` after every solve.
+        """
+        agent = cls.from_task(env.unwrapped.task, config)
+        agent._env = env.unwrapped
         return agent
 
     # Episode state ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the episode: command history, warm start, plan; keeps the solve statistics."""
-        self._history = _History()
+        self.history = CommandHistory(1, max(self.task.pending_slots, 1))
+        """Model inputs of the commands sent, oldest first (normalised kinematic steering, throttle);
+        equal to the commands themselves unless ``tyre_slip`` adds the understeer angle."""
         self._plan: np.ndarray | None = None
         self._plan_age = 0
         self._plan_states: np.ndarray | None = None
         self.predicted_path = np.zeros((0, 2))
-        self.reference_path = np.zeros((0, 2))
+        self.target_path = np.zeros((0, 2))
         self.last_result: SolveResult | None = None
         if not hasattr(self, "_times"):
             self.reset_stats()
@@ -369,7 +361,8 @@ class MPCAgent:
         """Action for ``observation`` (a single observation dict, or a batch of one from a VecEnv).
 
         Returns ``(action, state)`` as stable-baselines3 does: action float32 in [-1, 1], shape (2,)
-        (or (1, 2) for a batched observation); ``state`` is passed through. Never raises on bad
+        (or (1, 2) for a batched observation); ``state`` is passed through. ValueError for a batch
+        of more than one car (build one agent per car); otherwise never raises on bad
         observations: it falls back to the previous plan or a braking command.
         """
         if episode_start is not None and bool(np.any(episode_start)):
@@ -377,6 +370,9 @@ class MPCAgent:
         pose = np.asarray(observation["pose"], dtype=float)
         batched = pose.ndim == 2
         if batched:
+            if pose.shape[0] != 1:
+                raise ValueError(f"MPCAgent drives one car; got a batch of {pose.shape[0]} observations "
+                                 "(build one agent per car)")
             obs = {k: np.asarray(v)[0] for k, v in observation.items()}
         else:
             obs = observation
@@ -388,14 +384,12 @@ class MPCAgent:
         model_u = np.clip(np.nan_to_num(np.asarray(model_u, dtype=np.float64), nan=0.0), -1.0, 1.0)
         action = model_u.copy()
         if self._slip is not None:
-            # Feedforward: the understeer angle for the reference's lateral acceleration.
+            # Feedforward: the understeer angle for the target path's lateral acceleration.
             a_y = self._v_apply ** 2 * self._kappa_apply
             a_y = max(-self._slip.a_max, min(self._slip.a_max, a_y))
             action[0] = model_u[0] + self._slip.understeer(a_y) / self.vehicle.max_steer
         action = np.clip(np.nan_to_num(action, nan=0.0), -1.0, 1.0)
-        self._history.commands.append((float(model_u[0]), float(model_u[1])))
-        if len(self._history.commands) > 64:
-            del self._history.commands[:-32]
+        self.history.push(model_u[None, :])
         out = action.astype(np.float32)
         return (out[None, :] if batched else out), state
 
@@ -407,9 +401,8 @@ class MPCAgent:
             self._statuses.append("bad_observation")
             return self._fallback()
         v = max(v, 0.0)
-        off = cfg.reference_point_offset
         # Car frame at the rear axle.
-        xr, yr = x - off * math.cos(psi), y - off * math.sin(psi)
+        xr, yr = along_heading(x, y, psi, -cfg.pose_offset)
         wps = np.asarray(obs.get("waypoints", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
         local = to_car_frame(wps, xr, yr, psi) if len(wps) else np.zeros((0, 2))
         path = Path(local)
@@ -420,13 +413,12 @@ class MPCAgent:
         p = self._p
         p[:] = 0.0
         p[lay.x0] = x0
-        last = self._history.commands[-1] if self._history.commands else (0.0, 0.0)
-        p[lay.u_prev] = last
+        p[lay.u_prev] = self.history.last[0]
         s_stage = self._stage_progress(path, x0)
         kappa_stage = np.interp(s_stage, path.s, kappa_path)
         p[lay.kappa] = kappa_stage
         self._kappa_apply = float(np.interp(s_stage[0] - self._v_apply * cfg.dt, path.s, kappa_path))
-        if cfg.reference == "poly3":
+        if cfg.target == "poly3":
             near = path.points[path.s <= max(cfg.poly_fit_distance, 1.0)]
             p[lay.poly] = fit_poly3(near if len(near) >= 2 else local)
         px, py, ph = path.sample(s_stage)
@@ -436,7 +428,8 @@ class MPCAgent:
             p[lay.vmax] = np.minimum(np.sqrt(cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
         if cfg.speed_profile:
             grip = cfg.a_lat_max if (cfg.friction_circle and cfg.lateral_accel_limit) else None
-            prof = speed_profile(path, cfg.ref_v, cfg.a_lat_ref, cfg.a_brake_ref, grip)
+            prof = braking_speed_profile(path.s, path.curvature(), cfg.ref_v, cfg.a_lat_ref, cfg.a_brake_ref,
+                                         a_grip=grip)
             p[lay.vref] = np.interp(s_stage, path.s, prof)
         else:
             p[lay.vref] = cfg.ref_v
@@ -453,60 +446,35 @@ class MPCAgent:
         self._plan_age = 0
         self._plan_states = result.states
         self._update_overlays(result.states, path, local, xr, yr, psi)
-        env = getattr(self, "_env", None)
-        if env is not None and getattr(env, "render_mode", None) and hasattr(env, "set_overlay"):
+        env = self._env
+        if env is not None and env.render_mode:
             for name, (points, colour) in self.overlays().items():
                 env.set_overlay(name, points, colour)
         return self._plan[0].copy()
 
     def _latency_state(self, v: float, kappa: float = 0.0) -> np.ndarray:
-        """Car-frame state (rear axle) when the next command takes effect.
+        """Car-frame state (rear axle, (x, y, psi, v)) when the next command takes effect.
 
-        Rolls the model forward through the delay at ``physics_dt`` with the commands still in the
-        pipeline: at time tau in [0, delay) the command acting is the last one sent at or before
-        tau - delay (the commands sent before now, at multiples of ``control_dt`` in the past).
+        The MPC's own model (:func:`agents.mpc_model.make_rhs`, on the target's curvature
+        ``kappa`` 1/m for the tyre slip) rolled through the task's steering and throttle delays
+        with the commands still in the pipeline (:func:`agents.pipeline.predict_through_delay`).
         """
         cfg = self.config
-        state = (0.0, 0.0, 0.0, v)
-        t_delay = cfg.throttle_delay if cfg.throttle_delay is not None else cfg.delay
-        horizon = max(cfg.delay, t_delay)
-        if not cfg.latency_compensation or horizon <= 0:
-            return np.array(state)
-        veh = self.vehicle
-        steps = int(round(horizon / cfg.physics_dt))
-        cmds = self._history.commands
-        ops = SCALAR_OPS
-
-        def sent_before(tau: float, delay: float, idx: int) -> float:
-            # Commands were sent at times -control_dt * j (j = 1 is the last one).
-            j = math.ceil((delay - tau) / cfg.control_dt - 1e-9)
-            if j < 1:
-                j = 1  # the command being computed now: not known, hold the last one
-            if j > len(cmds):
-                return 0.0  # the line starts with the neutral command
-            return cmds[-j][idx]
-
-        rhs = make_rhs(cfg, veh, kappa)
-        for i in range(steps):
-            tau = i * cfg.physics_dt
-            steer = sent_before(tau, cfg.delay, 0) if tau < cfg.delay else (cmds[-1][0] if cmds else 0.0)
-            thr = sent_before(tau, t_delay, 1) if tau < t_delay else (cmds[-1][1] if cmds else 0.0)
-            delta = steer * veh.max_steer
-            if cfg.small_angle:
-                delta = math.atan(delta)  # so that tan(delta) in the model gives v delta / L
-            state = rk2_step(rhs, state, delta, thr, cfg.physics_dt, veh, ops)
-            state = (state[0], state[1], state[2], max(state[3], 0.0))
-        return np.array(state)
+        state = np.array([[0.0, 0.0, 0.0, v]])
+        if not cfg.latency_compensation or self.task.delay <= 0:
+            return state[0]
+        steer_model = (lambda d, ops: ops.atan(d)) if cfg.small_angle else None  # tan(atan(d)) = d: v d / L
+        return predict_through_delay(state, self.history.commands, self.task, rhs=make_rhs(cfg, self.vehicle, kappa),
+                                     steer_model=steer_model)[0]
 
     def _stage_progress(self, path: Path, x0: np.ndarray) -> np.ndarray:
         """Arc length along ``path`` of each stage's predicted pose point (N,), m."""
         cfg = self.config
-        off = cfg.reference_point_offset
-        s0 = path.project(x0[0] + off * math.cos(x0[2]), x0[1] + off * math.sin(x0[2]))
+        s0 = path.project(*along_heading(x0[0], x0[1], x0[2], cfg.pose_offset))
         speeds = None
         if self._plan_states is not None:
             prev_v = self._plan_states[:, 3]
-            shift = cfg.control_dt * (self._plan_age + 1) / cfg.dt
+            shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
             grid = np.arange(cfg.N + 1) + shift
             speeds = np.interp(grid, np.arange(len(prev_v)), prev_v)
         if speeds is None:
@@ -519,7 +487,7 @@ class MPCAgent:
         cfg = self.config
         if self._plan is None:
             return np.zeros(NU * cfg.N)
-        shift = cfg.control_dt * (self._plan_age + 1) / cfg.dt
+        shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
         grid = np.arange(cfg.N) + shift
         idx = np.arange(cfg.N)
         u = np.column_stack([np.interp(grid, idx, self._plan[:, j]) for j in range(NU)])
@@ -530,30 +498,29 @@ class MPCAgent:
         cfg = self.config
         if self._plan is not None:
             self._plan_age += 1
-            k = cfg.control_dt * self._plan_age / cfg.dt
+            k = self.task.control_dt * self._plan_age / cfg.dt
             if k <= cfg.N - 1:
                 self.fallbacks += 1
                 i = min(int(k), cfg.N - 1)
                 return self._plan[i].copy()
         self.brakes += 1
-        last_steer = self._history.commands[-1][0] if self._history.commands else 0.0
+        last_steer = float(self.history.last[0, 0])
         return np.array([last_steer, cfg.brake_fallback])
 
     def _update_overlays(self, states: np.ndarray, path: Path, local: np.ndarray,
                          xr: float, yr: float, psi: float) -> None:
-        off = self.config.reference_point_offset
-        pts = np.column_stack((states[:, 0] + off * np.cos(states[:, 2]), states[:, 1] + off * np.sin(states[:, 2])))
+        pts = np.column_stack(along_heading(states[:, 0], states[:, 1], states[:, 2], self.config.pose_offset))
         self.predicted_path = to_world_frame(pts, xr, yr, psi)
-        if self.config.reference == "poly3":
+        if self.config.target == "poly3":
             c = self._p[self.layout.poly]
             xmax = max(float(np.max(local[:, 0])) if len(local) else 0.0, 1.0)
             xs = np.linspace(0.0, xmax, 25)
             ys = c[0] + xs * (c[1] + xs * (c[2] + xs * c[3]))
-            self.reference_path = to_world_frame(np.column_stack((xs, ys)), xr, yr, psi)
+            self.target_path = to_world_frame(np.column_stack((xs, ys)), xr, yr, psi)
         else:
-            self.reference_path = to_world_frame(path.points, xr, yr, psi)
+            self.target_path = to_world_frame(path.points, xr, yr, psi)
 
     def overlays(self) -> dict[str, tuple[np.ndarray, tuple[int, int, int]]]:
         """Overlays for ``env.unwrapped.set_overlay``: name -> (points (P, 2) world, colour)."""
-        return {"mpc_prediction": (self.predicted_path, (0, 200, 0)),
-                "mpc_reference": (self.reference_path, (230, 210, 0))}
+        return {"mpc_prediction": (self.predicted_path, PREDICTION_COLOUR),
+                "mpc_target": (self.target_path, TARGET_COLOUR)}

@@ -4,7 +4,7 @@ The problem is *condensed*: the only decision variables are the N normalised con
 ``u_k = (steer_k, throttle_k)`` in [-1, 1]^2; the predicted states are explicit functions of the
 controls (a forward simulation of the vehicle model). The objective is a sum of squares
 ``0.5 |r(u, p)|^2`` (so Gauss-Newton applies) and the only constraints are the control bounds:
-the optional grip limits (``v^2 |kappa_ref| <= a_lat_max``, or the friction circle
+the optional grip limits (``v^2 |kappa| <= a_lat_max`` on the target path's curvature, or the friction circle
 ``sqrt(a_x^2 + a_y^2) <= a_lat_max``) are stiff soft constraints ``w max(0, excess)^2``, so every
 QP is feasible.
 
@@ -15,11 +15,11 @@ Parameter vector ``p`` (see :class:`ProblemLayout`)::
 
     x0 (4)        initial state (x, y, psi, v) after latency compensation
     u_prev (2)    last normalised command sent (for the rate penalty)
-    poly (4)      cubic y = c0 + c1 x + c2 x^2 + c3 x^3 (reference "poly3")
-    xr, yr, psir  per-stage reference points and headings (reference "path"), N each
-    vref (N)      per-stage reference speeds, m/s
+    poly (4)      cubic y = c0 + c1 x + c2 x^2 + c3 x^3 (target "poly3")
+    xr, yr, psir  per-stage target points and headings (target "path"), N each
+    vref (N)      per-stage target speeds, m/s
     vmax (N)      per-stage speed limits from the lateral-acceleration limit, m/s
-    kappa (N)     per-stage reference curvature (signed, 1/m) for the tyre-slip correction
+    kappa (N)     per-stage target-path curvature (signed, 1/m) for the tyre-slip correction
 """
 
 from __future__ import annotations
@@ -104,16 +104,13 @@ class Problem:
     """Symbolic pieces of the condensed problem (CasADi SX).
 
     ``u`` (2N) decision variables, ``p`` parameters, ``residual`` r(u, p) with objective
-    ``0.5 |r|^2``, ``g`` general constraints with bounds ``lbg``/``ubg``, ``states`` the predicted
-    trajectory (4, N+1), and the control bounds ``lbu``/``ubu`` (2N lists).
+    ``0.5 |r|^2``, ``states`` the predicted trajectory (4, N+1), and the control bounds
+    ``lbu``/``ubu`` (2N lists), the problem's only constraints.
     """
 
     u: ca.SX
     p: ca.SX
     residual: ca.SX
-    g: ca.SX
-    lbg: list[float]
-    ubg: list[float]
     lbu: list[float]
     ubu: list[float]
     states: ca.SX
@@ -144,7 +141,7 @@ def _ops(small_angle: bool, smoothing: float = 0.0) -> Any:
 def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
     """One model step ``(state, u normalised (2), kappa) -> state`` over ``cfg.dt`` seconds (SX).
 
-    ``kappa`` is the reference curvature (1/m) the tyre-slip correction uses (ignored without it).
+    ``kappa`` is the target path's curvature (1/m) the tyre-slip correction uses (ignored without it).
 
     Kinematic bicycle at the rear axle from :func:`mpc_gym.vehicle.kinematic_rhs`, integrated with
     the plant's own :func:`~mpc_gym.vehicle.rk2_step` (``cfg.substeps`` steps). With
@@ -152,7 +149,7 @@ def model_step_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
     (:func:`~mpc_gym.vehicle.longitudinal_accel`); with ``"classic"`` it is ``v' = accel_gain *
     throttle`` as in the lake-track controller.
     """
-    ops = _ops(cfg.small_angle, getattr(cfg, "throttle_smoothing", 0.0))
+    ops = _ops(cfg.small_angle, cfg.throttle_smoothing)
     x = ca.SX.sym("x", state_size(cfg))
     u = ca.SX.sym("u", NU)
     delta = u[0] * vehicle.max_steer
@@ -248,11 +245,10 @@ def make_rhs(cfg: Any, vehicle: VehicleParams, kappa: Any = 0.0) -> Any:
     :func:`mpc_gym.vehicle.kinematic_rhs` with, per configuration: the classic ``v' = accel_gain *
     throttle``; and with ``cfg.tyre_slip`` the rear axle moving at the steady-state slip angle of
     the dynamic plant (the kinematic function evaluated at heading ``psi + rear_slip(a_y)`` for the
-    velocity, ``a_y = v^2 kappa`` on the reference curvature ``kappa``, 1/m: a feedforward that
+    velocity, ``a_y = v^2 kappa`` on the target path's curvature ``kappa``, 1/m: a feedforward that
     keeps the problem nearly linear in the steering). ``delta`` is the kinematic steering, rad.
     """
-    slip = slip_model(vehicle) if getattr(cfg, "tyre_slip", False) else None
-    L = vehicle.wheelbase
+    slip = slip_model(vehicle) if cfg.tyre_slip else None
 
     def rhs(state, d, thr, p, o):
         x, y, psi, v = state
@@ -288,8 +284,8 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     step = model_step_function(cfg, vehicle)
     w = cfg.weights
     L = vehicle.wheelbase
-    ops = _ops(cfg.small_angle, getattr(cfg, "throttle_smoothing", 0.0))
-    slip = slip_model(vehicle) if getattr(cfg, "tyre_slip", False) else None
+    ops = _ops(cfg.small_angle, cfg.throttle_smoothing)
+    slip = slip_model(vehicle) if cfg.tyre_slip else None
 
     x0 = p[lay.x0]
     u_prev = p[lay.u_prev]
@@ -304,8 +300,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
 
     states = [x0]
     res: list[ca.SX] = []
-    g: list[ca.SX] = []
-    off = cfg.reference_point_offset
+    off = cfg.pose_offset
     xk = x0
     # Classic error states (the lake-track controller integrates cte and epsi).
     cte = poly(x0[0]) - x0[1]
@@ -314,13 +309,13 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     sq = ca.sqrt
     # Steering-rate weight grows with speed squared above steer_rate_speed (a lateral-jerk-like
     # penalty: the same steering change yields v^2/L times the lateral acceleration change).
-    v_rate = getattr(cfg, "steer_rate_speed", 0.0)
+    v_rate = cfg.steer_rate_speed
     rate_scale = ca.fmax(1.0, (x0[3] / v_rate) ** 2) if v_rate > 0 else 1.0
     for k in range(n):
         uk = u[NU * k: NU * (k + 1)]
         delta = uk[0] * vehicle.max_steer
         x_next = step(xk, uk, p[lay.kappa][k])
-        if cfg.reference == "poly3":
+        if cfg.target == "poly3":
             v_ = xk[3]
             cte = (poly(xk[0]) - xk[1]) + v_ * ca.sin(epsi) * cfg.dt
             epsi = (xk[2] - ca.atan(dpoly(xk[0]))) + v_ / L * delta * cfg.dt
@@ -330,7 +325,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             py = x_next[1] + off * ca.sin(x_next[2])
             e_lat = -(px - xr[k]) * ca.sin(psir[k]) + (py - yr[k]) * ca.cos(psir[k])
             e_psi = x_next[2] - psir[k]
-            if getattr(cfg, "tyre_slip", False):
+            if cfg.tyre_slip:
                 # Direction of travel of the pose point rather than the body heading.
                 kap = p[lay.kappa][k]
                 e_psi = e_psi + slip.rear_slip(x_next[3] ** 2 * kap) + off * kap
@@ -344,7 +339,7 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             sq(w.throttle_rate) * (uk[1] - prev[1]),
         ]
         if cfg.lateral_accel_limit:
-            if getattr(cfg, "friction_circle", False):
+            if cfg.friction_circle:
                 # Combined grip: sqrt(a_x^2 + a_y^2) <= a_lat_max with a_y = v^2 kappa_ref and a_x
                 # the model's longitudinal acceleration (drag included, as in the plant's ellipse).
                 a_x = longitudinal_model(cfg, vehicle, xk[3], uk[1], ops)
@@ -356,9 +351,6 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
         prev = uk
         states.append(x_next)
         xk = x_next
-    a_lat = cfg.a_lat_max
-    lbg = [-a_lat] * len(g)
-    ubg = [a_lat] * len(g)
     sb, tb = cfg.steer_bound, cfg.throttle_bounds
     lbu = [-sb, tb[0]] * n
     ubu = [sb, tb[1]] * n
@@ -366,9 +358,6 @@ def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
         u=u,
         p=p,
         residual=ca.vertcat(*res),
-        g=ca.vertcat(*g) if g else ca.SX(0, 1),
-        lbg=lbg,
-        ubg=ubg,
         lbu=lbu,
         ubu=ubu,
         states=ca.horzcat(*states),

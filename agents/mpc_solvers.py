@@ -3,12 +3,12 @@
 Variants (``MPCConfig.solver``):
 
 ``"ipopt"``
-    CasADi ``nlpsol`` + IPOPT on the same problem (SX expressions): the reference, and the
+    CasADi ``nlpsol`` + IPOPT on the same problem (SX expressions): the accuracy baseline, and the
     fallback where no C compiler is available.
 ``"sqp"``
     Gauss-Newton SQP on the condensed problem, evaluated by CasADi's virtual machine (no
     compiler needed). Each iteration builds the QP ``min 0.5 d'(J'J)d + (J'r)'d`` subject to the
-    bounds and the linearised constraints and solves it with a small dense QP solver from the
+    control bounds and solves it with a small dense QP solver from the
     casadi wheel (``qp_solver``: ``"daqp"`` or ``"qrqp"``).
 ``"sqp_c"`` (default)
     The very same SQP (all iterations, with an early exit once the step is below ``tol``)
@@ -94,13 +94,13 @@ def _qp_options(qp_solver: str) -> dict[str, Any]:
 
 
 class IpoptSolver:
-    """IPOPT on the condensed problem; ``tol`` is IPOPT's (tight by default: a reference)."""
+    """IPOPT on the condensed problem; ``tol`` is IPOPT's (tight by default: the accuracy baseline)."""
 
     name = "ipopt"
 
     def __init__(self, problem: Problem, tol: float = 1e-10, max_iter: int = 200) -> None:
         self.problem = problem
-        nlp = {"x": problem.u, "p": problem.p, "f": 0.5 * ca.sumsqr(problem.residual), "g": problem.g}
+        nlp = {"x": problem.u, "p": problem.p, "f": 0.5 * ca.sumsqr(problem.residual)}
         opts = {
             "print_time": False,
             "ipopt.print_level": 0,
@@ -114,11 +114,10 @@ class IpoptSolver:
         self._solver = ca.nlpsol("mpc_ipopt", "ipopt", nlp, opts)
         self._states = ca.Function("states", [problem.u, problem.p], [problem.states])
         self._lbu, self._ubu = np.array(problem.lbu), np.array(problem.ubu)
-        self._lbg, self._ubg = np.array(problem.lbg), np.array(problem.ubg)
 
     def solve(self, p: np.ndarray, u_init: np.ndarray) -> SolveResult:
         """Solve for parameters ``p`` from the warm start ``u_init`` (2N,)."""
-        sol = self._solver(x0=u_init, p=p, lbx=self._lbu, ubx=self._ubu, lbg=self._lbg, ubg=self._ubg)
+        sol = self._solver(x0=u_init, p=p, lbx=self._lbu, ubx=self._ubu)
         stats = self._solver.stats()
         u = np.asarray(sol["x"]).ravel()
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(u)))
@@ -145,18 +144,12 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     jac = ca.jacobian(r, u)
     hess = ca.mtimes(jac.T, jac) + regularisation * ca.SX.eye(nu)
     grad = ca.mtimes(jac.T, r)
-    g = problem.g
-    ng = g.numel()
     lbu, ubu = ca.DM(problem.lbu), ca.DM(problem.ubu)
-    lbg, ubg = ca.DM(problem.lbg), ca.DM(problem.ubg)
     outs = [ca.densify(hess), ca.densify(grad), lbu - u, ubu - u]
     names = ["H", "g", "lbx", "ubx"]
-    if ng:
-        outs += [ca.densify(ca.jacobian(g, u)), lbg - g, ubg - g]
-        names += ["A", "lba", "uba"]
     qp_data = ca.Function("qp_data", [u, p], outs, ["u", "p"], names)
 
-    qp_struct = {"h": ca.Sparsity.dense(nu, nu), "a": ca.Sparsity.dense(max(ng, 0), nu)}
+    qp_struct = {"h": ca.Sparsity.dense(nu, nu), "a": ca.Sparsity.dense(0, nu)}  # box constraints only
     qp = ca.conic("mpc_qp", qp_solver, qp_struct, _qp_options(qp_solver))
 
     um = ca.MX.sym("u", nu)
@@ -164,10 +157,7 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     dn = ca.MX.sym("dn")
     data = qp_data(um, pm)
     args = dict(zip(names, data))
-    qp_args = {"h": args["H"], "g": args["g"], "lbx": args["lbx"], "ubx": args["ubx"]}
-    if ng:
-        qp_args.update(a=args["A"], lba=args["lba"], uba=args["uba"])
-    d = qp(**qp_args)["x"]
+    d = qp(h=args["H"], g=args["g"], lbx=args["lbx"], ubx=args["ubx"])["x"]
     # Globalisation: the best of a few step lengths on the objective (the QP step stays inside
     # the box for every length in (0, 1], so the objective is the merit function).
     f_obj = ca.Function("objective", [u, p], [0.5 * ca.sumsqr(r)])

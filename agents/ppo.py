@@ -2,7 +2,7 @@
 
 The agent takes the environment's raw ``Dict`` observation, exactly like the MPC agent, and keeps
 its own pending-command history (:class:`mpc_gym.wrappers.CommandHistory`) to build the
-:func:`mpc_gym.wrappers.delay_features` vector the policy was trained on; the observation is
+:func:`mpc_gym.wrappers.policy_features` vector the policy was trained on; the observation is
 normalised with the run's saved ``VecNormalize`` statistics (``training=False``).
 
 A policy folder holds ``model.zip`` (SB3 PPO), ``vecnormalize.pkl`` and ``config.yaml`` (the
@@ -28,7 +28,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import yaml
 
-from mpc_gym.wrappers import CommandHistory, delay_features, feature_size, pending_slots
+from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
+from mpc_gym.wrappers import CommandHistory, feature_size, pending_slots, policy_features
 
 __all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "evaluate_batched", "export_policy"]
 
@@ -56,9 +57,9 @@ class PPOAgent:
         self.waypoint_count = int(wrap["waypoint_count"])
         self.slots = int(wrap["slots"])
         self.delay_feature = bool(wrap.get("delay_feature", False))
-        self.control_dt = float(wrap.get("control_dt", 0.05))
+        self.control_dt = float(wrap.get("control_dt", CONTROL_DT))
         self.history = CommandHistory(batch, self.slots)
-        self.delays = np.full(batch, float(config.get("run", {}).get("delay", 0.1)))
+        self.delays = np.full(batch, float(config.get("run", {}).get("delay", DEFAULT_DELAY)))
 
     def set_delay(self, delay: float | np.ndarray) -> None:
         """The actuation delay (s; scalar or per batch row) the agent drives with (delay-feature policies).
@@ -66,7 +67,7 @@ class PPOAgent:
         `check_env` sets it from the env; ValueError when it needs more pending slots than held.
         """
         d = np.broadcast_to(np.asarray(delay, dtype=float), (self.history.batch,)).copy()
-        need = int(np.max(np.ceil(d / self.control_dt - 1e-9)))
+        need = max(pending_slots(float(v), self.control_dt) for v in d)
         if need > self.slots:
             raise ValueError(f"env delay {float(np.max(d))} s needs {need} pending commands; the policy holds {self.slots}")
         self.delays = d
@@ -114,28 +115,27 @@ class PPOAgent:
         return agent
 
     def check_env(self, env: Any) -> None:
-        """ValueError unless ``env`` has this policy's observation layout, delay and action space."""
-        base = env.unwrapped if hasattr(env, "unwrapped") else env
-        wp = env.observation_space["waypoints"].shape
-        if wp[0] != self.waypoint_count:
-            raise ValueError(f"env gives {wp[0]} waypoints, the policy was trained with {self.waypoint_count}; "
+        """ValueError unless ``env`` has this policy's observation layout, delay and action space
+        (read from its task contract, ``env.unwrapped.task``)."""
+        task = env.unwrapped.task
+        if task.waypoint_count != self.waypoint_count:
+            raise ValueError(f"env gives {task.waypoint_count} waypoints, the policy was trained with {self.waypoint_count}; "
                              f"make the env with waypoint_count={self.waypoint_count}")
-        spacing = float(self.config["wrapper"].get("waypoint_spacing", 5.0))
-        if abs(float(getattr(base, "waypoint_spacing", spacing)) - spacing) > 1e-9:
-            raise ValueError(f"env waypoint_spacing {base.waypoint_spacing} m, policy trained with {spacing} m")
-        need = pending_slots(max(base.delay, getattr(base, "steer_delay", 0.0), getattr(base, "throttle_delay", 0.0)),
-                             base.control_dt)
-        if need > self.slots:
-            raise ValueError(f"env delay {base.delay} s needs {need} pending commands; the policy holds {self.slots}")
-        if abs(base.control_dt - float(self.config["wrapper"]["control_dt"])) > 1e-9:
-            raise ValueError(f"env control_dt {base.control_dt} s, policy trained at {self.config['wrapper']['control_dt']} s")
+        spacing = float(self.config["wrapper"].get("waypoint_spacing", WAYPOINT_SPACING))
+        if abs(task.waypoint_spacing - spacing) > 1e-9:
+            raise ValueError(f"env waypoint_spacing {task.waypoint_spacing} m, policy trained with {spacing} m")
+        if task.pending_slots > self.slots:
+            raise ValueError(f"env delay {task.delay} s needs {task.pending_slots} pending commands; "
+                             f"the policy holds {self.slots}")
+        if abs(task.control_dt - float(self.config["wrapper"]["control_dt"])) > 1e-9:
+            raise ValueError(f"env control_dt {task.control_dt} s, policy trained at {self.config['wrapper']['control_dt']} s")
         act = env.action_space
         if tuple(act.shape) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
             raise ValueError(f"env action space {act} is not the policy's Box(-1, 1, (2,))")
         if self.delay_feature:
-            if getattr(base, "steer_delay", base.delay) != base.delay or getattr(base, "throttle_delay", base.delay) != base.delay:
+            if not task.equal_delays:
                 raise ValueError("this policy takes one delay as a feature; the env's steering and throttle delays differ")
-            self.set_delay(base.delay)
+            self.set_delay(task.delay)
 
     # Acting -----------------------------------------------------------------------------------
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -145,30 +145,41 @@ class PPOAgent:
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Normalised policy input for a batched observation dict, (batch, features) float32."""
         if self.delay_feature:
-            f = delay_features(obs, self.history.commands, self.delays, self.control_dt)
+            f = policy_features(obs, self.history.commands, self.delays, self.control_dt)
         else:
-            f = delay_features(obs, self.history.commands)
+            f = policy_features(obs, self.history.commands)
         z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
     def act_batch(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
-        """Actions (batch, 2) for a batched observation; records them as pending commands."""
+        """Actions (batch, 2) for a batched observation; records them as pending commands.
+
+        ValueError when the observation's batch differs from the agent's (``load(..., batch=n)``).
+        """
+        n = np.asarray(obs["pose"]).shape[0]
+        if n != self.history.batch:
+            raise ValueError(f"agent built for batch {self.history.batch}, got {n} observations; "
+                             f"load it with PPOAgent.load(path, batch={n})")
         action, _ = self.model.predict(self.features(obs), deterministic=deterministic)
         action = np.clip(np.asarray(action, dtype=np.float32).reshape(-1, 2), -1.0, 1.0)
-        if action.shape[0] != self.history.batch:
-            raise ValueError(f"agent built for batch {self.history.batch}, got {action.shape[0]} observations")
         self.history.push(action)
         return action
 
     def predict(self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """Action (2,) float32 for one raw observation (SB3 / MPC-agent signature).
+        """Action (2,) float32 for one raw observation, (n, 2) for a batch of n (SB3 / MPC-agent
+        signature); ValueError when n differs from the agent's batch.
 
-        ``episode_start`` True (or an array holding True) clears the pending-command history first,
-        as ``reset()`` does.
+        ``episode_start`` (a bool, or one per car) clears those cars' pending commands first, as
+        ``reset()`` does.
         """
-        if episode_start is not None and np.any(episode_start):
-            self.reset()
+        batched = np.asarray(observation["pose"]).ndim == 2
+        if episode_start is not None:
+            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool).reshape(-1), (self.history.batch,))
+            if starts.any():
+                self.reset(starts.copy())
+        if batched:
+            return self.act_batch({k: np.asarray(v, dtype=float) for k, v in observation.items()}, deterministic), state
         batch = {k: np.asarray(v, dtype=float)[None] for k, v in observation.items()}
         return self.act_batch(batch, deterministic)[0], state
 

@@ -4,8 +4,9 @@ PPO from scratch needs many samples before it brakes for tight corners under the
 The training script can instead start the actor from a simple driver that sees exactly the
 policy's information (the raw observation and the commands still in the pipeline):
 
-1. :func:`pursuit_actions` - a latency-compensated pure-pursuit steering law and a curvature
-   speed profile with a braking envelope, for a whole batch at once (NumPy, microseconds);
+1. :func:`teacher_actions` - the pure-pursuit baseline's vectorised law
+   (:func:`agents.pure_pursuit.pursuit_actions`: latency-compensated pure pursuit and a
+   curvature speed profile with braking), for a whole batch at once (NumPy);
 2. :func:`collect_demonstrations` - drive the training VecEnv with it (plus exploration noise, so
    the data also covers recoveries) and record (raw features, driver action) pairs; the VecEnv's
    ``VecNormalize`` statistics warm up on the way;
@@ -20,88 +21,30 @@ PPO then improves on the driver (lap time, tracking) with the environment's own 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mpc_gym.wrappers import CommandHistory, delay_features
+from mpc_gym.task import TaskSpec
 
-__all__ = ["PursuitParams", "pursuit_actions", "collect_demonstrations", "behaviour_clone", "dagger",
+from .pure_pursuit import pursuit_actions
+
+__all__ = ["teacher_actions", "collect_demonstrations", "behaviour_clone", "dagger",
            "make_freeze_callback"]
 
 
-@dataclass(frozen=True)
-class PursuitParams:
-    """Driver constants (SI units)."""
+def teacher_actions(obs: dict[str, np.ndarray], pending: np.ndarray, task: TaskSpec,
+                    delays: np.ndarray | None = None) -> np.ndarray:
+    """The teacher's actions (n, 2) float32 for a batched raw observation and pending commands.
 
-    wheelbase: float = 2.67
-    """m, for the pure-pursuit law and the kinematic forward prediction."""
-    max_steer: float = 0.436332
-    """rad, the normalised steering's full scale."""
-    lookahead_gain: float = 0.45
-    """s: lookahead distance = gain * speed + ``lookahead_min``."""
-    lookahead_min: float = 6.0
-    """m."""
-    lateral_accel: float = 5.0
-    """m/s^2, corner speed limit sqrt(a / |kappa|)."""
-    brake_accel: float = 4.0
-    """m/s^2, braking envelope ahead of a corner."""
-    top_speed: float = 42.0
-    """m/s."""
-    speed_gain: float = 0.6
-    """1/(m/s): throttle per m/s of speed error."""
-
-
-def pursuit_actions(obs: dict[str, np.ndarray], pending: np.ndarray, control_dt: float = 0.05,
-                    p: PursuitParams | None = None, delay: np.ndarray | float | None = None) -> np.ndarray:
-    """Actions (n, 2) of the pursuit driver for a batched raw observation and pending commands.
-
-    The car is predicted forward through the pending steering commands (kinematic bicycle, speed
-    held), the waypoints are taken into that predicted frame, the steering aims at the point one
-    lookahead distance down the polyline and the throttle tracks the curvature speed profile.
-    ``delay`` (s, scalar or per car; default: every slot of ``pending`` is pending) limits the
-    prediction to each car's own ``ceil(delay / control_dt)`` newest commands.
+    The benchmark's pure-pursuit law as it is (:func:`agents.pure_pursuit.pursuit_actions`):
+    predicted through each car's delay (``delays`` s per car, NaN or None: the task's steering and
+    throttle delays) with the pending commands (n, K, 2), oldest first.
     """
-    p = p or PursuitParams()
-    wp = np.asarray(obs["waypoints"], float)
-    x, y, psi = (np.asarray(obs["pose"], float)[:, i].copy() for i in range(3))
-    v = np.asarray(obs["speed"], float).reshape(-1)
-    n, m = wp.shape[0], wp.shape[1]
-    slots = pending.shape[1]
-    if delay is None:
-        need = np.full(n, slots)
-    else:
-        need = np.ceil(np.broadcast_to(np.asarray(delay, float), (n,)) / control_dt - 1e-9).astype(np.int64)
-    for k in range(slots):  # predict through each car's delay line
-        live = k >= slots - need
-        delta = pending[:, k, 0] * p.max_steer
-        psi = np.where(live, psi + v / p.wheelbase * np.tan(delta) * control_dt, psi)
-        x = np.where(live, x + v * np.cos(psi) * control_dt, x)
-        y = np.where(live, y + v * np.sin(psi) * control_dt, y)
-    c, s = np.cos(psi)[:, None], np.sin(psi)[:, None]
-    dx, dy = wp[..., 0] - x[:, None], wp[..., 1] - y[:, None]
-    px, py = c * dx + s * dy, -s * dx + c * dy
-    # Target: the first polyline point at least the lookahead distance away from the predicted car.
-    ld = p.lookahead_gain * v + p.lookahead_min
-    dist = np.hypot(px, py)
-    ahead = (dist >= ld[:, None]) & (px > 0)
-    idx = np.where(ahead.any(axis=1), ahead.argmax(axis=1), m - 1)
-    tx, ty = px[np.arange(n), idx], py[np.arange(n), idx]
-    l2 = np.maximum(tx * tx + ty * ty, 1.0)
-    steer = np.arctan(2.0 * p.wheelbase * ty / l2) / p.max_steer
-    # Speed profile from the curvature of the waypoint polyline.
-    seg = np.diff(wp, axis=1)
-    head = np.arctan2(seg[..., 1], seg[..., 0])
-    turn = (np.diff(head, axis=1) + np.pi) % (2 * np.pi) - np.pi
-    seg_len = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
-    kappa = np.abs(turn) / (0.5 * (seg_len[:, 1:] + seg_len[:, :-1]))  # at points 1..m-2
-    v_lim = np.sqrt(p.lateral_accel / np.maximum(kappa, 1e-4))
-    d = np.cumsum(seg_len, axis=1)[:, :-1] - (v * control_dt * need)[:, None]
-    v_env = np.sqrt(v_lim ** 2 + 2.0 * p.brake_accel * np.maximum(d, 0.0))
-    v_target = np.minimum(v_env.min(axis=1), p.top_speed)
-    throttle = p.speed_gain * (v_target - v)
-    return np.clip(np.stack([steer, throttle], axis=1), -1.0, 1.0).astype(np.float32)
+    if delays is not None and not np.all(np.isfinite(delays)):
+        delays = None  # split steering/throttle delays: the task carries both
+    actions, _ = pursuit_actions(obs, pending, task, delays=delays)
+    return actions.astype(np.float32)
 
 
 def collect_demonstrations(venv: Any, steps: int, noise: float = 0.15, seed: int = 0,
@@ -121,9 +64,9 @@ def collect_demonstrations(venv: Any, steps: int, noise: float = 0.15, seed: int
     by_student = rng.uniform(size=sim.num_envs) < student_share if student is not None else None
     for _ in range(int(steps)):
         raw_obs = sim.observation()
-        f = base.features(raw_obs) if hasattr(base, "features") else delay_features(raw_obs, hist.commands)
+        f = base.features(raw_obs)
         feats.append(f)
-        a = pursuit_actions(raw_obs, hist.commands, sim.control_dt, delay=sim.delays)
+        a = teacher_actions(raw_obs, hist.commands, sim.task, sim.delays)
         acts.append(a)
         executed = np.clip(a + rng.normal(0.0, noise, a.shape), -1.0, 1.0).astype(np.float32)
         if by_student is not None and by_student.any():

@@ -4,7 +4,7 @@
 name               agent
 =================  =====================================================================
 ``mpc``            :class:`agents.mpc.MPCAgent`, default (grip-aware) configuration
-``mpc_udacity``    the same agent with the classic lake-track preset ``MPCConfig.udacity()``
+``mpc_udacity``    the same agent with the Udacity lake-track preset ``MPCConfig.udacity()``
 ``mpc_nocomp``     the default MPC with latency compensation switched off
 ``ppo``            the shipped PPO policy, :meth:`agents.ppo.PPOAgent.load`
 ``pure_pursuit``   :class:`agents.pure_pursuit.PurePursuitAgent`, the geometric baseline
@@ -43,37 +43,25 @@ def _mpc_nocomp(env: Any) -> Any:
 
 
 def default_ppo_policy() -> Path:
-    """The shipped PPO policy: ``$MPC_GYM_PPO_POLICY`` or the policy under ``agents/policies/``.
+    """The shipped PPO policy: ``$MPC_GYM_PPO_POLICY`` or :data:`agents.ppo.DEFAULT_POLICY`.
 
-    Raises ``FileNotFoundError`` naming the folder searched when there is none.
+    Raises ``FileNotFoundError`` naming the folder when it holds no policy.
     """
+    from agents.ppo import DEFAULT_POLICY, MODEL_FILE
+
     env_path = os.environ.get("MPC_GYM_PPO_POLICY")
     if env_path:
         return Path(env_path)
-    try:
-        from agents import ppo
-
-        shipped = getattr(ppo, "DEFAULT_POLICY", None) or getattr(ppo, "SHIPPED_POLICY", None)
-        if shipped:
-            return Path(shipped)
-    except ImportError:
-        pass
-    folder = Path(__file__).resolve().parent / "policies"
-    candidates = sorted(p for p in folder.glob("**/*.zip")) if folder.is_dir() else []
-    if not candidates:
-        raise FileNotFoundError(f"no shipped PPO policy (*.zip) under {folder}; "
+    if not (DEFAULT_POLICY / MODEL_FILE).is_file():
+        raise FileNotFoundError(f"no shipped PPO policy ({MODEL_FILE}) in {DEFAULT_POLICY}; "
                                 "train one with `python -m agents.train_ppo` or set MPC_GYM_PPO_POLICY")
-    return candidates[0].parent if candidates[0].stem == "model" else candidates[0]
+    return DEFAULT_POLICY
 
 
 def _ppo(env: Any) -> Any:
     from agents.ppo import PPOAgent
 
-    path = default_ppo_policy()
-    try:
-        return PPOAgent.load(path, env=env)
-    except TypeError:
-        return PPOAgent.load(path)
+    return PPOAgent.load(default_ppo_policy(), env=env)
 
 
 def _pure_pursuit(env: Any) -> Any:

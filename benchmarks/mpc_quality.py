@@ -54,7 +54,7 @@ def switch_configs() -> list[tuple[str, MPCConfig]]:
     classic = MPCConfig.udacity()
     return [
         ("default", d),
-        ("- path reference", replace(d, reference="poly3")),
+        ("- path target", replace(d, target="poly3")),
         ("- speed profile", replace(d, speed_profile=False, ref_v=classic.ref_v)),
         ("- grip limit", replace(d, lateral_accel_limit=False)),
         ("- throttle map", replace(d, longitudinal="classic")),

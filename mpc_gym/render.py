@@ -13,8 +13,8 @@ Two cameras:
   moving things.
 * ``"track"``: the whole track fitted to the frame, pre-rendered once.
 
-Drawn on top, in this order: the car's trail, the reference ahead (yellow), the agent's overlays
-(e.g. the MPC's predicted path in green), the car (rotated body, front wheels at the steering
+Drawn on top, in this order: the car's trail, the centre line ahead (yellow), the agent's overlays
+(e.g. the MPC's predicted path in green and the target path it tracks in orange), the car (rotated body, front wheels at the steering
 angle), the HUD (speed, lap, lap times, cross-track error, actuator bars, "OFF TRACK") and a
 minimap of the whole track.
 
@@ -38,8 +38,9 @@ __all__ = [
     "TrackRenderer",
     "RENDER_MODES",
     "CAMERAS",
-    "REFERENCE_COLOUR",
+    "CENTRE_LINE_COLOUR",
     "PREDICTION_COLOUR",
+    "TARGET_COLOUR",
     "format_time",
 ]
 
@@ -55,8 +56,12 @@ ASPHALT: RGB = (86, 88, 92)
 EDGE_LINE: RGB = (236, 236, 236)
 KERB_RED: RGB = (196, 38, 34)
 KERB_WHITE: RGB = (238, 238, 238)
-REFERENCE_COLOUR: RGB = (255, 214, 0)
-PREDICTION_COLOUR: RGB = (0, 230, 64)  # the suggested colour of an agent's predicted path
+CENTRE_LINE_COLOUR: RGB = (255, 214, 0)
+"""The centre line ahead of the car (``RenderView.centre_line_ahead``): yellow."""
+PREDICTION_COLOUR: RGB = (0, 230, 64)
+"""An agent's predicted path (e.g. the MPC's): green."""
+TARGET_COLOUR: RGB = (255, 140, 30)
+"""The path an agent tracks (e.g. the MPC's fitted cubic or waypoint path): orange."""
 TRAIL_COLOUR: RGB = (120, 190, 255)
 CAR_BODY: RGB = (34, 110, 230)
 CAR_OUTLINE: RGB = (12, 30, 70)
@@ -125,8 +130,8 @@ class RenderView:
     """Whether the car's centre is off the track (shown as "OFF TRACK")."""
     trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     """(K, 2) recent positions, oldest first, m."""
-    reference: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
-    """(M, 2) centre-line points ahead of the car, m (drawn yellow)."""
+    centre_line_ahead: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    """(M, 2) centre-line points ahead of the car, m (drawn yellow, ``CENTRE_LINE_COLOUR``)."""
     overlays: dict[str, tuple[np.ndarray, RGB]] = field(default_factory=dict)
     """Name -> ((P, 2) world path in m, RGB colour); e.g. ``"prediction"`` in green."""
 
@@ -571,7 +576,7 @@ class TrackRenderer:
         w, h = self.size
         x0, y0 = 10, 10
         # Legend of the drawn paths inside the panel, laid out first: it sets the panel height.
-        items = [("reference", REFERENCE_COLOUR)] if len(_as_path(view.reference)) else []
+        items = [("centre line", CENTRE_LINE_COLOUR)] if len(_as_path(view.centre_line_ahead)) else []
         items += [
             (name, tuple(int(c) for c in colour))
             for name, (path, colour) in view.overlays.items()
@@ -661,12 +666,12 @@ class TrackRenderer:
         scale, ox, oy = self._camera(view)
         self._draw_world(ox, oy)
         self._draw_trail(view.trail, scale, ox, oy)
-        if view.reference is not None:
-            self._polyline(view.reference, REFERENCE_COLOUR, 3, scale, ox, oy, dots=2)
+        if view.centre_line_ahead is not None:
+            self._polyline(view.centre_line_ahead, CENTRE_LINE_COLOUR, 3, scale, ox, oy, dots=2)
         overlays = [(path, tuple(int(c) for c in colour)) for path, colour in view.overlays.values()]
         for path, colour in overlays:
             self._polyline(path, colour, 3, scale, ox, oy)
-        # Dots after all lines: where two paths coincide (a prediction right on its reference)
+        # Dots after all lines: where two paths coincide (a prediction right on its target)
         # the dots of each still show on top of the other's line.
         for path, colour in overlays:
             self._polyline(path, colour, 0, scale, ox, oy, dots=3)

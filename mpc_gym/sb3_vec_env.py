@@ -1,7 +1,7 @@
 """Stable-Baselines3 VecEnvs: the batched simulation in one process, and the classic fallback.
 
 `BatchedSB3VecEnv` drives `mpc_gym.vector.BatchedTrackSim` (all cars in NumPy) behind SB3's
-`VecEnv` interface, with the flat observation of :func:`mpc_gym.wrappers.delay_features`:
+`VecEnv` interface, with the flat observation of :func:`mpc_gym.wrappers.policy_features`:
 
 * auto-reset: a car whose episode ended is reset at once; the returned observation is the new
   episode's first one, ``info["terminal_observation"]`` the last one of the ended episode;
@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from .track import Track
 from .track_library import make_track
 from .vector import BatchedTrackSim
-from .wrappers import CommandHistory, DelayFeatureObservation, delay_features, features_space, pending_slots
+from .wrappers import CommandHistory, DelayFeatureObservation, features_space, pending_slots, policy_features
 
 __all__ = ["BatchedSB3VecEnv", "make_single_vec_env"]
 
@@ -92,9 +92,9 @@ class BatchedSB3VecEnv(VecEnv):
         """The policy features of a (batched) raw observation of the cars ``rows`` (all when None)."""
         hist = self.history.commands if rows is None else self.history.commands[rows]
         if not self.delay_feature:
-            return delay_features(obs, hist)
+            return policy_features(obs, hist)
         delays = self.sim.delays if rows is None else self.sim.delays[rows]
-        return delay_features(obs, hist, delays, self.sim.control_dt)
+        return policy_features(obs, hist, delays, self.sim.control_dt)
 
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:

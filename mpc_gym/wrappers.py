@@ -2,7 +2,7 @@
 
 A policy that only sees the environment's ``Dict`` observation does not know the commands it
 issued in the last ``delay`` seconds, which will still reach the wheels: the delayed problem is
-not Markov. :func:`delay_features` turns the observation *and the agent's own last commands*
+not Markov. :func:`policy_features` turns the observation *and the agent's own last commands*
 into one flat ``float32`` vector, so the policy sees nothing the MPC agent could not see (the MPC
 keeps the same history to predict through the latency).
 
@@ -31,7 +31,7 @@ pending ones and the older slots read zero (already applied: the "actuators" ent
 acting now), and the delay itself is a feature, so the state stays Markov for every delay up to
 ``max_pending`` control periods.
 
-One definition serves both worlds: :func:`delay_features` takes a batch (leading axis), the
+One definition serves both worlds: :func:`policy_features` takes a batch (leading axis), the
 single-env :class:`DelayFeatureObservation` wrapper calls it with a batch of one, and the
 Stable-Baselines3 VecEnv in :mod:`mpc_gym.sb3_vec_env` calls it for all cars at once.
 """
@@ -45,6 +45,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .geometry import segment_turns, to_car_frame, turn_curvature
+from .task import CONTROL_DT
+
 __all__ = [
     "SPEED_SCALE",
     "CTE_SCALE",
@@ -56,7 +59,7 @@ __all__ = [
     "feature_size",
     "feature_names",
     "CommandHistory",
-    "delay_features",
+    "policy_features",
     "DelayFeatureObservation",
 ]
 
@@ -141,9 +144,14 @@ class CommandHistory:
         if self.slots:
             self.commands = np.concatenate([self.commands[:, 1:], a[:, None, :]], axis=1)
 
+    @property
+    def last(self) -> np.ndarray:
+        """The newest command of every agent, (batch, 2) (neutral after reset or with no slots)."""
+        return self.commands[:, -1] if self.slots else np.zeros((self.batch, 2))
 
-def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.ndarray | float | None = None,
-                   control_dt: float = 0.05) -> np.ndarray:
+
+def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.ndarray | float | None = None,
+                   control_dt: float = CONTROL_DT) -> np.ndarray:
     """Flat car-frame features of a batch of observations, (n, feature_size) float32.
 
     ``obs`` is the environment's observation dictionary with a leading batch axis n (waypoints
@@ -156,23 +164,18 @@ def delay_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.nd
     wp = np.asarray(obs["waypoints"], dtype=float)
     pose = np.asarray(obs["pose"], dtype=float)
     n = wp.shape[0]
-    x, y, psi = pose[:, 0:1], pose[:, 1:2], pose[:, 2:3]
-    c, s = np.cos(psi), np.sin(psi)
-    dx, dy = wp[..., 0] - x, wp[..., 1] - y
-    px = c * dx + s * dy  # car frame: x forward, y left, m
-    py = -s * dx + c * dy
-    seg = np.diff(wp, axis=1)  # (n, M-1, 2)
-    seg_heading = np.arctan2(seg[..., 1], seg[..., 0])
-    seg_len = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
-    turn = (np.diff(seg_heading, axis=1) + np.pi) % (2 * np.pi) - np.pi
+    psi = pose[:, 2:3]
+    local = to_car_frame(wp, pose[:, 0], pose[:, 1], pose[:, 2])  # x forward, y left, m
+    seg_heading, turn, seg_len = segment_turns(wp)
     # Tangent at the first waypoint (the car's projection on the centre line): the first chord's
     # heading less half the turn to the next chord (exact on a circular arc).
     heading0 = seg_heading[:, 0] - 0.5 * turn[:, 0]
     tx, ty = np.cos(heading0), np.sin(heading0)
-    cte = tx * (-dy[:, 0]) - ty * (-dx[:, 0])  # car across the tangent, positive left, m
+    dx0, dy0 = wp[:, 0, 0] - pose[:, 0], wp[:, 0, 1] - pose[:, 1]
+    cte = tx * (-dy0) - ty * (-dx0)  # car across the tangent, positive left, m
     epsi = (psi[:, 0] - heading0 + np.pi) % (2 * np.pi) - np.pi
-    curvature = turn / (0.5 * (seg_len[:, 1:] + seg_len[:, :-1]))
-    points = np.stack([px, py], axis=2).reshape(n, -1)
+    curvature = turn_curvature(turn, seg_len)
+    points = local.reshape(n, -1)
     if delay is not None:
         pending = mask_pending(pending, delay, control_dt)
     pend = np.asarray(pending, dtype=float).reshape(n, -1)
@@ -200,7 +203,7 @@ def features_space(waypoint_count: int, slots: int, delay_feature: bool = False)
 
 
 class DelayFeatureObservation(gym.Wrapper):
-    """Single-env wrapper: flat :func:`delay_features` observation with its own command history.
+    """Single-env wrapper: flat :func:`policy_features` observation with its own command history.
 
     ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env. ``delay_feature``
     selects the layout for one policy across delays (see the module docstring; ``slots`` is then
@@ -211,19 +214,19 @@ class DelayFeatureObservation(gym.Wrapper):
     def __init__(self, env: gym.Env, slots: int | None = None,
                  reset_options: dict[str, Any] | None = None, delay_feature: bool = False) -> None:
         super().__init__(env)
-        base = env.unwrapped
-        need = pending_slots(base.delay, base.control_dt)
-        if getattr(base, "steer_delay", base.delay) != base.delay or getattr(base, "throttle_delay", base.delay) != base.delay:
-            need = max(need, pending_slots(max(base.steer_delay, base.throttle_delay), base.control_dt))
+        task = env.unwrapped.task
+        self.task = task
+        """The wrapped env's :class:`mpc_gym.task.TaskSpec`."""
+        need = task.pending_slots
         self.slots = need if slots is None else int(slots)
         if self.slots < need:
-            raise ValueError(f"slots={self.slots} cannot hold the {need} commands of a {base.delay} s delay at "
-                             f"{base.control_dt} s control period; use slots >= {need}")
+            raise ValueError(f"slots={self.slots} cannot hold the {need} commands of a {task.delay} s delay at "
+                             f"{task.control_dt} s control period; use slots >= {need}")
         self.waypoint_count = int(env.observation_space["waypoints"].shape[0])
         self.history = CommandHistory(1, self.slots)
         self.reset_options = dict(reset_options) if reset_options else None
         self.delay_feature = bool(delay_feature)
-        if self.delay_feature and (base.steer_delay != base.delay or base.throttle_delay != base.delay):
+        if self.delay_feature and not task.equal_delays:
             raise ValueError("delay_feature needs equal steering and throttle delays")
         self.observation_space = features_space(self.waypoint_count, self.slots, self.delay_feature)
 
@@ -240,6 +243,5 @@ class DelayFeatureObservation(gym.Wrapper):
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
         if self.delay_feature:
-            base = self.env.unwrapped
-            return delay_features(batch, self.history.commands, base.delay, base.control_dt)[0]
-        return delay_features(batch, self.history.commands)[0]
+            return policy_features(batch, self.history.commands, self.task.delay, self.task.control_dt)[0]
+        return policy_features(batch, self.history.commands)[0]

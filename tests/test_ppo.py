@@ -74,9 +74,9 @@ def test_batched_vec_env_matches_the_single_env_step_for_step():
     venv = BatchedSB3VecEnv(1, ["lakeside"], seed=0, randomize_start=False)
     venv.reset()
     obs_b = venv.sim.reset(options={k: np.array([v]) for k, v in start.items()})
-    from mpc_gym.wrappers import delay_features
+    from mpc_gym.wrappers import policy_features
 
-    f_b = delay_features(obs_b, venv.history.commands)
+    f_b = policy_features(obs_b, venv.history.commands)
     single = DelayFeatureObservation(TrackFollowEnv("lakeside"))
     f_s, _ = single.reset(options=start)
     np.testing.assert_allclose(f_b[0], f_s, atol=1e-6)
@@ -174,20 +174,22 @@ def test_config_rejects_unknown_keys():
 
 def test_pursuit_driver_laps_the_circle_through_the_delay():
     """The behaviour-cloning teacher sees only the observation and its pending commands."""
-    from agents.ppo import evaluate_batched
-    from agents.ppo_pretrain import pursuit_actions
+    from agents.ppo_pretrain import teacher_actions
+    from mpc_gym.vector import BatchedTrackSim
     from mpc_gym.wrappers import CommandHistory
 
-    hist = CommandHistory(2, 2)
-
-    def act(obs):
-        a = pursuit_actions(obs, hist.commands)
+    sim = BatchedTrackSim(2, ["circle", "oval"], delay=0.1, randomize_start=False, resample_tracks=False, laps=1)
+    obs = sim.reset()
+    hist = CommandHistory(2, sim.task.pending_slots)
+    for _ in range(2000):
+        a = teacher_actions(obs, hist.commands, sim.task)
+        assert a.shape == (2, 2) and a.dtype == np.float32
         hist.push(a)
-        return a
-
-    results = evaluate_batched(act, hist.reset, ["circle", "oval"], laps=1)
-    for r in results:
-        assert r["laps"] == 1 and not r["off_track"], r
+        obs, _, term, trunc, info = sim.step(a)
+        assert not term.any()
+        if trunc.all():
+            break
+    assert np.all(info["lap"] == 1)
 
 
 def test_smoke_run_behaviour_cloned_and_dagger(smoke_run):
@@ -225,7 +227,7 @@ def test_batched_vec_env_with_random_delays_matches_the_wrapper():
 
 
 def test_pursuit_driver_through_per_car_delays():
-    from agents.ppo_pretrain import pursuit_actions
+    from agents.ppo_pretrain import teacher_actions
     from mpc_gym.vector import BatchedTrackSim
     from mpc_gym.wrappers import CommandHistory
 
@@ -233,7 +235,7 @@ def test_pursuit_driver_through_per_car_delays():
     obs = sim.reset()
     hist = CommandHistory(3, 6)
     for _ in range(1200):
-        a = pursuit_actions(obs, hist.commands, sim.control_dt, delay=sim.delays)
+        a = teacher_actions(obs, hist.commands, sim.task, sim.delays)
         hist.push(a)
         obs, _, term, trunc, info = sim.step(a)
         assert not term.any()

@@ -14,7 +14,7 @@ import pytest
 from mpc_gym.render import (
     ASPHALT,
     OFF_TRACK_COLOUR,
-    REFERENCE_COLOUR,
+    CENTRE_LINE_COLOUR,
     RenderView,
     TrackRenderer,
 )
@@ -64,7 +64,7 @@ def test_frame_shape_dtype_and_size(circle: Track) -> None:
 def test_frame_matches_the_drawn_canvas(renderer: TrackRenderer) -> None:
     import pygame
 
-    img = renderer.render(on_circle(0.3, reference=[[RADIUS, 0.0], [RADIUS, 20.0]]))
+    img = renderer.render(on_circle(0.3, centre_line_ahead=[[RADIUS, 0.0], [RADIUS, 20.0]]))
     # The fast export path must give exactly pygame's own RGB bytes of the canvas.
     expected = np.frombuffer(pygame.image.tobytes(renderer._canvas, "RGB"), np.uint8).reshape(img.shape)
     np.testing.assert_array_equal(img, expected)
@@ -101,16 +101,16 @@ def test_green_overlay_drawn_where_it_should_and_not_when_absent(renderer: Track
     assert count(hud, GREEN) > 20  # the legend names the overlay in its colour
 
 
-def test_yellow_reference_drawn_where_it_should_and_not_when_absent(renderer: TrackRenderer) -> None:
+def test_yellow_centre_line_drawn_where_it_should_and_not_when_absent(renderer: TrackRenderer) -> None:
     # The centre line ahead of a car at angle 0 on the circle: up and curving left.
     ahead = np.linspace(0.0, 0.6, 30)
-    reference = np.stack([RADIUS * np.cos(ahead), RADIUS * np.sin(ahead)], axis=1)
-    with_ref = renderer.render(on_circle(0.0, reference=reference))
+    ahead_pts = np.stack([RADIUS * np.cos(ahead), RADIUS * np.sin(ahead)], axis=1)
+    with_ref = renderer.render(on_circle(0.0, centre_line_ahead=ahead_pts))
     without = renderer.render(on_circle(0.0))
-    assert count(without, REFERENCE_COLOUR) == 0
+    assert count(without, CENTRE_LINE_COLOUR) == 0
     upper_half = with_ref[50:290, 250:420]
-    assert count(upper_half, REFERENCE_COLOUR) > 300
-    assert count(with_ref[310:, 420:], REFERENCE_COLOUR) == 0  # not behind the car
+    assert count(upper_half, CENTRE_LINE_COLOUR) > 300
+    assert count(with_ref[310:, 420:], CENTRE_LINE_COLOUR) == 0  # not behind the car
 
 
 def test_trail_behind_the_car_and_steered_front_wheels_are_drawn(circle: Track) -> None:
@@ -187,7 +187,7 @@ def test_follow_camera_is_car_centred_at_fixed_scale(circle: Track) -> None:
 
 def test_car_far_off_track_nan_and_odd_inputs_do_not_crash(renderer: TrackRenderer) -> None:
     img = renderer.render(RenderView(x=5000.0, y=-3000.0, psi=1.0, speed=float("nan"), cte=float("inf"),
-                                     trail=np.zeros((0, 2)), reference=[[np.nan, 0.0]]))
+                                     trail=np.zeros((0, 2)), centre_line_ahead=[[np.nan, 0.0]]))
     assert img.shape == (600, 800, 3)
     img = renderer.render(RenderView(x=float("nan"), y=0.0, psi=float("nan"), speed=0.0, trail=[[0.0, 0.0]]))
     assert img.shape == (600, 800, 3)

@@ -12,7 +12,7 @@ from mpc_gym.wrappers import (
     CTE_SCALE,
     CommandHistory,
     DelayFeatureObservation,
-    delay_features,
+    policy_features,
     feature_names,
     feature_size,
     pending_slots,
@@ -106,7 +106,7 @@ def test_one_definition_for_single_and_batch():
     hist = np.zeros((1, 2, 2))
     hist[0, 1] = a
     batch = {k: v[None] for k, v in obs.items()}
-    np.testing.assert_array_equal(delay_features(batch, hist)[0], f)
+    np.testing.assert_array_equal(policy_features(batch, hist)[0], f)
 
 
 def test_wrapper_rejects_too_few_slots():
@@ -140,3 +140,34 @@ def test_delay_feature_layout_masks_older_slots_and_appends_the_delay():
     assert np.all(pending[:3] == 0.0)  # 0.15 s = 3 control periods: older slots read zero
     np.testing.assert_allclose(pending[3:], np.array(sent[-3:]), atol=1e-6)
     check_env(env, skip_render_check=True)
+
+
+def _features_as_first_trained(obs, pending):
+    """The policy features exactly as the shipped policies were trained on them (inline copy)."""
+    wp, pose = obs["waypoints"], obs["pose"]
+    n = wp.shape[0]
+    x, y, psi = pose[:, 0:1], pose[:, 1:2], pose[:, 2:3]
+    c, s = np.cos(psi), np.sin(psi)
+    dx, dy = wp[..., 0] - x, wp[..., 1] - y
+    px, py = c * dx + s * dy, -s * dx + c * dy
+    seg = np.diff(wp, axis=1)
+    head = np.arctan2(seg[..., 1], seg[..., 0])
+    seg_len = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
+    turn = (np.diff(head, axis=1) + np.pi) % (2 * np.pi) - np.pi
+    h0 = head[:, 0] - 0.5 * turn[:, 0]
+    cte = np.cos(h0) * (-dy[:, 0]) - np.sin(h0) * (-dx[:, 0])
+    epsi = (psi[:, 0] - h0 + np.pi) % (2 * np.pi) - np.pi
+    curv = turn / (0.5 * (seg_len[:, 1:] + seg_len[:, :-1]))
+    return np.concatenate([obs["speed"].reshape(n, 1) / 44.7, (cte / 5.0)[:, None], epsi[:, None],
+                           np.stack([px, py], axis=2).reshape(n, -1) / 50.0, curv * 10.0,
+                           obs["steering"].reshape(n, 1), obs["throttle"].reshape(n, 1),
+                           pending.reshape(n, -1)], axis=1).astype(np.float32)
+
+
+def test_policy_features_keep_the_numbers_policies_were_trained_on():
+    sim = BatchedTrackSim(4, ["kidney", "technical"], seed=3)
+    obs = sim.reset()
+    pending = np.random.default_rng(0).uniform(-1, 1, (4, 2, 2))
+    for _ in range(30):
+        obs, *_ = sim.step(np.tile([0.1, 0.6], (4, 1)))
+    np.testing.assert_array_equal(policy_features(obs, pending), _features_as_first_trained(obs, pending))

@@ -2,7 +2,7 @@
 
 Frames come from the environment's own ``render_mode="rgb_array"`` renderer; the overlays are
 set every step through ``env.unwrapped.set_overlay`` from the agent's world-frame
-``predicted_path`` / ``reference_path`` (or its ``overlays()``). Written with Pillow.
+``predicted_path`` / ``target_path`` (or its ``overlays()``). Written with Pillow.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def set_agent_overlays(env: Any, agent: Any) -> None:
             if len(pts):
                 base.set_overlay(name, pts, colour)
         return
-    for attr, name, colour in (("predicted_path", "prediction", GREEN), ("reference_path", "reference", YELLOW)):
+    for attr, name, colour in (("predicted_path", "prediction", GREEN), ("target_path", "target", YELLOW)):
         pts = getattr(agent, attr, None)
         if pts is not None and len(pts):
             base.set_overlay(name, np.asarray(pts), colour)

@@ -1,4 +1,10 @@
-"""Waypoint geometry for the MPC: car-frame transform, cubic fit, path sampling, speed profile.
+"""The agents' geometry: frames, curvature, the braking speed profile and the waypoint path.
+
+One module for what every agent re-typed before: the car-frame transform and polyline curvature
+(from :mod:`mpc_gym.geometry`, which the observation wrappers share), the curvature-limited
+speed profile with a braking backward pass (:func:`braking_speed_profile`; not to be confused with
+:func:`mpc_gym.reference.speed_profile`, the lap-time yardstick), the car-frame :class:`Path` the
+MPC samples its targets from, and the cubic fit of the classic controller.
 
 Everything here is plain NumPy and tolerant of degenerate input (fewer than four points,
 duplicates, points behind the car, a path that turns past vertical in the car frame): it returns
@@ -12,28 +18,59 @@ import math
 
 import numpy as np
 
+from mpc_gym.geometry import polyline_curvature, to_car_frame, to_world_frame
+from mpc_gym.task import TaskSpec
+
 __all__ = [
     "to_car_frame",
     "to_world_frame",
+    "polyline_curvature",
+    "along_heading",
+    "rear_axle_offset",
+    "braking_speed_profile",
     "clean_polyline",
     "Path",
     "fit_poly3",
-    "speed_profile",
 ]
 
 
-def to_car_frame(points: np.ndarray, x: float, y: float, psi: float) -> np.ndarray:
-    """World points (M, 2) into the frame at (x, y) with heading psi: x forward, y left."""
-    c, s = math.cos(psi), math.sin(psi)
-    d = np.asarray(points, dtype=float) - (x, y)
-    return np.column_stack((c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]))
+def along_heading(x: float | np.ndarray, y: float | np.ndarray, psi: float | np.ndarray,
+                  distance: float) -> tuple:
+    """The point ``distance`` m ahead of ``(x, y)`` along the heading ``psi`` (negative: behind)."""
+    if np.ndim(psi) == 0:
+        return x + distance * math.cos(psi), y + distance * math.sin(psi)
+    return x + distance * np.cos(psi), y + distance * np.sin(psi)
 
 
-def to_world_frame(points: np.ndarray, x: float, y: float, psi: float) -> np.ndarray:
-    """Inverse of :func:`to_car_frame`."""
-    c, s = math.cos(psi), math.sin(psi)
-    p = np.asarray(points, dtype=float)
-    return np.column_stack((x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]))
+def rear_axle_offset(task: TaskSpec) -> float:
+    """Distance from the rear axle forward to the observed pose point, m: the centre of gravity's
+    ``lr`` on the dynamic plant (its state lives there), 0 on the kinematic one (rear axle)."""
+    return task.vehicle.lr if task.plant == "dynamic" else 0.0
+
+
+def braking_speed_profile(s: np.ndarray, kappa: np.ndarray, v_max: float, a_lat: float, a_brake: float,
+                          v_end: float | None = None, a_grip: float | None = None) -> np.ndarray:
+    """Speed limit at arc lengths ``s`` (..., M) m of curvature ``kappa`` (..., M) 1/m, in m/s.
+
+    ``min(v_max, sqrt(a_lat / |kappa|))``, capped at ``v_end`` at the last point when given (what
+    lies beyond is unknown), then a backward pass so that braking at ``a_brake`` m/s^2 reaches
+    every later limit in time: ``v_i <= sqrt(v_{i+1}^2 + 2 a_brake (s_{i+1} - s_i))``.
+    With ``a_grip`` (m/s^2) braking shares a friction circle with cornering: the deceleration
+    available is ``min(a_brake, sqrt(a_grip^2 - (v^2 kappa)^2))`` (at least 1 m/s^2).
+    Leading axes are a batch.
+    """
+    kappa = np.abs(np.asarray(kappa, dtype=float))
+    v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
+    if v_end is not None:
+        v[..., -1] = np.minimum(v[..., -1], v_end)
+    ds = np.diff(np.asarray(s, dtype=float), axis=-1)
+    for i in range(v.shape[-1] - 2, -1, -1):
+        decel = a_brake
+        if a_grip is not None:
+            a_y = v[..., i + 1] ** 2 * kappa[..., i + 1]
+            decel = np.minimum(a_brake, np.sqrt(np.maximum(a_grip * a_grip - a_y * a_y, 1.0)))
+        v[..., i] = np.minimum(v[..., i], np.sqrt(v[..., i + 1] ** 2 + 2.0 * decel * ds[..., i]))
+    return v
 
 
 def clean_polyline(points: np.ndarray, min_step: float = 1e-3) -> np.ndarray:
@@ -110,15 +147,10 @@ class Path:
         return float(self.s[i] + t_in[i] * math.sqrt(l2[i]))
 
     def curvature(self) -> np.ndarray:
-        """Curvature at the points, 1/m (heading change over the adjacent arc, lightly smoothed)."""
+        """Curvature at the points, 1/m (:func:`polyline_curvature` with the end values repeated,
+        lightly smoothed with a [1/4, 1/2, 1/4] kernel from five points on)."""
         n = len(self.points)
-        if n < 3:
-            return np.zeros(n)
-        kappa = np.zeros(n)
-        dh = np.diff(self.segment_heading)
-        ds = 0.5 * (np.diff(self.s)[:-1] + np.diff(self.s)[1:])
-        kappa[1:-1] = dh / np.maximum(ds, 1e-6)
-        kappa[0], kappa[-1] = kappa[1], kappa[-2]
+        kappa = polyline_curvature(self.points, ends=True)
         if n >= 5:
             kernel = np.array([0.25, 0.5, 0.25])
             inner = np.convolve(kappa, kernel, mode="same")
@@ -157,23 +189,3 @@ def fit_poly3(points: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(coeffs)):
         return np.zeros(4)
     return coeffs
-
-
-def speed_profile(path: Path, v_max: float, a_lat: float, a_brake: float,
-                  a_grip: float | None = None) -> np.ndarray:
-    """Speed limit at the path's points, m/s: ``min(v_max, sqrt(a_lat / |kappa|))`` with a
-    backward pass so that braking at ``a_brake`` m/s^2 reaches every later limit in time.
-
-    With ``a_grip`` (m/s^2) braking shares a friction circle with cornering: the deceleration
-    available at a point is ``min(a_brake, sqrt(a_grip^2 - (v^2 kappa)^2))`` (at least 1 m/s^2).
-    """
-    kappa = np.abs(path.curvature())
-    v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
-    ds = np.diff(path.s)
-    for i in range(len(v) - 2, -1, -1):
-        decel = a_brake
-        if a_grip is not None:
-            a_y = v[i + 1] ** 2 * kappa[i + 1]
-            decel = min(a_brake, math.sqrt(max(a_grip * a_grip - a_y * a_y, 1.0)))
-        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * decel * ds[i]))
-    return v

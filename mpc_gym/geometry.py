@@ -1,0 +1,80 @@
+"""Plane geometry shared by the observation wrappers and the agents: frames and polyline curvature.
+
+Written once, for one point set or a batch: every function takes arrays with optional leading
+batch axes (``points`` (..., M, 2), poses broadcastable to ``points[..., 0, 0]``). Units: metres
+and radians; the car frame has x forward and y left of the pose ``(x, y, psi)``.
+
+The agents' geometry (:mod:`agents.geometry`) re-exports these and adds what only agents use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["to_car_frame", "to_world_frame", "segment_turns", "turn_curvature", "polyline_curvature"]
+
+
+def _pose(x: float | np.ndarray, y: float | np.ndarray, psi: float | np.ndarray) -> tuple[np.ndarray, ...]:
+    """The pose as arrays with a trailing axis to broadcast over a point axis."""
+    return tuple(np.asarray(q, dtype=float)[..., None] for q in (x, y, psi))
+
+
+def to_car_frame(points: np.ndarray, x: float | np.ndarray, y: float | np.ndarray,
+                 psi: float | np.ndarray) -> np.ndarray:
+    """World points (..., M, 2) into the frame at ``(x, y)`` with heading ``psi`` (m, rad).
+
+    ``x``, ``y``, ``psi`` are scalars or arrays of the leading batch shape of ``points``.
+
+    >>> to_car_frame(np.array([[1.0, 1.0]]), 1.0, 0.0, np.pi / 2).round(12)
+    array([[ 1., -0.]])
+    """
+    p = np.asarray(points, dtype=float)
+    x0, y0, h = _pose(x, y, psi)
+    c, s = np.cos(h), np.sin(h)
+    dx, dy = p[..., 0] - x0, p[..., 1] - y0
+    return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=-1)
+
+
+def to_world_frame(points: np.ndarray, x: float | np.ndarray, y: float | np.ndarray,
+                   psi: float | np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_car_frame`: car-frame points (..., M, 2) into the world, m."""
+    p = np.asarray(points, dtype=float)
+    x0, y0, h = _pose(x, y, psi)
+    c, s = np.cos(h), np.sin(h)
+    return np.stack((x0 + c * p[..., 0] - s * p[..., 1], y0 + s * p[..., 0] + c * p[..., 1]), axis=-1)
+
+
+def segment_turns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segment headings (..., M-1) rad, turns between segments (..., M-2) rad wrapped to
+    [-pi, pi), and segment lengths (..., M-1) m (floored at 1 micrometre) of polylines (..., M, 2)."""
+    p = np.asarray(points, dtype=float)
+    seg = np.diff(p, axis=-2)
+    heading = np.arctan2(seg[..., 1], seg[..., 0])
+    length = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
+    turn = (np.diff(heading, axis=-1) + np.pi) % (2 * np.pi) - np.pi
+    return heading, turn, length
+
+
+def turn_curvature(turn: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Curvature at the interior points (..., M-2), 1/m, from :func:`segment_turns`' turns (rad)
+    and segment lengths (m): each turn over the mean length of its two segments."""
+    return turn / (0.5 * (length[..., 1:] + length[..., :-1]))
+
+
+def polyline_curvature(points: np.ndarray, ends: bool = False) -> np.ndarray:
+    """Signed discrete curvature of polylines (..., M, 2), 1/m: the turn at each interior point
+    over the mean length of its two segments, (..., M-2); with ``ends`` the first and last
+    values are repeated at the end points, (..., M) (zeros when M < 3).
+
+    On a regular polygon inscribed in a circle of radius R (turn ``theta`` per vertex) it reads
+    ``theta / (2 R sin(theta / 2))``, 1/R to within ``theta^2 / 24``.
+    """
+    p = np.asarray(points, dtype=float)
+    m = p.shape[-2]
+    if m < 3:
+        return np.zeros(p.shape[:-2] + ((m if ends else 0),))
+    _, turn, length = segment_turns(p)
+    kappa = turn_curvature(turn, length)
+    if not ends:
+        return kappa
+    return np.concatenate((kappa[..., :1], kappa, kappa[..., -1:]), axis=-1)
