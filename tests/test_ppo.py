@@ -181,15 +181,17 @@ def test_pursuit_driver_laps_the_circle_through_the_delay():
     sim = BatchedTrackSim(2, ["circle", "oval"], delay=0.1, randomize_start=False, resample_tracks=False, laps=1)
     obs = sim.reset()
     hist = CommandHistory(2, sim.task.pending_slots)
+    laps = np.full(2, -1)
     for _ in range(2000):
         a = teacher_actions(obs, hist.commands, sim.task)
         assert a.shape == (2, 2) and a.dtype == np.float32
         hist.push(a)
         obs, _, term, trunc, info = sim.step(a)
         assert not term.any()
-        if trunc.all():
+        laps = np.where((laps < 0) & trunc, info["lap"], laps)  # each car's laps when its episode ends
+        if np.all(laps >= 0):
             break
-    assert np.all(info["lap"] == 1)
+    assert np.all(laps == 1)
 
 
 def test_smoke_run_behaviour_cloned_and_dagger(smoke_run):
