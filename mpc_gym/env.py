@@ -38,8 +38,8 @@ def is_off_track(track: Track, s: float | np.ndarray, n: float | np.ndarray) -> 
     return np.where(n >= 0.0, n > track.width_left(s), -n > track.width_right(s))
 
 
-def random_starts(rng: np.random.Generator, length: np.ndarray,
-                  half_width: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def random_starts(rng: np.random.Generator, length: np.ndarray, half_width: Callable[[np.ndarray], np.ndarray],
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Draw random starts for ``len(length)`` cars: (s m, n m, heading rad relative to the track, speed m/s).
 
     Anywhere along the track (``length`` m per car), within a third of the half width at ``s``
@@ -120,8 +120,8 @@ class TrackFollowEnv(gym.Env):
     plant, centre of gravity for the dynamic one.
 
     ## Actuation Delay
-    Commands pass through a FIFO at the physics resolution (`PHYSICS_DT`, 0.01 s): a command issued at time t
-    acts from t + `delay` on (separately for steering and throttle when `steer_delay` /
+    Commands pass through a FIFO at the physics resolution (`PHYSICS_DT`, 0.01 s): a command issued
+    at time t acts from t + `delay` on (separately for steering and throttle when `steer_delay` /
     `throttle_delay` are given). At reset the line holds the neutral command (0, 0). The
     observation's `steering`/`throttle` show what acts now, so the commands still in the pipeline
     are known only to the agent that sent them.
@@ -150,9 +150,9 @@ class TrackFollowEnv(gym.Env):
     ## Arguments
     `track` (built-in name, CSV path, "random:<seed>" or `Track`; default "lakeside"),
     `plant` ("dynamic" or "kinematic"), `delay` (s, default 0.1), `laps` (3), `render_mode`
-    (None, "human", "rgb_array"), `control_dt` (`mpc_gym.task.CONTROL_DT`, 0.05 s), `steer_delay`/`throttle_delay` (s,
-    default `delay`), `vehicle` (`VehicleParams`), `reward_weights` (`RewardWeights`),
-    `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`.
+    (None, "human", "rgb_array"), `control_dt` (s, `mpc_gym.task.CONTROL_DT` = 0.05),
+    `steer_delay`/`throttle_delay` (s, default `delay`), `vehicle` (`VehicleParams`),
+    `reward_weights` (`RewardWeights`), `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

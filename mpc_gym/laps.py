@@ -13,7 +13,8 @@ import numpy as np
 __all__ = ["LapTimer", "arc_step"]
 
 
-def arc_step(s_prev: float | np.ndarray, s_now: float | np.ndarray, track_length: float | np.ndarray) -> float | np.ndarray:
+def arc_step(s_prev: float | np.ndarray, s_now: float | np.ndarray,
+             track_length: float | np.ndarray) -> float | np.ndarray:
     """Signed arc length driven from ``s_prev`` to ``s_now`` (m) on a loop of ``track_length`` m.
 
     The shorter way round: in [-L/2, L/2), so a step over the start line reads as a small step.

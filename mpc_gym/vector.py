@@ -11,8 +11,14 @@ The actuation delay is one value for every car or per car: ``delay`` may be a se
 the simulation's rng) at each of its resets, for training on randomised latency. ``delays`` holds
 the per-car values (s), ``delay`` the largest delay a car can have.
 
+Lap timing is the single env's `mpc_gym.laps.LapTimer` (``lap_timer``), and the shared episode
+rules (off-track test, random starts, time limit, angle wrapping) are `mpc_gym.env`'s functions.
+Seeding follows Gymnasium: the ``seed`` at construction or ``reset(seed=)`` seeds `rng` once and
+later resets continue its stream.
+
 Resetting is explicit (`reset(mask)`); the Stable-Baselines3 `VecEnv` adapter in
-`mpc_gym.sb3_vec_env` adds the auto-reset and the terminal observations SB3 expects.
+`mpc_gym.sb3_vec_env` adds the auto-reset and the terminal observations SB3 expects, and
+`mpc_gym.vector_env.TrackFollowVectorEnv` is the `gymnasium.vector.VectorEnv` over it.
 """
 
 from __future__ import annotations
@@ -259,7 +265,8 @@ class BatchedTrackSim:
         truncated = episode_truncated(self.lap_timer.laps, self.laps, self.time, self.max_time)
         return self.observation(), reward, terminated, truncated, self.info(off_track, rewards)
 
-    def info(self, off_track: np.ndarray | None = None, rewards: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    def info(self, off_track: np.ndarray | None = None,
+             rewards: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
         last_lap_time (s, NaN before the first lap), off_track, time (s), one ``reward_<term>`` per term.
 
