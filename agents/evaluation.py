@@ -158,7 +158,8 @@ class EpisodeBook:
 
     Feed it every step's ``info`` with :meth:`update`; a car's episode ends when it terminates
     (off track), truncates, or stalls, after which its steps are ignored. :meth:`records` turns
-    the books into :class:`EpisodeRecord`\\ s.
+    the books into :class:`EpisodeRecord`\\ s. Per step only what decides the end of an episode
+    is computed (distance, stall, termination); the rest is kept and reduced at the end.
 
     Arguments: ``s0`` start arc lengths (m, (n,)), ``track_length`` (m, scalar or (n,)), ``laps``
     asked for (for ``completion``), ``control_dt`` (s), ``stall_time`` (s; None or 0: no stall
@@ -181,55 +182,40 @@ class EpisodeBook:
         self.laps = int(laps)
         self.stall_steps = int(round(stall_time / control_dt)) if stall_time else 0
         self.alive = np.ones(self.n, dtype=bool)
+        """Cars whose episode is still running."""
         self.off_track = np.zeros(self.n, dtype=bool)
         self.stalled = np.zeros(self.n, dtype=bool)
         self.distance = np.zeros(self.n)
-        self.sim_time = np.zeros(self.n)
-        self.lap = np.zeros(self.n, dtype=np.int64)
-        self.lap_times: list[list[float]] = [[] for _ in range(self.n)]
+        """Distance driven along the centre line so far, m."""
+        self._half = 0.5 * self.length
         self._s = s0.copy()
-        self._distances = [self.distance.copy()]  # after each step (index 0: the start)
-        self._live: list[np.ndarray] = []  # per step: the cars whose episode the step belongs to
-        self._cte: list[np.ndarray] = []
-        self._speed: list[np.ndarray] = []
-
-    def _column(self, info: Mapping[str, Any], key: str) -> np.ndarray:
-        return np.asarray(info[key], dtype=float).reshape(self.n)
+        self._distances = [self.distance]  # after each step (index 0: the start)
+        self._steps: list[tuple[Any, ...]] = []  # per step: (live, cte, speed, lap, last lap time, time)
 
     def update(self, info: Mapping[str, Any], terminated: Any, truncated: Any) -> np.ndarray:
         """Book one step for the cars still driving; return the mask of cars still driving after it.
 
         ``info`` holds ``s``, ``cte`` (m), ``speed`` (m/s), ``lap`` (completed laps), ``time`` (s)
         and the last lap's time ``last_lap_time`` (s, batched sim) or the list ``lap_times``
-        (single env), scalars or (n,) arrays. A lap lasts far longer than a step, so at most one
-        lap completes per step.
+        (single env): (n,) arrays, or scalars for a batch of one. A lap lasts far longer than a
+        step, so at most one lap completes per step.
         """
-        live = self.alive.copy()
-        s = self._column(info, "s")
-        ds = (s - self._s + 0.5 * self.length) % self.length - 0.5 * self.length
-        self._s = np.where(live, s, self._s)
-        self.distance = np.where(live, self.distance + ds, self.distance)
-        self._distances.append(self.distance.copy())
-        self._live.append(live)
-        self._cte.append(self._column(info, "cte"))
-        self._speed.append(self._column(info, "speed"))
-        lap = np.asarray(info["lap"], dtype=np.int64).reshape(self.n)
-        new_lap = np.flatnonzero(live & (lap > self.lap))
-        if new_lap.size:
-            if "last_lap_time" in info:
-                last = self._column(info, "last_lap_time")
-            else:  # the single env's info: the list of lap times so far
-                last = np.array([float(info["lap_times"][-1])])
-            for i in new_lap:
-                self.lap_times[i].append(float(last[i]))
-        self.lap = np.where(live, lap, self.lap)
-        self.sim_time = np.where(live, self._column(info, "time"), self.sim_time)
-        terminated = np.asarray(terminated, dtype=bool).reshape(self.n)
-        truncated = np.asarray(truncated, dtype=bool).reshape(self.n)
-        self.off_track |= live & terminated
-        k = len(self._live)
+        live = self.alive
+        s = np.asarray(info["s"], dtype=float)
+        ds = (s - self._s + self._half) % self.length - self._half
+        self._s = s
+        self.distance = self.distance + ds * live  # + 0 for the cars whose episode has ended
+        self._distances.append(self.distance)
+        if "last_lap_time" in info:
+            last = info["last_lap_time"]
+        else:  # the single env's info: the list of lap times so far
+            last = info["lap_times"][-1] if info["lap_times"] else math.nan
+        self._steps.append((live, info["cte"], info["speed"], info["lap"], last, info["time"]))
+        terminated, truncated = np.asarray(terminated, dtype=bool), np.asarray(truncated, dtype=bool)
+        self.off_track = self.off_track | (live & terminated)
+        k = len(self._steps)
         if self.stall_steps and k >= self.stall_steps:
-            self.stalled |= live & (self.distance - self._distances[k - self.stall_steps] < STALL_DISTANCE)
+            self.stalled = self.stalled | (live & (self.distance - self._distances[k - self.stall_steps] < STALL_DISTANCE))
         self.alive = live & ~(terminated | truncated | self.stalled)
         return self.alive
 
@@ -241,21 +227,22 @@ class EpisodeBook:
         if len(tracks) != self.n:
             raise ValueError(f"records needs one track label per car ({self.n}), got {len(tracks)}")
         solve_ms, failures, raw = solver
-        if self._live:
-            live, cte, speed = np.stack(self._live), np.stack(self._cte), np.stack(self._speed)
-        else:
-            live, cte, speed = np.zeros((0, self.n), bool), np.zeros((0, self.n)), np.zeros((0, self.n))
+        k, n = len(self._steps), self.n
+        cols = list(zip(*self._steps)) if k else [()] * 6
+        live, cte, speed, lap, last, now = (np.array(c, dtype=t).reshape(k, n) for c, t in
+                                            zip(cols, (bool, float, float, np.int64, float, float)))
         out: list[EpisodeRecord] = []
-        for i in range(self.n):
+        for i in range(n):
             rows = live[:, i]
             c, v = np.abs(cte[rows, i]), speed[rows, i]
             if c.size == 0:
                 c, v = np.full(1, math.nan), np.full(1, math.nan)
-            laps = self.lap_times[i]
+            laps_done = np.concatenate(([0], lap[rows, i]))
+            laps = [float(t) for t in last[rows, i][np.diff(laps_done) > 0]]
             out.append(EpisodeRecord(
                 track=str(tracks[i]),
-                laps_completed=int(self.lap[i]),
-                lap_times=list(laps),
+                laps_completed=int(laps_done[-1]),
+                lap_times=laps,
                 best_lap_time=min(laps) if laps else None,
                 mean_speed=float(np.mean(v)),
                 mean_abs_cte=float(np.mean(c)),
@@ -265,7 +252,7 @@ class EpisodeBook:
                 stalled=bool(self.stalled[i]),
                 completion=float(min(max(self.distance[i] / (self.laps * self.length[i]), 0.0), 1.0)),
                 distance=float(self.distance[i]),
-                sim_time=float(self.sim_time[i]),
+                sim_time=float(now[rows, i][-1]) if rows.any() else 0.0,
                 steps=int(np.count_nonzero(rows)),
                 wall_time=float(wall_time),
                 solve_ms=solve_ms,
