@@ -1,0 +1,72 @@
+"""Reward terms and the termination penalty, against hand-computed values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mpc_gym.env import TrackFollowEnv
+from mpc_gym.rewards import RewardWeights, reward_terms
+from mpc_gym.vector import BatchedTrackSim
+
+W = RewardWeights(progress=0.1, cte=0.02, action_rate=0.05, off_track=5.0, tracking=0.08, tracking_scale=0.5)
+
+
+def test_terms_by_hand():
+    r = reward_terms(2.0, 0.5, 0.2, -0.1, False, W)
+    assert r["progress"] == pytest.approx(0.2)                       # 0.1 /m x 2 m
+    assert r["tracking"] == pytest.approx(-0.08 * 2.0 * (1.0 - math.exp(-1.0)))  # |cte| = one scale: 63 %
+    assert r["cte"] == pytest.approx(-0.02 * 0.25)
+    assert r["action_rate"] == pytest.approx(-0.05 * (0.04 + 0.01))
+    assert r["off_track"] == 0.0
+    assert sum(r.values()) == pytest.approx(0.2 - 0.1011392 - 0.005 - 0.0025, abs=1e-6)
+
+
+def test_tracking_term_properties():
+    on_line = reward_terms(1.5, 0.0, 0.0, 0.0, False, W)
+    assert on_line["tracking"] == 0.0                                  # nothing taken back on the line
+    far = reward_terms(1.5, -40.0, 0.0, 0.0, False, W)
+    assert far["tracking"] == pytest.approx(-0.08 * 1.5)               # at most `tracking` per metre
+    assert far["progress"] + far["tracking"] > 0.0                     # driving forward never pays less than 0
+    back = reward_terms(-1.0, 1.0, 0.0, 0.0, False, W)
+    assert back["tracking"] == 0.0 and back["progress"] == pytest.approx(-0.1)
+    # symmetric in the side of the line, and the same for arrays as for floats
+    arr = reward_terms(np.array([2.0, 2.0]), np.array([0.5, -0.5]), 0.0, 0.0, np.array([False, True]), W)
+    assert np.allclose(arr["tracking"], reward_terms(2.0, 0.5, 0.0, 0.0, False, W)["tracking"])
+    assert np.allclose(arr["off_track"], [0.0, -5.0])
+
+
+def test_weights_validation():
+    with pytest.raises(ValueError, match="tracking_scale"):
+        RewardWeights(tracking_scale=0.0)
+    with pytest.raises(ValueError, match="tracking"):
+        RewardWeights(tracking=-1.0)
+
+
+def test_termination_penalty_single_and_batched():
+    # 20 m/s, heading 0.5 rad off the line towards the left edge (6 m away), 0.5 m from it: off within a step or two.
+    start = {"s": 50.0, "n": 5.5, "heading": 0.5, "speed": 20.0}
+    env = TrackFollowEnv("oval", reward_weights=W, delay=0.0)
+    env.reset(seed=0, options=start)
+    half = float(env.track.width_left(50.0))
+    assert 5.5 < half < 7.0
+    for _ in range(20):
+        _, reward, terminated, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+        if terminated:
+            break
+    assert terminated and info["off_track"]
+    assert info["rewards"]["off_track"] == pytest.approx(-5.0)
+    assert reward == pytest.approx(sum(info["rewards"].values()))
+
+    sim = BatchedTrackSim(2, "oval", reward_weights=W, delay=0.0, randomize_start=False)
+    sim.reset(options={k: np.array([v, v if k not in ("n", "heading") else 0.0]) for k, v in start.items()})
+    for _ in range(20):
+        _, rew, term, _, inf = sim.step(np.zeros((2, 2)))
+        if term[0]:
+            break
+    assert term[0] and not term[1]
+    assert inf["reward_off_track"][0] == pytest.approx(-5.0) and inf["reward_off_track"][1] == 0.0
+    terms = [k for k in inf if k.startswith("reward_")]
+    assert rew[0] == pytest.approx(sum(inf[k][0] for k in terms))
