@@ -16,13 +16,15 @@ from pathlib import Path
 
 from benchmarks.suite.highway import highway_check
 from benchmarks.suite.report import highway_paragraph, highway_table
+from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--agents", default="mpc,pure_pursuit", help="comma-separated agent names")
     p.add_argument("--seconds", type=float, default=60.0, help="simulated time, s")
-    p.add_argument("--delay", type=float, default=0.1, help="actuation delay, s (multiple of 0.05)")
+    p.add_argument("--delay", type=float, default=DEFAULT_DELAY,
+                   help=f"actuation delay, s (a multiple of the {CONTROL_DT:g} s policy period)")
     p.add_argument("--seed", type=int, default=0, help="seed of highway-env's reset (start lane and position)")
     p.add_argument("--json", type=Path, default=None, help="also write the records to this file")
     args = p.parse_args(argv)

@@ -250,8 +250,42 @@ def test_highway_adapter_observation_follows_their_lane():
     assert obs["waypoints"].shape == (20, 2)
     steps = np.hypot(*np.diff(obs["waypoints"], axis=0).T)
     assert np.all(np.abs(steps - 5.0) < 0.5)  # 5 m apart along their lane
-    assert abs(info["lane_error"]) < 1e-6  # highway-env starts the car on its lane centre
+    assert abs(info["cte"]) < 1e-6  # highway-env starts the car on its lane centre
     # The rear-axle pose is half a car length behind their centre, heading along the lane.
     assert np.hypot(*(obs["waypoints"][0] - obs["pose"][:2])) < 0.5
-    assert ad.lane.length > 300.0
+    assert ad.track.length > 300.0
+    assert info["s"] == 0.0 and info["lap"] == 0 and info["lap_times"] == [] and info["time"] == 0.0
+    with pytest.raises(ValueError, match="places the car itself"):
+        ad.reset(seed=0, options={"n": 1.0})
     ad.close()
+
+
+def test_highway_adapter_task_is_their_clock_and_car():
+    """The contract agents are built from: kinematic plant, their 5 m car, their 20 Hz step, our delay."""
+    from benchmarks.suite.highway import HighwayRacetrackAdapter
+    from mpc_gym.task import TaskSpec
+
+    ad = HighwayRacetrackAdapter(delay=0.15, seconds=5.0)
+    task = ad.unwrapped.task
+    assert isinstance(task, TaskSpec) and task.plant == "kinematic"
+    # simulation_frequency = policy_frequency = 20 Hz: one 0.05 s physics step per control step.
+    assert task.control_dt == pytest.approx(0.05) and task.physics_dt == pytest.approx(0.05) and task.substeps == 1
+    assert task.steer_delay == task.throttle_delay == pytest.approx(0.15) and task.pending_slots == 3
+    assert task.vehicle.wheelbase == pytest.approx(5.0) and task.vehicle.max_steer == pytest.approx(np.pi / 4)
+    assert (task.waypoint_count, task.waypoint_spacing) == (20, 5.0)
+    for name in ("delay", "control_dt", "vehicle", "plant", "physics_dt"):
+        assert not hasattr(ad, name), name  # agents read the task, nothing else
+    with pytest.raises(ValueError, match="control_dt"):
+        HighwayRacetrackAdapter(control_dt=0.03)
+    ad.close()
+
+
+def test_highway_check_drives_the_one_loop():
+    """A straight-ahead driver: the check's record is the evaluation record's figures, renamed."""
+    from benchmarks.suite.highway import highway_check
+
+    rec = highway_check("straight", seconds=2.0, make_agent=lambda name, env: _Straight())
+    assert rec["error"] is None and rec["steps"] == 40 and rec["sim_time"] == pytest.approx(2.0)
+    assert rec["progress"] > 0 and rec["laps"] == pytest.approx(rec["progress"] / rec["lane_length"])
+    assert rec["max_abs_lane_error"] >= rec["rms_lane_error"] >= rec["mean_abs_lane_error"] >= 0
+    assert rec["solve_ms"] is None and rec["failures"] == 0 and rec["lap_times"] == []

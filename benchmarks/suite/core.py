@@ -14,6 +14,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from mpc_gym.task import DEFAULT_DELAY
+
 from .results import machine, validate_results, versions, write_csv, write_json
 from .runner import Task, run_tasks
 from .spec import Suite
@@ -29,9 +31,9 @@ def suite_tasks(suite: Suite) -> list[Task]:
     tasks = [Task("run", run=r) for r in suite.runs()]
     if suite.highway_check:
         agents = [a for a in HIGHWAY_AGENTS if a in suite.agents] or [suite.agents[0]]
-        tasks += [Task("highway", agent=a, seconds=suite.highway_seconds, delay=0.1) for a in agents]
+        tasks += [Task("highway", agent=a, seconds=suite.highway_seconds, delay=DEFAULT_DELAY) for a in agents]
     if suite.gif and "mpc" in suite.agents:
-        tasks.append(Task("gif", agent="mpc", track="lakeside", plant=suite.plant, delay=0.1))
+        tasks.append(Task("gif", agent="mpc", track="lakeside", plant=suite.plant, delay=DEFAULT_DELAY))
     return tasks
 
 

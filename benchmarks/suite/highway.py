@@ -183,16 +183,6 @@ class HighwayRacetrackAdapter:
         self._s = 0.0
         self._steps = 0
 
-    # Transitional: the attributes agents read before they were built from `task` (issue 8).
-    # Delete these once MPCAgent.for_env and PurePursuitAgent.for_env read `env.unwrapped.task`.
-    plant = property(lambda self: self.task.plant)
-    vehicle = property(lambda self: self.task.vehicle)
-    delay = property(lambda self: self.task.delay)
-    steer_delay = property(lambda self: self.task.steer_delay)
-    throttle_delay = property(lambda self: self.task.throttle_delay)
-    control_dt = property(lambda self: self.task.control_dt)
-    physics_dt = property(lambda self: self.task.physics_dt)
-
     @property
     def unwrapped(self) -> "HighwayRacetrackAdapter":
         return self

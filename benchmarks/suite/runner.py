@@ -14,11 +14,13 @@ import sys
 import time
 import traceback
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import numpy as np
+
+from mpc_gym.task import DEFAULT_DELAY
 
 from .spec import RunSpec
 
@@ -44,7 +46,7 @@ class Task:
     seed: int = 0
     track: str = "lakeside"
     plant: str = "dynamic"
-    delay: float = 0.1
+    delay: float = DEFAULT_DELAY
 
     @property
     def cost(self) -> float:
@@ -98,6 +100,9 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
             make_agent: Callable[[str, Any], Any] | None = None) -> dict[str, Any]:
     """Run one episode of ``spec``; return its record (never raises; errors are recorded).
 
+    The record is :func:`agents.evaluation.run_episode`'s :class:`~agents.evaluation.EpisodeRecord`
+    mapped to :data:`RUN_FIELDS`: the run's identity (agent, track label, plant, delay, seed,
+    laps, kind, track spec), the track length and reference lap time, and ``best_lap_ratio``.
     With ``out_dir``, the per-step trace goes to ``out_dir/traces/<run_id>.npz`` and the record
     names it in ``trace_file`` (relative to ``out_dir``).
     """
@@ -114,8 +119,8 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
     try:
         env = gym.make("mpc_gym/TrackFollow-v0", track=spec.track, plant=spec.plant, delay=spec.delay,
                        laps=spec.laps)
-        base = env.unwrapped
-        vehicle_key = tuple(sorted((f, getattr(base.vehicle, f)) for f in base.vehicle.__dataclass_fields__))
+        vehicle = env.unwrapped.task.vehicle
+        vehicle_key = tuple((f.name, getattr(vehicle, f.name)) for f in fields(vehicle))
         ref, length = reference_time(spec.track, vehicle_key)
         known = {"reference_lap_time": ref, "track_length": length}
         agent = factory(spec.agent, env)
