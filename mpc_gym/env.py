@@ -33,7 +33,7 @@ def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
 
 def is_off_track(track: Track, s: float | np.ndarray, n: float | np.ndarray) -> bool | np.ndarray:
     """True where the point at arc length ``s`` (m), lateral offset ``n`` (m, positive left) is off ``track``."""
-    if np.ndim(n) == 0:  # the single env: plain floats, fast
+    if type(n) is float:  # the single env: plain floats, fast
         return bool(n > track.width_left(s)) if n >= 0.0 else bool(-n > track.width_right(s))
     return np.where(n >= 0.0, n > track.width_left(s), -n > track.width_right(s))
 
@@ -287,7 +287,7 @@ class TrackFollowEnv(gym.Env):
         rewards = reward_terms(ds, self._n, d_steer, d_throttle, off_track, self.reward_weights)
         reward = float(sum(rewards.values()))
         terminated = off_track
-        truncated = bool(episode_truncated(self._lap_timer.laps[0], self.laps, self._time, self.max_time))
+        truncated = episode_truncated(int(self._lap_timer.laps[0]), self.laps, self._time, self.max_time)
         obs = self._observation()
         info = self._info(off_track, rewards)
         if self.render_mode == "human":
@@ -363,7 +363,7 @@ class TrackFollowEnv(gym.Env):
         return min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0)
 
     def _is_off_track(self) -> bool:
-        return is_off_track(self.track, self._s, self._n)
+        return bool(is_off_track(self.track, self._s, self._n))
 
     def _observation(self) -> dict[str, np.ndarray]:
         x, y, psi = self._state[0], self._state[1], self._state[2]
