@@ -201,25 +201,28 @@ def _run_pool(items: list[Task], order: list[int], jobs: int, out: str | None,
               fn: Callable[[Task, str | None], dict[str, Any]] = execute) -> None:
     """Run ``fn(task, out)`` for ``items`` (in ``order``) on spawned workers, ``jobs`` at a time.
 
-    A worker that dies (a crash in compiled code, the OOM killer) breaks the pool; the tasks
-    that were in flight are retried once in a fresh pool, and a task that breaks it twice is
-    recorded as failed ("worker process died").
+    A worker that dies (a crash in compiled code, the OOM killer) breaks the pool. The tasks that
+    were in flight are suspects: each is rerun alone in a pool of one worker, so only the task
+    that kills a worker by itself is recorded as failed ("worker process died"), never a task
+    that happened to run beside it.
     """
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
     queue = list(order)
-    tries = {i: 0 for i in order}
+    suspects: list[int] = []
     ctx = mp.get_context("spawn")
-    while queue:
-        with ProcessPoolExecutor(max_workers=min(jobs, len(queue)), mp_context=ctx, initializer=_quiet) as pool:
+    while queue or suspects:
+        alone = bool(suspects)
+        pending = [suspects.pop(0)] if alone else queue
+        width = 1 if alone else min(jobs, len(queue))
+        with ProcessPoolExecutor(max_workers=width, mp_context=ctx, initializer=_quiet) as pool:
             running: dict[Any, int] = {}
             broken = False
-            while (queue or running) and not broken:
-                while queue and len(running) < jobs:
-                    i = queue.pop(0)
-                    tries[i] += 1
+            while (pending or running) and not broken:
+                while pending and len(running) < width:
+                    i = pending.pop(0)
                     running[pool.submit(fn, items[i], out)] = i
                 finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
                 for fut in finished:
@@ -233,13 +236,12 @@ def _run_pool(items: list[Task], order: list[int], jobs: int, out: str | None,
                     except Exception as exc:  # noqa: BLE001 - a failed task is a result
                         results[i] = _crashed(items[i], exc)
                     bar.update(1)
-            if broken:
-                for i in sorted(running.values(), key=order.index):
-                    if tries[i] >= 2:
-                        results[i] = _crashed(items[i], RuntimeError("worker process died"))
-                        bar.update(1)
-                    else:
-                        queue.insert(0, i)
+            if broken and alone:
+                for i in running.values():
+                    results[i] = _crashed(items[i], RuntimeError("worker process died"))
+                    bar.update(1)
+            elif broken:
+                suspects += sorted(running.values(), key=order.index)
 
 
 def _crashed(task: Task, exc: BaseException) -> dict[str, Any]:
