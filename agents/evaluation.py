@@ -380,7 +380,15 @@ def run_batch(
     if max_steps is None:
         max_steps = int(math.ceil(float(np.max(sim.max_time)) / sim.task.control_dt)) + 1
 
+    parked = np.zeros(n, dtype=bool)
+
     def step(actions: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray, dict]:
+        # A car whose episode has ended would coast on across the map, costing a global projection
+        # every step: park it at rest on its start line (the book no longer reads it).
+        ended = ~book.alive & ~parked
+        if ended.any():
+            sim.reset(ended)
+            parked[ended] = True
         o, _, terminated, truncated, info = sim.step(actions)
         return o, terminated, truncated, info
 

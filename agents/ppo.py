@@ -14,16 +14,15 @@ delay is a feature)::
     obs, info = env.reset(seed=0)
     action, _ = agent.predict(obs)
 
-:func:`evaluate_batched` drives many tracks at once on the batched simulation (same physics) and
+:func:`agents.evaluation.evaluate_batched` drives many tracks at once on the batched simulation (same physics) and
 returns per-track laps, best lap, mean |cte| and off-track, for training-time evaluation.
 """
 
 from __future__ import annotations
 
-import math
 import pickle
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import yaml
@@ -31,7 +30,7 @@ import yaml
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
 from mpc_gym.wrappers import CommandHistory, feature_size, pending_slots, policy_features
 
-__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "evaluate_batched", "export_policy"]
+__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "export_policy"]
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 """Where shipped policies live."""
@@ -184,23 +183,6 @@ class PPOAgent:
         return self.act_batch(batch, deterministic)[0], state
 
 
-def evaluate_batched(act: Callable[[dict[str, np.ndarray]], np.ndarray], reset: Callable[[], None],
-                     tracks: Sequence[Any], **kwargs: Any) -> list[dict[str, Any]]:
-    """`agents.evaluation.evaluate_batched` (same arguments), each record with the old key names
-    added until their readers switch: laps (= laps_completed), best_lap (s, NaN without a lap),
-    mean_cte / max_cte (= mean_abs_cte / max_abs_cte, m), progress (= completion), time (= sim_time, s).
-    """
-    from agents.evaluation import evaluate_batched as evaluate
-
-    out = []
-    for r in evaluate(act, reset, tracks, **kwargs):
-        best = r["best_lap_time"]
-        out.append({**r, "laps": r["laps_completed"], "best_lap": math.nan if best is None else best,
-                    "mean_cte": r["mean_abs_cte"], "max_cte": r["max_abs_cte"], "progress": r["completion"],
-                    "time": r["sim_time"]})
-    return out
-
-
 def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
     """Copy a run's best model into a small shippable policy folder ``dest``.
 
@@ -226,25 +208,15 @@ def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
 
 # Command line: per-track evaluation of a policy folder ----------------------------------------------
 def _default_tracks(group: str) -> list[str]:
-    """Track specs of an evaluation group: built-ins, the shipped lake track or TUM circuits, procedural."""
-    from mpc_gym.track.shipped import LAKE_TRACK, SHIPPED_TRACKS
-    from mpc_gym.track_library import BUILTIN_TRACKS
+    """Track specs of an evaluation group (see :mod:`agents.tracksets`)."""
+    from agents.tracksets import track_group
 
-    if group == "builtin":
-        return list(BUILTIN_TRACKS)
-    if group == "lake":
-        return [LAKE_TRACK]
-    if group == "tumftm":
-        return [name for name in SHIPPED_TRACKS if name != LAKE_TRACK]
-    if group == "procedural":
-        return [f"random:{s}" for s in range(900_001, 900_011)]  # never in a training pool
-    raise ValueError(f"unknown track group {group!r}")
+    return track_group(group)
 
 
 def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """``python -m agents.ppo [--policy DIR] [--groups ...] [--laps N]``: a markdown results table."""
     import argparse
-    import os
     import time
 
     from mpc_gym.reference import reference_lap_time
@@ -252,7 +224,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
 
     p = argparse.ArgumentParser(prog="python -m agents.ppo", description="Drive a PPO policy folder around tracks.")
     p.add_argument("--policy", default=str(DEFAULT_POLICY))
-    p.add_argument("--groups", nargs="+", default=["builtin", "lake", "procedural", "tumftm"])
+    p.add_argument("--groups", nargs="+", default=["builtin", "lake", "procedural", "tumftm"],
+                   help="track groups of agents.tracksets (builtin, lake, train_circuits, heldout, procedural, tumftm)")
     p.add_argument("--tracks", nargs="*", default=None, help="explicit track specs instead of --groups")
     p.add_argument("--laps", type=int, default=3)
     p.add_argument("--plant", default=None, help="default: the policy's training plant")
@@ -268,6 +241,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     elif pending_slots(delay, agent.control_dt) > agent.slots:
         raise ValueError(f"delay {delay} s needs {pending_slots(delay, agent.control_dt)} pending commands; "
                          f"the policy holds {agent.slots}")
+    from agents.evaluation import evaluate_batched
+
     t0 = time.time()
     results = evaluate_batched(agent.act_batch, agent.reset, tracks, plant=plant, delay=delay, laps=args.laps)
     print(f"policy {args.policy}: plant {plant}, delay {delay} s, {args.laps} laps, {time.time() - t0:.1f} s")
@@ -276,9 +251,9 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     for r in results:
         ref = reference_lap_time(make_track(r["track"]))
         r["reference"] = float(ref)
-        name = os.path.basename(r["track"]).removesuffix(".csv")
-        print(f"| {name} | {r['laps']} | {r['best_lap']:.2f} | {ref:.2f} | {r['best_lap'] / ref:.3f} | "
-              f"{r['mean_cte']:.2f} | {r['max_cte']:.2f} | {'yes' if r['off_track'] else 'no'} |")
+        best = r["best_lap_time"] or float("nan")
+        print(f"| {r['track']} | {r['laps_completed']} | {best:.2f} | {ref:.2f} | {best / ref:.3f} | "
+              f"{r['mean_abs_cte']:.2f} | {r['max_abs_cte']:.2f} | {'yes' if r['off_track'] else 'no'} |")
     return results
 
 

@@ -175,9 +175,9 @@ def _reference_times(tracks: Sequence[str]) -> dict[str, float]:
 
 def eval_score(results: list[dict[str, Any]], ref: dict[str, float]) -> float:
     """Higher is better: mean progress, minus one per off-track fraction, plus 0.5 x speed ratio."""
-    prog = np.mean([r["progress"] for r in results])
+    prog = np.mean([r["completion"] for r in results])
     off = np.mean([r["off_track"] for r in results])
-    speed = np.mean([ref.get(r["track"], r["best_lap"]) / r["best_lap"] if r["laps"] and not r["off_track"] else 0.0
+    speed = np.mean([ref[r["track"]] / r["best_lap_time"] if r["best_lap_time"] and not r["off_track"] else 0.0
                      for r in results])
     return float(prog - off + 0.5 * speed)
 
@@ -186,7 +186,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
-    from agents.ppo import PPOAgent, evaluate_batched
+    from agents.evaluation import evaluate_batched
+    from agents.ppo import PPOAgent
 
     run = cfg["run"]
     tracks = list(run["eval_tracks"])
@@ -231,12 +232,12 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             score = eval_score(results, ref)
             row: dict[str, Any] = {
                 "timesteps": self.num_timesteps, "wall_s": round(time.time() - self.t0, 1), "score": round(score, 4),
-                "mean_progress": round(float(np.mean([r["progress"] for r in results])), 4),
+                "mean_progress": round(float(np.mean([r["completion"] for r in results])), 4),
                 "off_track": int(sum(r["off_track"] for r in results)),
-                "mean_cte": round(float(np.mean([r["mean_cte"] for r in results])), 3),
+                "mean_cte": round(float(np.mean([r["mean_abs_cte"] for r in results])), 3),
             }
             for r in results:
-                row[f"lap:{r['track']}"] = round(r["best_lap"], 2)
+                row[f"lap:{r['track']}"] = round(r["best_lap_time"], 2) if r["best_lap_time"] else float("nan")
             self.rows.append(row)
             for key in ("score", "mean_progress", "off_track", "mean_cte"):
                 self.logger.record(f"eval/{key}", row[key])

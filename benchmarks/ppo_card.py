@@ -1,0 +1,140 @@
+"""PPO seeds against the MPC, per track and per track group: the tables of a policy card.
+
+    python benchmarks/ppo_card.py --policies runs/scratch-s0 runs/scratch-s1 runs/scratch-s2
+    python benchmarks/ppo_card.py --policies agents/policies/ppo --groups heldout procedural --laps 2
+
+Every policy folder drives every track of the groups (``agents.tracksets``) at once on the batched
+simulation, from the start line at rest, with the delay given (default 0.1 s); the default MPC
+drives the same tracks in the single environment (same physics, same start). Printed in markdown:
+per track, the MPC's best lap and mean |cte|, and the PPO seeds' clean laps, best lap and mean
+|cte| as mean +- standard deviation over the seeds; per group, the share of (track, seed) runs with
+at least 2 and 3 clean laps, and the medians over tracks of PPO/MPC mean |cte| and best lap.
+A "clean lap" is a completed lap: leaving the track ends the episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, Sequence
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+from agents.tracksets import track_group
+from mpc_gym.task import DEFAULT_DELAY
+
+DEFAULT_GROUPS = ("builtin", "lake", "train_circuits", "heldout", "procedural")
+
+
+def ppo_records(policy: str | Path, tracks: Sequence[str], delay: float, laps: int) -> list[dict[str, Any]]:
+    """One evaluation record per track for the policy folder ``policy`` (batched simulation)."""
+    from agents.evaluation import evaluate_batched
+    from agents.ppo import PPOAgent
+
+    agent = PPOAgent.load(policy, batch=len(tracks))
+    agent.set_delay(delay)
+    plant = agent.config["run"]["plant"]
+    return list(evaluate_batched(agent.act_batch, agent.reset, tracks, plant=plant, delay=delay, laps=laps))
+
+
+def _mpc_one(args: tuple[str, float, int]) -> dict[str, Any]:
+    import gymnasium as gym
+
+    import mpc_gym  # noqa: F401  (registers the env id in a worker process)
+    from agents.evaluation import run_episode
+    from agents.mpc import MPCAgent
+
+    track, delay, laps = args
+    env = gym.make("mpc_gym/TrackFollow-v0", track=track, delay=delay, laps=laps)
+    record, _ = run_episode(MPCAgent.for_env(env), env, seed=0)
+    env.close()
+    return dict(record, track=track)
+
+
+def mpc_records(tracks: Sequence[str], delay: float, laps: int, jobs: int) -> list[dict[str, Any]]:
+    """The default MPC's record per track (single env, start line at rest), ``jobs`` processes."""
+    work = [(t, delay, laps) for t in tracks]
+    if jobs <= 1:
+        return [_mpc_one(w) for w in work]
+    with ProcessPoolExecutor(jobs) as pool:
+        return list(pool.map(_mpc_one, work))
+
+
+def _pm(values: Sequence[float], fmt: str) -> str:
+    vals = [v for v in values if v is not None and np.isfinite(v)]
+    if not vals:
+        return "-"
+    if len(vals) == 1:
+        return format(vals[0], fmt)
+    return f"{format(float(np.mean(vals)), fmt)} ± {format(float(np.std(vals)), fmt)}"
+
+
+def tables(groups: dict[str, list[str]], mpc: dict[str, dict], ppo: list[dict[str, dict]], laps: int) -> str:
+    """Markdown: a summary table over groups, then one table per group."""
+    out = ["| group | tracks | PPO runs with >= 2 clean laps | with >= 3 | MPC tracks with all laps | "
+           "median PPO/MPC mean abs cte | median PPO/MPC best lap |", "|---|---:|---:|---:|---:|---:|---:|"]
+    detail: list[str] = []
+    for name, tracks in groups.items():
+        runs = [(t, seed[t]) for t in tracks for seed in ppo]
+        two = sum(r["laps_completed"] >= 2 for _, r in runs)
+        three = sum(r["laps_completed"] >= 3 for _, r in runs)
+        mpc_full = sum(mpc[t]["laps_completed"] >= laps for t in tracks)
+        cte_ratio, lap_ratio = [], []
+        for t in tracks:
+            m = mpc[t]
+            for seed in ppo:
+                r = seed[t]
+                if r["laps_completed"] >= 1 and m["best_lap_time"]:
+                    cte_ratio.append(r["mean_abs_cte"] / m["mean_abs_cte"])
+                    lap_ratio.append(r["best_lap_time"] / m["best_lap_time"])
+        med = lambda v: f"{np.median(v):.2f}" if v else "-"  # noqa: E731
+        out.append(f"| {name} | {len(tracks)} | {two}/{len(runs)} ({100 * two / len(runs):.0f}%) | "
+                   f"{three}/{len(runs)} | {mpc_full}/{len(tracks)} | {med(cte_ratio)} | {med(lap_ratio)} |")
+        detail += ["", f"**{name}** ({laps} laps asked; PPO: mean ± std over {len(ppo)} seeds, best lap over "
+                   "the seeds that lapped)", "",
+                   "| track | MPC best lap (s) | MPC mean abs cte (m) | PPO clean laps per seed | PPO best lap (s) | "
+                   "PPO mean abs cte (m) |", "|---|---:|---:|---|---:|---:|"]
+        for t in tracks:
+            m = mpc[t]
+            rs = [seed[t] for seed in ppo]
+            mlap = f"{m['best_lap_time']:.2f}" if m["best_lap_time"] else "-"
+            detail.append(f"| {t} | {mlap} | {m['mean_abs_cte']:.3f} | "
+                          f"{' / '.join(str(r['laps_completed']) for r in rs)} | "
+                          f"{_pm([r['best_lap_time'] for r in rs if r['best_lap_time']], '.2f')} | "
+                          f"{_pm([r['mean_abs_cte'] for r in rs], '.3f')} |")
+    return "\n".join(out + detail)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--policies", nargs="+", required=True, help="policy or run folders (one per seed)")
+    p.add_argument("--groups", nargs="+", default=list(DEFAULT_GROUPS), help="groups of agents.tracksets")
+    p.add_argument("--delay", type=float, default=DEFAULT_DELAY, help="actuation delay, s")
+    p.add_argument("--laps", type=int, default=3)
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes for the MPC runs")
+    p.add_argument("--json", type=Path, default=None, help="also write every record here")
+    args = p.parse_args(argv)
+    groups = {g: track_group(g) for g in args.groups}
+    tracks = list(dict.fromkeys(t for ts in groups.values() for t in ts))
+    t0 = time.time()
+    ppo = [{r["track"]: r for r in ppo_records(pol, tracks, args.delay, args.laps)} for pol in args.policies]
+    t_ppo = time.time() - t0
+    mpc = {r["track"]: r for r in mpc_records(tracks, args.delay, args.laps, args.jobs)}
+    print(f"{len(args.policies)} PPO policies x {len(tracks)} tracks in {t_ppo:.0f} s; MPC in "
+          f"{time.time() - t0 - t_ppo:.0f} s; delay {args.delay} s, {args.laps} laps\n")
+    print(tables(groups, mpc, ppo, args.laps))
+    result = {"policies": [str(x) for x in args.policies], "delay": args.delay, "laps": args.laps,
+              "groups": groups, "mpc": mpc, "ppo": ppo}
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1, default=float))
+    return result
+
+
+if __name__ == "__main__":
+    main()
