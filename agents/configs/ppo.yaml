@@ -65,24 +65,33 @@ dynamic_delays:
     delay_choices: [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
     max_pending: 6
 
-# PPO from scratch: no cloning, no teacher, only the environment's reward (see the policy card).
+# PPO from scratch: no cloning, no teacher, only the environment's reward (see the policy card
+# agents/policies/ppo/README.md for what mattered). Training tracks: built-ins, the lake track, the
+# 12 training circuits of agents/tracksets.py and a rolling pool of procedural tracks; the 8 held-out
+# circuits never appear here (a test checks).
 scratch:
   run:
-    total_timesteps: 30_000_000
+    total_timesteps: 15_000_000
     max_wall_s: 1740            # 29 min of learning: the 30-minute budget with the final evaluation
-    delay_choices: [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
+    n_envs: 1024                # many cars per update: the batched sim's cost is per track group
+    train_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Austin, Catalunya, IMS,
+                   MexicoCity, MoscowRaceway, Norisring, Nuerburgring, Oschersleben, SaoPaulo, Sepang,
+                   Shanghai, Sochi]
+    delay_choices: [0.0, 0.05, 0.1, 0.1, 0.15, 0.2, 0.25, 0.3]   # 0.1 s listed twice: twice the weight
     max_pending: 6
     reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 5.0}
+    eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Catalunya]   # training tracks only
     eval_freq: 2_000_000
     pretrain: {enabled: false}
   ppo:
+    n_steps: 16                 # x 1024 cars = 16384 samples per update
+    batch_size: 1024            # 16 minibatches x 8 epochs = 128 gradient steps per update
+    n_epochs: 8
     learning_rate: 3.0e-4
     lr_schedule: linear
     gamma: 0.99
-    n_epochs: 5
   policy:
     log_std_init: -1.0
-    net_arch: {pi: [256, 256], vf: [256, 256]}
 
 # A few hundred steps with a tiny network (tests, CI).
 smoke:
