@@ -55,7 +55,7 @@ def write_screenshot(
     target_speed: float = 20.0,
     agent: str = "mpc",
 ) -> Path:
-    """Drive ``steps`` control steps (0.05 s each) and save the last frame as a PNG; returns its path.
+    """Drive ``steps`` control steps (`mpc_gym.task.CONTROL_DT` each) and save the last frame as a PNG; returns its path.
 
     ``agent``: ``"mpc"`` (agents.mpc.MPCAgent) or ``"pursuit"`` (pure pursuit at ``target_speed`` m/s).
     """

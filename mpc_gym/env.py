@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .delay import PHYSICS_DT, DelayLine, resolve_timing
+from .geometry import wrap_angle
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
@@ -24,11 +25,6 @@ START_HEADING = 0.1
 """Random starts: heading within +- this of the track's, rad."""
 START_SPEED = 20.0
 """Random starts: speed drawn from [0, this), m/s."""
-
-
-def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
-    """Wrap an angle (a float or an array) to [-pi, pi), rad."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def is_off_track(track: Track, s: float | np.ndarray, n: float | np.ndarray) -> bool | np.ndarray:
@@ -313,8 +309,13 @@ class TrackFollowEnv(gym.Env):
             self._renderer = None
 
     # Overlays for agents ---------------------------------------------------------------------
-    def set_overlay(self, name: str, points: np.ndarray, color: tuple[int, int, int] = (0, 200, 0)) -> None:
-        """Draw a world-frame path (P, 2) m on the next frames, e.g. an MPC's predicted path (green)."""
+    def set_overlay(self, name: str, points: np.ndarray, color: tuple[int, int, int] | None = None) -> None:
+        """Draw a world-frame path (P, 2) m on the next frames, e.g. an MPC's predicted path
+        (``color`` RGB, default `mpc_gym.render.PREDICTION_COLOUR`, green)."""
+        if color is None:
+            from .render import PREDICTION_COLOUR  # render.py imports pygame only when drawing
+
+            color = PREDICTION_COLOUR
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise ValueError(f"overlay points must have shape (P, 2), got {pts.shape}")

@@ -9,9 +9,16 @@ The agents' geometry (:mod:`agents.geometry`) re-exports these and adds what onl
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["to_car_frame", "to_world_frame", "segment_turns", "turn_curvature", "polyline_curvature"]
+__all__ = ["wrap_angle", "to_car_frame", "to_world_frame", "segment_turns", "turn_curvature", "polyline_curvature"]
+
+
+def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an angle (a float or an array) to [-pi, pi), rad."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _pose(x: float | np.ndarray, y: float | np.ndarray, psi: float | np.ndarray) -> tuple[np.ndarray, ...]:
@@ -51,7 +58,7 @@ def segment_turns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     seg = np.diff(p, axis=-2)
     heading = np.arctan2(seg[..., 1], seg[..., 0])
     length = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
-    turn = (np.diff(heading, axis=-1) + np.pi) % (2 * np.pi) - np.pi
+    turn = wrap_angle(np.diff(heading, axis=-1))
     return heading, turn, length
 
 

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from .geometry import wrap_angle
+
 __all__ = [
     "RenderView",
     "TrackRenderer",
@@ -174,7 +176,7 @@ class _TrackGeometry:
         heading = np.unwrap(np.asarray(track.heading(s), dtype=float).reshape(n))
         # Curvature from the heading's finite difference (the wrap-around step closes the loop).
         dpsi = np.roll(heading, -1) - heading
-        dpsi = (dpsi + math.pi) % (2.0 * math.pi) - math.pi
+        dpsi = wrap_angle(dpsi)
         kappa = np.abs(dpsi) / (length / n)
         # Kerbs on both sides through a corner, widened by a few metres so they start before it.
         corner = kappa > 1.0 / _KERB_MAX_RADIUS

@@ -45,7 +45,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .geometry import segment_turns, to_car_frame, turn_curvature
+from .geometry import segment_turns, to_car_frame, turn_curvature, wrap_angle
 from .task import CONTROL_DT
 
 __all__ = [
@@ -173,7 +173,7 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
     tx, ty = np.cos(heading0), np.sin(heading0)
     dx0, dy0 = wp[:, 0, 0] - pose[:, 0], wp[:, 0, 1] - pose[:, 1]
     cte = tx * (-dy0) - ty * (-dx0)  # car across the tangent, positive left, m
-    epsi = (psi[:, 0] - heading0 + np.pi) % (2 * np.pi) - np.pi
+    epsi = wrap_angle(psi[:, 0] - heading0)
     curvature = turn_curvature(turn, seg_len)
     points = local.reshape(n, -1)
     if delay is not None:

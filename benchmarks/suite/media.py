@@ -37,7 +37,7 @@ def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plan
                 delay: float = 0.1, every: int = 4, size: tuple[int, int] = (480, 360)) -> Path:
     """Drive one lap of ``track`` with ``agent`` and write ``out_dir/<agent>_lap.gif``.
 
-    One frame every ``every`` control steps (0.05 s each), played back in real time.
+    One frame every ``every`` control steps (``task.control_dt`` each), played back in real time.
     """
     import gymnasium as gym
     from PIL import Image
@@ -60,6 +60,7 @@ def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plan
         if frame is not None:
             frames.append(Image.fromarray(np.asarray(frame)).convert("P", palette=Image.ADAPTIVE, colors=96))
 
+    control_dt = env.unwrapped.task.control_dt
     try:
         policy = make_agent(agent, env)
         run_episode(policy, env, seed=0, on_step=on_step)
@@ -68,7 +69,6 @@ def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plan
     if not frames:
         raise RuntimeError("the renderer produced no frames")
     out = Path(out_dir) / f"{agent}_lap.gif"
-    control_dt = 0.05
     frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(1000 * control_dt * every),
                    loop=0, optimize=True)
     return out
