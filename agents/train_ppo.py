@@ -32,7 +32,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import numpy as np
 import yaml
 
-__all__ = ["CONFIG_PATH", "load_config", "make_training_env", "make_model", "train", "main"]
+__all__ = ["CONFIG_PATH", "load_config", "wrapper_config", "make_training_env", "make_model", "train", "main"]
 
 CONFIG_PATH = Path(__file__).resolve().parent / "configs" / "ppo.yaml"
 """The default hyperparameter file."""
@@ -106,6 +106,14 @@ def wrapper_kwargs(run: dict[str, Any]) -> dict[str, Any]:
     if slots < need:
         raise ValueError(f"run.max_pending={slots} cannot hold the {need} commands of a {max(choices)} s delay")
     return {"slots": slots, "delay_feature": True}
+
+
+def wrapper_config(run: dict[str, Any]) -> dict[str, Any]:
+    """The ``wrapper`` section a policy folder's config.yaml carries: observation layout and clock."""
+    from mpc_gym.task import CONTROL_DT, WAYPOINT_COUNT, WAYPOINT_SPACING
+
+    return {"waypoint_count": WAYPOINT_COUNT, "waypoint_spacing": WAYPOINT_SPACING, "control_dt": CONTROL_DT,
+            **wrapper_kwargs(run)}
 
 
 def make_training_env(cfg: dict[str, Any]):
@@ -257,10 +265,7 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.bar.set_postfix(score=f"{score:.3f}", best=f"{self.best:.3f}", off=row["off_track"])
             plot_learning_curve(run_dir)
 
-    from mpc_gym.task import CONTROL_DT, WAYPOINT_COUNT, WAYPOINT_SPACING
-
-    cfg["wrapper"] = {"waypoint_count": WAYPOINT_COUNT, "waypoint_spacing": WAYPOINT_SPACING, "control_dt": CONTROL_DT,
-                      **wrapper_kwargs(run)}
+    cfg["wrapper"] = wrapper_config(run)
     return TrainCallback()
 
 

@@ -256,3 +256,67 @@ def test_delay_feature_agent_takes_the_env_delay_and_rejects_longer_ones():
     assert agent.delays[0] == pytest.approx(0.25)
     with pytest.raises(ValueError, match="needs 7 pending commands; the policy holds 6"):
         agent.check_env(TrackFollowEnv("circle", delay=0.35))
+
+
+# From scratch: no cloning, no teacher --------------------------------------------------------------
+TINY_SCRATCH = ["run.n_envs=8", "run.procedural=1", "run.refresh_every=0", "run.train_tracks=[circle, oval]",
+                "run.eval_tracks=[circle]", "run.eval_laps=1", "run.eval_freq=256", "run.max_wall_s=null",
+                "ppo.n_steps=32", "ppo.batch_size=64", "ppo.n_epochs=1", "policy.net_arch={pi: [8], vf: [8]}"]
+
+
+def test_scratch_config_has_no_teacher_and_no_heldout_circuit():
+    from agents.tracksets import HELDOUT_CIRCUITS, UNSEEN_PROCEDURAL
+    from agents.train_ppo import load_config
+
+    cfg = load_config(task="scratch")
+    run = cfg["run"]
+    assert run["pretrain"]["enabled"] is False
+    used = set(run["train_tracks"]) | set(run["eval_tracks"])
+    assert not used & set(HELDOUT_CIRCUITS) and not used & set(UNSEEN_PROCEDURAL)
+    assert max(run["delay_choices"]) == 0.3 and run["max_pending"] == 6   # one policy for the 0-0.3 s sweep
+
+
+def test_scratch_smoke_training_saves_reloads_and_acts(tmp_path):
+    from agents.ppo import PPOAgent
+    from agents.train_ppo import main
+
+    out = tmp_path / "scratch"
+    main(["--task", "scratch", "--out", str(out), "--timesteps", "512", *sum((["--set", s] for s in TINY_SCRATCH), [])])
+    summary = yaml.safe_load((out / "summary.yaml").read_text())
+    assert "bc_samples" not in summary and summary["timesteps"] >= 512       # no cloning happened
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    assert cfg["wrapper"]["delay_feature"] is True and cfg["wrapper"]["slots"] == 6
+    env = TrackFollowEnv("circle", delay=0.25)
+    agent = PPOAgent.load(out, env=env)                                      # takes the env's delay
+    obs, _ = env.reset(seed=0)
+    for k in range(10):
+        action, _ = agent.predict(obs, episode_start=np.array([k == 0]))
+        assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+        obs, *_ = env.step(action)
+
+
+def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path):
+    from agents.ppo import PPOAgent
+    from agents.train_ppo import load_config, make_model, make_training_env, wrapper_config
+
+    cfg = load_config(task="scratch", sets=TINY_SCRATCH)
+    venv = make_training_env(cfg)
+    model = make_model(cfg, venv)
+    model.learn(512)
+    cfg["wrapper"] = wrapper_config(cfg["run"])
+    before = PPOAgent(model, venv.obs_rms, cfg, clip_obs=venv.clip_obs, epsilon=venv.epsilon)
+    model.save(tmp_path / "model.zip")
+    venv.save(tmp_path / "vecnormalize.pkl")
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+    env = TrackFollowEnv("oval", delay=0.1)
+    after = PPOAgent.load(tmp_path, env=env)
+    before.set_delay(0.1)
+    obs, _ = env.reset(seed=3, options={"randomize": True})
+    for k in range(30):
+        a0, _ = before.predict(obs, episode_start=np.array([k == 0]))
+        a1, _ = after.predict(obs, episode_start=np.array([k == 0]))
+        np.testing.assert_array_equal(a0, a1)
+        obs, _, terminated, truncated, _ = env.step(a0)
+        if terminated or truncated:
+            break
+    assert k >= 5
