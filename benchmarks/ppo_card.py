@@ -111,6 +111,16 @@ def tables(groups: dict[str, list[str]], mpc: dict[str, dict], ppo: list[dict[st
     return "\n".join(out + detail)
 
 
+def _cached_mpc(path: Path | None, tracks: Sequence[str], delay: float, laps: int) -> dict[str, dict] | None:
+    """The MPC records of ``path`` when it covers ``tracks`` at ``delay`` s and ``laps`` (else None)."""
+    if path is None or not path.is_file():
+        return None
+    doc = json.loads(path.read_text())
+    if doc.get("delay") != delay or doc.get("laps") != laps or not set(tracks) <= set(doc.get("mpc", {})):
+        return None
+    return doc["mpc"]
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--policies", nargs="+", required=True, help="policy or run folders (one per seed)")
@@ -119,13 +129,19 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--laps", type=int, default=3)
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes for the MPC runs")
     p.add_argument("--json", type=Path, default=None, help="also write every record here")
+    p.add_argument("--mpc-cache", type=Path, default=None,
+                   help="JSON of MPC records: read when it holds every track at this delay and laps, else written")
     args = p.parse_args(argv)
     groups = {g: track_group(g) for g in args.groups}
     tracks = list(dict.fromkeys(t for ts in groups.values() for t in ts))
     t0 = time.time()
     ppo = [{r["track"]: r for r in ppo_records(pol, tracks, args.delay, args.laps)} for pol in args.policies]
     t_ppo = time.time() - t0
-    mpc = {r["track"]: r for r in mpc_records(tracks, args.delay, args.laps, args.jobs)}
+    mpc = _cached_mpc(args.mpc_cache, tracks, args.delay, args.laps)
+    if mpc is None:
+        mpc = {r["track"]: r for r in mpc_records(tracks, args.delay, args.laps, args.jobs)}
+        if args.mpc_cache:
+            args.mpc_cache.write_text(json.dumps({"delay": args.delay, "laps": args.laps, "mpc": mpc}, indent=1))
     print(f"{len(args.policies)} PPO policies x {len(tracks)} tracks in {t_ppo:.0f} s; MPC in "
           f"{time.time() - t0 - t_ppo:.0f} s; delay {args.delay} s, {args.laps} laps\n")
     print(tables(groups, mpc, ppo, args.laps))
