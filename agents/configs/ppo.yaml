@@ -79,17 +79,17 @@ scratch:
                    Shanghai, Sochi]
     delay_choices: [0.0, 0.05, 0.1, 0.1, 0.15, 0.2, 0.25, 0.3]   # 0.1 s listed twice: twice the weight
     max_pending: 6
-    reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 5.0}
+    reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 20.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Catalunya]   # training tracks only
     eval_freq: 2_000_000
     pretrain: {enabled: false}
   ppo:
     n_steps: 16                 # x 1024 cars = 16384 samples per update
-    batch_size: 1024            # 16 minibatches x 8 epochs = 128 gradient steps per update
-    n_epochs: 8
+    batch_size: 1024            # 16 minibatches x 5 epochs = 80 gradient steps per update
+    n_epochs: 5
     learning_rate: 3.0e-4
     lr_schedule: linear
-    gamma: 0.99
+    gamma: 0.998                # a 25 s horizon: a crash 20 s ahead must still cost more than speed gains
   policy:
     log_std_init: -1.0
 
