@@ -22,6 +22,7 @@ from .vehicle import PLANTS, VehicleParams
 
 __all__ = [
     "TaskSpec",
+    "pending_slots",
     "CONTROL_DT",
     "DEFAULT_DELAY",
     "WAYPOINT_COUNT",
@@ -37,6 +38,16 @@ WAYPOINT_COUNT = 20
 """Default number of centre-line waypoints in the observation."""
 WAYPOINT_SPACING = 5.0
 """Default spacing of the observation's waypoints along the centre line, m."""
+
+
+def pending_slots(delay: float, control_dt: float) -> int:
+    """Number of past commands still (at least partly) in the pipeline: ceil(delay / control_dt).
+
+    ``delay`` and ``control_dt`` in s; 0.1 s at 20 Hz gives 2.
+    """
+    if control_dt <= 0 or delay < 0:
+        raise ValueError(f"need control_dt > 0 s and delay >= 0 s, got {control_dt!r}, {delay!r}")
+    return int(math.ceil(delay / control_dt - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -111,7 +122,7 @@ class TaskSpec:
     @property
     def pending_slots(self) -> int:
         """Past commands still (at least partly) in the pipeline: ceil(delay / control_dt)."""
-        return int(math.ceil(self.delay / self.control_dt - 1e-9))
+        return pending_slots(self.delay, self.control_dt)
 
     @property
     def horizon(self) -> float:

@@ -38,7 +38,6 @@ Stable-Baselines3 VecEnv in :mod:`mpc_gym.sb3_vec_env` calls it for all cars at 
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -46,7 +45,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .geometry import segment_turns, to_car_frame, turn_curvature, wrap_angle
-from .task import CONTROL_DT
+from .task import CONTROL_DT, pending_slots
 
 __all__ = [
     "SPEED_SCALE",
@@ -73,16 +72,6 @@ CURVATURE_SCALE = 10.0
 """Curvature multiplier, m (so a 10 m radius reads 1)."""
 DELAY_SCALE = 0.1
 """Delay divisor, s (so 100 ms reads 1)."""
-
-
-def pending_slots(delay: float, control_dt: float) -> int:
-    """Number of past commands still (at least partly) in the pipeline: ceil(delay / control_dt).
-
-    ``delay`` and ``control_dt`` in s; 0.1 s at 20 Hz gives 2.
-    """
-    if control_dt <= 0 or delay < 0:
-        raise ValueError(f"need control_dt > 0 s and delay >= 0 s, got {control_dt!r}, {delay!r}")
-    return int(math.ceil(delay / control_dt - 1e-9))
 
 
 def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False) -> int:
