@@ -4,7 +4,7 @@
     python -m agents.train_ppo --timesteps 2e6 --seed 1 --out runs/ppo-s1
     python -m agents.train_ppo --task kinematic --delay 0.12
     python -m agents.train_ppo --set ppo.n_epochs=5 --set run.reward_weights.cte=0.05
-    python -m agents.train_ppo --config agents/policies/ppo_dynamic/config.yaml   # re-run a resolved config
+    python -m agents.train_ppo --config agents/policies/ppo/config.yaml   # re-run a resolved config
 
 Hyperparameters come from ``agents/configs/ppo.yaml`` (``default`` deep-merged with the task
 entry, then the command line). Each run folder holds ``model.zip`` + ``vecnormalize.pkl`` (the
@@ -116,8 +116,11 @@ def wrapper_config(run: dict[str, Any]) -> dict[str, Any]:
             **wrapper_kwargs(run)}
 
 
-def make_training_env(cfg: dict[str, Any]):
-    """The normalised training VecEnv (VecNormalize over VecMonitor over the chosen VecEnv)."""
+def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
+    """The normalised training VecEnv (VecNormalize over VecMonitor over the chosen VecEnv).
+
+    ``stats``: a run's saved normalisation statistics to continue from (``--resume``).
+    """
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from mpc_gym.rewards import RewardWeights
@@ -147,6 +150,10 @@ def make_training_env(cfg: dict[str, Any]):
     else:
         raise ValueError(f"run.vec_env must be batched, dummy or subproc, got {run['vec_env']!r}")
     norm = run["normalize"]
+    if stats is not None:
+        normalized = VecNormalize.load(str(stats), VecMonitor(venv))
+        normalized.training = True
+        return normalized
     return VecNormalize(VecMonitor(venv), norm_obs=bool(norm["norm_obs"]), norm_reward=bool(norm["norm_reward"]),
                         clip_obs=float(norm["clip_obs"]), gamma=float(cfg["ppo"]["gamma"]))
 
@@ -214,6 +221,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.t0 = time.time()
 
         def _on_training_start(self) -> None:
+            freq = int(run["eval_freq"])
+            self.next_eval = (self.num_timesteps // freq + 1) * freq  # a resumed run goes on from its step count
             self.bar = tqdm(total=total, unit="step", unit_scale=True, smoothing=0.05, mininterval=2.0,
                             desc=f"PPO {cfg['task']} seed {run['seed']}")
             if run.get("pretrain", {}).get("enabled", False):
@@ -297,8 +306,13 @@ def plot_learning_curve(run_dir: Path) -> None:
 
 
 # Entry points -------------------------------------------------------------------------------------
-def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) -> Path:
-    """Train with a resolved config into ``run_dir``; returns the folder."""
+def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
+          resume: str | Path | None = None) -> Path:
+    """Train with a resolved config into ``run_dir``; returns the folder.
+
+    ``resume``: a finished run folder to continue (its final model and statistics) up to
+    ``run.total_timesteps`` steps in all, for another ``run.max_wall_s``; no pretraining then.
+    """
     import torch
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.utils import set_random_seed
@@ -309,8 +323,18 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) 
     run_dir.mkdir(parents=True, exist_ok=True)
     set_random_seed(int(run["seed"]))
     total = int(float(run["total_timesteps"]))
-    venv = make_training_env(cfg)
-    model = make_model(cfg, venv)
+    if resume is not None:
+        from stable_baselines3 import PPO
+
+        resume = Path(resume)
+        venv = make_training_env(cfg, stats=resume / "final_vecnormalize.pkl")
+        model = PPO.load(resume / "final_model.zip", env=venv, device="cpu")
+        total = max(total - int(model.num_timesteps), 1)
+        run["pretrain"] = {**(run.get("pretrain") or {}), "enabled": False}
+        cfg["resumed_from"] = {"run": str(resume), "timesteps": int(model.num_timesteps)}
+    else:
+        venv = make_training_env(cfg)
+        model = make_model(cfg, venv)
     model.set_logger(configure(str(run_dir), ["csv"]))
     callback = _make_callbacks(cfg, run_dir, venv, total)
     callbacks: list[Any] = [callback]
@@ -336,7 +360,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) 
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     (run_dir / "command.txt").write_text((command or "python -m agents.train_ppo") + "\n")
     t0 = time.time()
-    model.learn(total_timesteps=total, callback=callbacks)
+    model.learn(total_timesteps=total, callback=callbacks, reset_num_timesteps=resume is None)
     wall = time.time() - t_pre
     model.save(run_dir / "final_model.zip")
     venv.save(run_dir / "final_vecnormalize.pkl")
@@ -355,7 +379,8 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None) 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agents.train_ppo", description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default=str(CONFIG_PATH), help="hyperparameter YAML (default: %(default)s)")
+    p.add_argument("--config", default=None,
+                   help=f"hyperparameter YAML (default: {CONFIG_PATH}, or the resumed run's config.yaml)")
     p.add_argument("--task", default="dynamic", help="entry of the YAML merged over 'default'")
     p.add_argument("--timesteps", type=float, help="total env steps (overrides run.total_timesteps)")
     p.add_argument("--seed", type=int, help="run.seed")
@@ -364,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-envs", type=int, help="run.n_envs")
     p.add_argument("--vec-env", choices=["batched", "dummy", "subproc"], help="run.vec_env")
     p.add_argument("--out", help="run folder (default runs/ppo-<task>-s<seed>-<time>)")
+    p.add_argument("--resume", help="continue a finished run folder (its config unless --config is given)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config key, e.g. ppo.n_epochs=5 (value parsed as YAML); repeatable")
     return p
@@ -377,11 +403,12 @@ def main(argv: Sequence[str] | None = None) -> Path:
         value = getattr(args, flag)
         if value is not None:
             sets.append(f"{key}={int(value) if flag == 'timesteps' else value}")
-    cfg = load_config(args.config, args.task, sets)
+    config = args.config or (Path(args.resume) / "config.yaml" if args.resume else CONFIG_PATH)
+    cfg = load_config(config, args.task, sets)
     out = args.out or f"runs/ppo-{args.task}-s{cfg['run']['seed']}-{time.strftime('%Y%m%d-%H%M%S')}"
     argv_list = list(sys.argv[1:] if argv is None else argv)
     command = "python -m agents.train_ppo " + shlex.join(argv_list)
-    run_dir = train(cfg, out, command.strip())
+    run_dir = train(cfg, out, command.strip(), resume=args.resume)
     print(f"run folder: {run_dir}")
     print((Path(run_dir) / "summary.yaml").read_text())
     return run_dir

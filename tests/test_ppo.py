@@ -320,3 +320,19 @@ def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path):
         if terminated or truncated:
             break
     assert k >= 5
+
+
+def test_resume_continues_a_finished_run(tmp_path):
+    from agents.train_ppo import main
+
+    first = tmp_path / "first"
+    tiny = sum((["--set", s] for s in TINY_SCRATCH), [])
+    main(["--task", "scratch", "--out", str(first), "--timesteps", "512", *tiny])
+    done = yaml.safe_load((first / "summary.yaml").read_text())["timesteps"]
+    second = tmp_path / "second"
+    main(["--resume", str(first), "--out", str(second), "--timesteps", str(done + 512)])
+    cfg = yaml.safe_load((second / "config.yaml").read_text())
+    assert cfg["resumed_from"] == {"run": str(first), "timesteps": done} and cfg["task"] == "scratch"
+    assert yaml.safe_load((second / "summary.yaml").read_text())["timesteps"] >= done + 512
+    evals = (second / "eval.csv").read_text().splitlines()[1:]
+    assert all(int(row.split(",")[0]) > done for row in evals)   # the step count went on from the first run
