@@ -158,20 +158,26 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
                         clip_obs=float(norm["clip_obs"]), gamma=float(cfg["ppo"]["gamma"]))
 
 
+def learning_rate_schedule(cfg: dict[str, Any]) -> Any:
+    """``ppo.learning_rate`` as SB3 takes it: a number (constant) or a function of the progress
+    remaining (linear decay to 0 at the end of ``run.total_timesteps``)."""
+    schedule = cfg["ppo"].get("lr_schedule", "constant")
+    lr0 = float(cfg["ppo"]["learning_rate"])
+    if schedule == "linear":
+        return lambda progress_remaining: lr0 * progress_remaining
+    if schedule == "constant":
+        return lr0
+    raise ValueError(f"ppo.lr_schedule must be constant or linear, got {schedule!r}")
+
+
 def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
     """An SB3 PPO with the config's arguments (activation and schedule resolved by name)."""
     import torch
     from stable_baselines3 import PPO
 
     ppo = dict(cfg["ppo"])
-    schedule = ppo.pop("lr_schedule", "constant")
-    lr0 = float(ppo.pop("learning_rate"))
-    if schedule == "linear":
-        learning_rate: Any = lambda progress_remaining: lr0 * progress_remaining  # noqa: E731
-    elif schedule == "constant":
-        learning_rate = lr0
-    else:
-        raise ValueError(f"ppo.lr_schedule must be constant or linear, got {schedule!r}")
+    learning_rate = learning_rate_schedule(cfg)
+    del ppo["lr_schedule"], ppo["learning_rate"]
     pol = dict(cfg["policy"])
     act = pol.pop("activation_fn", "tanh")
     if act not in ACTIVATIONS:
@@ -306,6 +312,22 @@ def plot_learning_curve(run_dir: Path) -> None:
 
 
 # Entry points -------------------------------------------------------------------------------------
+def resume_files(path: str | Path) -> tuple[Path, Path]:
+    """(model, normalisation statistics) to resume from: a run folder's final ones, its best
+    (``RUN/model.zip``) or a checkpoint (``RUN/checkpoints/model_<steps>.zip``)."""
+    path = Path(path)
+    if path.is_dir():
+        pair = (path / "final_model.zip", path / "final_vecnormalize.pkl")
+    elif path.parent.name == "checkpoints" and path.name.startswith("model_"):
+        pair = (path, path.with_name(path.name.replace("model_", "vecnormalize_").replace(".zip", ".pkl")))
+    else:
+        pair = (path, path.with_name("vecnormalize.pkl"))
+    for f in pair:
+        if not f.is_file():
+            raise FileNotFoundError(f"cannot resume from {path}: {f} does not exist")
+    return pair
+
+
 def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
           resume: str | Path | None = None) -> Path:
     """Train with a resolved config into ``run_dir``; returns the folder.
@@ -326,12 +348,16 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     if resume is not None:
         from stable_baselines3 import PPO
 
-        resume = Path(resume)
-        venv = make_training_env(cfg, stats=resume / "final_vecnormalize.pkl")
-        model = PPO.load(resume / "final_model.zip", env=venv, device="cpu")
+        from stable_baselines3.common.utils import get_schedule_fn
+
+        model_file, stats_file = resume_files(resume)
+        venv = make_training_env(cfg, stats=stats_file)
+        lr = learning_rate_schedule(cfg)  # the resumed run's own schedule, or the one --set gives
+        model = PPO.load(model_file, env=venv, device="cpu",
+                         custom_objects={"learning_rate": lr, "lr_schedule": get_schedule_fn(lr)})
         total = max(total - int(model.num_timesteps), 1)
         run["pretrain"] = {**(run.get("pretrain") or {}), "enabled": False}
-        cfg["resumed_from"] = {"run": str(resume), "timesteps": int(model.num_timesteps)}
+        cfg["resumed_from"] = {"run": str(resume), "model": str(model_file), "timesteps": int(model.num_timesteps)}
     else:
         venv = make_training_env(cfg)
         model = make_model(cfg, venv)
@@ -377,6 +403,14 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     return run_dir
 
 
+def _run_folder(resume: str | Path) -> Path:
+    """The run folder of a ``--resume`` path (the folder, or the run holding a model file)."""
+    path = Path(resume)
+    if path.is_dir():
+        return path
+    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agents.train_ppo", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", default=None,
@@ -389,7 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-envs", type=int, help="run.n_envs")
     p.add_argument("--vec-env", choices=["batched", "dummy", "subproc"], help="run.vec_env")
     p.add_argument("--out", help="run folder (default runs/ppo-<task>-s<seed>-<time>)")
-    p.add_argument("--resume", help="continue a finished run folder (its config unless --config is given)")
+    p.add_argument("--resume", help="continue a run: its folder (final model), RUN/model.zip (best) or a "
+                   "checkpoint RUN/checkpoints/model_<steps>.zip; its config unless --config is given")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config key, e.g. ppo.n_epochs=5 (value parsed as YAML); repeatable")
     return p
@@ -403,7 +438,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         value = getattr(args, flag)
         if value is not None:
             sets.append(f"{key}={int(value) if flag == 'timesteps' else value}")
-    config = args.config or (Path(args.resume) / "config.yaml" if args.resume else CONFIG_PATH)
+    config = args.config or (_run_folder(args.resume) / "config.yaml" if args.resume else CONFIG_PATH)
     cfg = load_config(config, args.task, sets)
     out = args.out or f"runs/ppo-{args.task}-s{cfg['run']['seed']}-{time.strftime('%Y%m%d-%H%M%S')}"
     argv_list = list(sys.argv[1:] if argv is None else argv)

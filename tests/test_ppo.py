@@ -332,7 +332,16 @@ def test_resume_continues_a_finished_run(tmp_path):
     second = tmp_path / "second"
     main(["--resume", str(first), "--out", str(second), "--timesteps", str(done + 512)])
     cfg = yaml.safe_load((second / "config.yaml").read_text())
-    assert cfg["resumed_from"] == {"run": str(first), "timesteps": done} and cfg["task"] == "scratch"
+    assert cfg["resumed_from"]["timesteps"] == done and cfg["task"] == "scratch"
     assert yaml.safe_load((second / "summary.yaml").read_text())["timesteps"] >= done + 512
     evals = (second / "eval.csv").read_text().splitlines()[1:]
     assert all(int(row.split(",")[0]) > done for row in evals)   # the step count went on from the first run
+    # from the best model, with another learning rate: the loaded model takes it
+    from stable_baselines3 import PPO
+
+    third = tmp_path / "third"
+    main(["--resume", str(first / "model.zip"), "--out", str(third), "--timesteps", str(done + 512),
+          "--set", "ppo.learning_rate=1.0e-5", "--set", "ppo.lr_schedule=constant"])
+    model = PPO.load(third / "final_model.zip", device="cpu")
+    assert model.lr_schedule(1.0) == pytest.approx(1e-5)
+    assert all(g["lr"] == pytest.approx(1e-5) for g in model.policy.optimizer.param_groups)
