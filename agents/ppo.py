@@ -10,7 +10,7 @@ resolved training config: plant, delay, control period, waypoints, pending slots
 delay is a feature)::
 
     env = gymnasium.make("mpc_gym/TrackFollow-v0", track="lakeside")
-    agent = PPOAgent.load("agents/policies/ppo_dynamic", env=env)
+    agent = PPOAgent.load("agents/policies/ppo", env=env)
     obs, info = env.reset(seed=0)
     action, _ = agent.predict(obs)
 
@@ -30,12 +30,14 @@ import yaml
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
 from mpc_gym.wrappers import CommandHistory, feature_size, pending_slots, policy_features
 
-__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "export_policy"]
+__all__ = ["PPOAgent", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "export_policy"]
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 """Where shipped policies live."""
-DEFAULT_POLICY = POLICY_DIR / "ppo_dynamic"
-"""The shipped policy for the default task (dynamic plant, 100 ms delay)."""
+DEFAULT_POLICY = POLICY_DIR / "ppo"
+"""The shipped policy: PPO from scratch (dynamic plant, any delay 0-0.3 s; see its README)."""
+BC_POLICY = POLICY_DIR / "ppo_bc"
+"""The warm-started variant: behaviour cloning of the pursuit driver, then PPO (see its README)."""
 
 MODEL_FILE = "model.zip"
 NORM_FILE = "vecnormalize.pkl"

@@ -6,7 +6,8 @@ name               agent
 ``mpc``            :class:`agents.mpc.MPCAgent`, default (grip-aware) configuration
 ``mpc_udacity``    the same agent with the Udacity lake-track preset ``MPCConfig.udacity()``
 ``mpc_nocomp``     the default MPC with latency compensation switched off
-``ppo``            the shipped PPO policy, :meth:`agents.ppo.PPOAgent.load`
+``ppo``            the shipped PPO policy, learned from scratch, :meth:`agents.ppo.PPOAgent.load`
+``ppo_bc``         the warm-started PPO policy (behaviour cloning of pure pursuit, then PPO)
 ``pure_pursuit``   :class:`agents.pure_pursuit.PurePursuitAgent`, the geometric baseline
 =================  =====================================================================
 
@@ -47,21 +48,31 @@ def default_ppo_policy() -> Path:
 
     Raises ``FileNotFoundError`` naming the folder when it holds no policy.
     """
-    from agents.ppo import DEFAULT_POLICY, MODEL_FILE
+    from agents.ppo import DEFAULT_POLICY
 
     env_path = os.environ.get("MPC_GYM_PPO_POLICY")
-    if env_path:
-        return Path(env_path)
-    if not (DEFAULT_POLICY / MODEL_FILE).is_file():
-        raise FileNotFoundError(f"no shipped PPO policy ({MODEL_FILE}) in {DEFAULT_POLICY}; "
+    return _policy_folder(Path(env_path) if env_path else DEFAULT_POLICY)
+
+
+def _policy_folder(folder: Path) -> Path:
+    from agents.ppo import MODEL_FILE
+
+    if not (folder / MODEL_FILE).is_file():
+        raise FileNotFoundError(f"no PPO policy ({MODEL_FILE}) in {folder}; "
                                 "train one with `python -m agents.train_ppo` or set MPC_GYM_PPO_POLICY")
-    return DEFAULT_POLICY
+    return folder
 
 
 def _ppo(env: Any) -> Any:
     from agents.ppo import PPOAgent
 
     return PPOAgent.load(default_ppo_policy(), env=env)
+
+
+def _ppo_bc(env: Any) -> Any:
+    from agents.ppo import BC_POLICY, PPOAgent
+
+    return PPOAgent.load(_policy_folder(BC_POLICY), env=env)
 
 
 def _pure_pursuit(env: Any) -> Any:
@@ -75,6 +86,7 @@ AGENTS: dict[str, Callable[[Any], Any]] = {
     "mpc_udacity": _mpc_udacity,
     "mpc_nocomp": _mpc_nocomp,
     "ppo": _ppo,
+    "ppo_bc": _ppo_bc,
     "pure_pursuit": _pure_pursuit,
 }
 """Agent name -> constructor taking the environment it will drive."""

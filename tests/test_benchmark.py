@@ -54,7 +54,7 @@ def _square_csv(path: Path) -> Path:
 
 
 def test_registry_names_and_unknown():
-    assert agent_names() == ["mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit"]
+    assert agent_names() == ["mpc", "mpc_udacity", "mpc_nocomp", "ppo", "ppo_bc", "pure_pursuit"]
     with pytest.raises(ValueError, match="unknown agent"):
         make_agent("nope", None)
 
@@ -119,7 +119,7 @@ def test_csv_track_by_path_named_by_stem(tmp_path):
 def test_default_suite_definition():
     suite = default_suite()
     assert suite.tracks[:2] == ("lakeside", "technical")
-    assert suite.sweep and set(suite.sweep_agents) == {"mpc", "mpc_nocomp", "ppo"}
+    assert suite.sweep and set(suite.sweep_agents) == {"mpc", "mpc_nocomp", "ppo", "ppo_bc"}
     runs = suite.runs()
     assert len({r.run_id for r in runs}) == len(runs)
     sweep = [r for r in runs if r.kind == "sweep"]

@@ -18,7 +18,7 @@ import numpy as np
 __all__ = ["make_plots", "plot_paths", "plot_cte_speed", "plot_delay_sweep", "plot_overview", "AGENT_COLOURS"]
 
 AGENT_COLOURS = {"mpc": "#1f77b4", "mpc_udacity": "#9467bd", "mpc_nocomp": "#17becf", "ppo": "#d62728",
-                 "pure_pursuit": "#2ca02c"}
+                 "ppo_bc": "#ff7f0e", "pure_pursuit": "#2ca02c"}
 """Fixed colour per agent, so every plot reads the same."""
 
 

@@ -343,7 +343,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     env = document.get("environment", {})
     suite = document.get("suite", {})
     vehicle = document.get("vehicle", {})
-    preferred = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit")
+    preferred = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "ppo_bc", "pure_pursuit")
     main = [r for r in runs if r.get("kind", "main") == "main"]
     cells = aggregate(main)
     agents = _order((r["agent"] for r in main), preferred)

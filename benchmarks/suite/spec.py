@@ -28,7 +28,7 @@ REAL_TRACKS = ("lake", "Spielberg", "BrandsHatch")
 Udacity lake-track waypoints and two TUM circuits. In results they are labelled by their file
 stems: ``lake_track_waypoints``, ``Spielberg``, ``BrandsHatch``."""
 
-SWEEP_AGENTS = ("mpc", "mpc_nocomp", "ppo")
+SWEEP_AGENTS = ("mpc", "mpc_nocomp", "ppo", "ppo_bc")
 """Agents of the delay sweep: MPC with and without latency compensation, and PPO."""
 
 SWEEP_DELAYS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
@@ -125,7 +125,7 @@ class Suite:
         return out
 
 
-ALL_AGENTS = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "pure_pursuit")
+ALL_AGENTS = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "ppo_bc", "pure_pursuit")
 
 
 def default_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
