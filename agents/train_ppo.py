@@ -348,13 +348,14 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     if resume is not None:
         from stable_baselines3 import PPO
 
-        from stable_baselines3.common.utils import get_schedule_fn
+        from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule
 
         model_file, stats_file = resume_files(resume)
         venv = make_training_env(cfg, stats=stats_file)
         lr = learning_rate_schedule(cfg)  # the resumed run's own schedule, or the one --set gives
         model = PPO.load(model_file, env=venv, device="cpu",
-                         custom_objects={"learning_rate": lr, "lr_schedule": get_schedule_fn(lr)})
+                         custom_objects={"learning_rate": lr, "lr_schedule": FloatSchedule(lr) if callable(lr)
+                                                                       else ConstantSchedule(lr)})
         total = max(total - int(model.num_timesteps), 1)
         run["pretrain"] = {**(run.get("pretrain") or {}), "enabled": False}
         cfg["resumed_from"] = {"run": str(resume), "model": str(model_file), "timesteps": int(model.num_timesteps)}
