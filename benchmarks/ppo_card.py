@@ -123,7 +123,11 @@ def _cached_mpc(path: Path | None, tracks: Sequence[str], delay: float, laps: in
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--policies", nargs="+", required=True, help="policy or run folders (one per seed)")
+    p.add_argument("--policies", nargs="+", default=[], help="policy or run folders (one per seed)")
+    p.add_argument("--records", nargs="+", type=Path, default=[],
+                   help="re-render from --json files of earlier calls (their policies join --policies')")
+    p.add_argument("--pick", nargs="+", type=int, default=None,
+                   help="with --records: which policies of the joined list to tabulate (0-based)")
     p.add_argument("--groups", nargs="+", default=list(DEFAULT_GROUPS), help="groups of agents.tracksets")
     p.add_argument("--delay", type=float, default=DEFAULT_DELAY, help="actuation delay, s")
     p.add_argument("--laps", type=int, default=3)
@@ -132,20 +136,33 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--mpc-cache", type=Path, default=None,
                    help="JSON of MPC records: read when it holds every track at this delay and laps, else written")
     args = p.parse_args(argv)
+    if not args.policies and not args.records:
+        p.error("give --policies and/or --records")
     groups = {g: track_group(g) for g in args.groups}
     tracks = list(dict.fromkeys(t for ts in groups.values() for t in ts))
     t0 = time.time()
-    ppo = [{r["track"]: r for r in ppo_records(pol, tracks, args.delay, args.laps)} for pol in args.policies]
+    names: list[str] = []
+    ppo: list[dict[str, dict]] = []
+    for path in args.records:
+        doc = json.loads(path.read_text())
+        if doc["delay"] != args.delay or doc["laps"] != args.laps:
+            raise SystemExit(f"{path} holds delay {doc['delay']} s / {doc['laps']} laps, not {args.delay} / {args.laps}")
+        names += doc["policies"]
+        ppo += doc["ppo"]
+    names += [str(x) for x in args.policies]
+    ppo += [{r["track"]: r for r in ppo_records(pol, tracks, args.delay, args.laps)} for pol in args.policies]
+    if args.pick is not None:
+        names, ppo = [names[i] for i in args.pick], [ppo[i] for i in args.pick]
     t_ppo = time.time() - t0
     mpc = _cached_mpc(args.mpc_cache, tracks, args.delay, args.laps)
     if mpc is None:
         mpc = {r["track"]: r for r in mpc_records(tracks, args.delay, args.laps, args.jobs)}
         if args.mpc_cache:
             args.mpc_cache.write_text(json.dumps({"delay": args.delay, "laps": args.laps, "mpc": mpc}, indent=1))
-    print(f"{len(args.policies)} PPO policies x {len(tracks)} tracks in {t_ppo:.0f} s; MPC in "
+    print(f"PPO policies {', '.join(names)}; {len(tracks)} tracks, PPO driven in {t_ppo:.0f} s, MPC in "
           f"{time.time() - t0 - t_ppo:.0f} s; delay {args.delay} s, {args.laps} laps\n")
     print(tables(groups, mpc, ppo, args.laps))
-    result = {"policies": [str(x) for x in args.policies], "delay": args.delay, "laps": args.laps,
+    result = {"policies": names, "delay": args.delay, "laps": args.laps,
               "groups": groups, "mpc": mpc, "ppo": ppo}
     if args.json:
         args.json.write_text(json.dumps(result, indent=1, default=float))
