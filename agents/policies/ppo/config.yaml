@@ -1,6 +1,6 @@
 run:
-  total_timesteps: 15000000
-  seed: 0
+  total_timesteps: 30000000
+  seed: 1
   n_envs: 1024
   vec_env: batched
   plant: dynamic
@@ -76,8 +76,8 @@ ppo:
   n_steps: 16
   batch_size: 1024
   n_epochs: 5
-  learning_rate: 0.0003
-  lr_schedule: linear
+  learning_rate: 0.0001
+  lr_schedule: constant
   gamma: 0.998
   gae_lambda: 0.95
   clip_range: 0.2
@@ -96,6 +96,10 @@ policy:
   log_std_init: -1.0
   ortho_init: true
 task: scratch
+resumed_from:
+  run: /work/runs/E1-s1/model.zip
+  model: /work/runs/E1-s1/model.zip
+  timesteps: 2000896
 wrapper:
   waypoint_count: 20
   waypoint_spacing: 5.0

@@ -1,5 +1,5 @@
-wall_time_s: 1768.1
-timesteps: 8029184
-steps_per_s: 4540.8
-best_score: 0.45466414022153745
-best_timesteps: 4000768
+wall_time_s: 1747.6
+timesteps: 15174656
+steps_per_s: 8682.9
+best_score: 0.9926308013843906
+best_timesteps: 6000640
