@@ -136,7 +136,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/screenshot.png", help="PNG to write")
     parser.add_argument("--track", default="lakeside", help="built-in name or CSV path")
-    parser.add_argument("--steps", type=int, default=280, help="control steps to drive first (0.05 s each)")
+    parser.add_argument("--steps", type=int, default=280, help="control steps to drive first (mpc_gym.task.CONTROL_DT each)")
     parser.add_argument("--camera", choices=("follow", "track"), default="follow")
     parser.add_argument("--agent", choices=("mpc", "pursuit"), default="mpc", help="who drives")
     parser.add_argument("--time", action="store_true", help="print ms per rgb_array frame instead")
