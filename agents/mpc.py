@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -316,8 +316,7 @@ class MPCAgent:
         self._plan: np.ndarray | None = None
         self._plan_age = 0
         self._plan_states: np.ndarray | None = None
-        self.predicted_path = np.zeros((0, 2))
-        self.target_path = np.zeros((0, 2))
+        self._overlay_inputs: tuple | None = None
         self.last_result: SolveResult | None = None
         if not hasattr(self, "_times"):
             self.reset_stats()
@@ -394,7 +393,7 @@ class MPCAgent:
         return (out[None, :] if batched else out), state
 
     def _act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        cfg, veh, lay = self.config, self.vehicle, self.layout
+        cfg, lay = self.config, self.layout
         x, y, psi = (float(v) for v in np.asarray(obs["pose"], dtype=float).ravel()[:3])
         v = float(np.asarray(obs["speed"], dtype=float).ravel()[0])
         if not all(math.isfinite(q) for q in (x, y, psi, v)):
@@ -509,16 +508,31 @@ class MPCAgent:
 
     def _update_overlays(self, states: np.ndarray, path: Path, local: np.ndarray,
                          xr: float, yr: float, psi: float) -> None:
+        # Only keep what the paths are made of: they are built when read (rendering), not every step.
+        poly = np.array(self._p[self.layout.poly], dtype=float) if self.config.target == "poly3" else None
+        self._overlay_inputs = (states, path, local, xr, yr, psi, poly)
+
+    @property
+    def predicted_path(self) -> np.ndarray:
+        """The last plan's predicted positions of the pose point, world frame (N+1, 2) m (empty before a solve)."""
+        if self._overlay_inputs is None:
+            return np.zeros((0, 2))
+        states, _, _, xr, yr, psi, _ = self._overlay_inputs
         pts = np.column_stack(along_heading(states[:, 0], states[:, 1], states[:, 2], self.config.pose_offset))
-        self.predicted_path = to_world_frame(pts, xr, yr, psi)
-        if self.config.target == "poly3":
-            c = self._p[self.layout.poly]
-            xmax = max(float(np.max(local[:, 0])) if len(local) else 0.0, 1.0)
-            xs = np.linspace(0.0, xmax, 25)
-            ys = c[0] + xs * (c[1] + xs * (c[2] + xs * c[3]))
-            self.target_path = to_world_frame(np.column_stack((xs, ys)), xr, yr, psi)
-        else:
-            self.target_path = to_world_frame(path.points, xr, yr, psi)
+        return to_world_frame(pts, xr, yr, psi)
+
+    @property
+    def target_path(self) -> np.ndarray:
+        """The path the last plan tracked, world frame (K, 2) m (empty before a solve)."""
+        if self._overlay_inputs is None:
+            return np.zeros((0, 2))
+        _, path, local, xr, yr, psi, c = self._overlay_inputs
+        if c is None:
+            return to_world_frame(path.points, xr, yr, psi)
+        xmax = max(float(np.max(local[:, 0])) if len(local) else 0.0, 1.0)
+        xs = np.linspace(0.0, xmax, 25)
+        ys = c[0] + xs * (c[1] + xs * (c[2] + xs * c[3]))
+        return to_world_frame(np.column_stack((xs, ys)), xr, yr, psi)
 
     def overlays(self) -> dict[str, tuple[np.ndarray, tuple[int, int, int]]]:
         """Overlays for ``env.unwrapped.set_overlay``: name -> (points (P, 2) world, colour)."""

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from mpc_gym.render import PREDICTION_COLOUR
+
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless: no window is ever opened
 
 
@@ -88,7 +90,7 @@ def write_screenshot(
         for name, (points, colour) in mpc.overlays().items():
             base.set_overlay(name, points, colour)
     else:
-        base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
+        base.set_overlay("prediction", predicted_path(obs, action, vehicle), PREDICTION_COLOUR)
     frame = env.render()
     env.close()
     out = Path(out)
@@ -120,7 +122,7 @@ def time_frames(track: Any = "lakeside", frames: int = 400, size: tuple[int, int
         for _ in range(frames):
             action, _ = driver.predict(obs, deterministic=True)
             obs, _, terminated, truncated, _ = env.step(action)
-            base.set_overlay("prediction", predicted_path(obs, action, vehicle), (0, 230, 64))
+            base.set_overlay("prediction", predicted_path(obs, action, vehicle), PREDICTION_COLOUR)
             start = time.perf_counter()
             env.render()
             elapsed += time.perf_counter() - start

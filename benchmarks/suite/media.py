@@ -14,12 +14,12 @@ import numpy as np
 
 __all__ = ["mpc_lap_gif", "set_agent_overlays"]
 
-GREEN = (0, 200, 0)
-YELLOW = (230, 210, 0)
 
 
 def set_agent_overlays(env: Any, agent: Any) -> None:
-    """Copy an agent's predicted path (green) and reference (yellow) onto the env's overlays."""
+    """Copy an agent's predicted path (green) and target path (orange) onto the env's overlays."""
+    from mpc_gym.render import PREDICTION_COLOUR, TARGET_COLOUR
+
     base = env.unwrapped
     overlays = getattr(agent, "overlays", None)
     if callable(overlays):
@@ -27,7 +27,8 @@ def set_agent_overlays(env: Any, agent: Any) -> None:
             if len(pts):
                 base.set_overlay(name, pts, colour)
         return
-    for attr, name, colour in (("predicted_path", "prediction", GREEN), ("target_path", "target", YELLOW)):
+    for attr, name, colour in (("predicted_path", "prediction", PREDICTION_COLOUR),
+                                ("target_path", "target", TARGET_COLOUR)):
         pts = getattr(agent, attr, None)
         if pts is not None and len(pts):
             base.set_overlay(name, np.asarray(pts), colour)
