@@ -159,15 +159,23 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
 
 
 def learning_rate_schedule(cfg: dict[str, Any]) -> Any:
-    """``ppo.learning_rate`` as SB3 takes it: a number (constant) or a function of the progress
-    remaining (linear decay to 0 at the end of ``run.total_timesteps``)."""
+    """``ppo.learning_rate`` as SB3 takes it: a number (constant), a function of the progress
+    remaining (linear decay to 0 at the end of ``run.total_timesteps``) or a
+    :class:`agents.ppo_schedules.KLAdaptiveLR` (``adaptive``: adapted to ``ppo.adaptive_kl``)."""
     schedule = cfg["ppo"].get("lr_schedule", "constant")
     lr0 = float(cfg["ppo"]["learning_rate"])
     if schedule == "linear":
         return lambda progress_remaining: lr0 * progress_remaining
     if schedule == "constant":
         return lr0
-    raise ValueError(f"ppo.lr_schedule must be constant or linear, got {schedule!r}")
+    if schedule == "adaptive":
+        from agents.ppo_schedules import KLAdaptiveLR
+
+        target = cfg["ppo"].get("adaptive_kl")
+        if target is None:
+            raise ValueError("ppo.lr_schedule: adaptive needs ppo.adaptive_kl (the target KL per update, e.g. 0.01)")
+        return KLAdaptiveLR(lr0, float(target))
+    raise ValueError(f"ppo.lr_schedule must be constant, linear or adaptive, got {schedule!r}")
 
 
 def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
@@ -178,6 +186,7 @@ def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
     ppo = dict(cfg["ppo"])
     learning_rate = learning_rate_schedule(cfg)
     del ppo["lr_schedule"], ppo["learning_rate"]
+    ppo.pop("adaptive_kl", None)  # a schedule setting, not a PPO argument (absent in older run configs)
     pol = dict(cfg["policy"])
     act = pol.pop("activation_fn", "tanh")
     if act not in ACTIVATIONS:
@@ -225,6 +234,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.best_step = 0
             self.rows: list[dict[str, Any]] = []
             self.t0 = time.time()
+            self.ended = 0    # episodes ended in this rollout
+            self.crashed = 0  # of which off track (terminated, not truncated)
 
         def _on_training_start(self) -> None:
             freq = int(run["eval_freq"])
@@ -234,7 +245,19 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             if run.get("pretrain", {}).get("enabled", False):
                 self.evaluate()  # the behaviour-cloned actor is a candidate too
 
+        def _on_rollout_start(self) -> None:
+            self.ended = self.crashed = 0
+
+        def _on_rollout_end(self) -> None:
+            self.logger.record("rollout/episodes_ended", self.ended)
+            self.logger.record("rollout/off_track_share", self.crashed / max(self.ended, 1))
+
         def _on_step(self) -> bool:
+            dones = self.locals["dones"]
+            if dones.any():
+                ends = np.flatnonzero(dones)
+                self.ended += len(ends)
+                self.crashed += sum(not self.locals["infos"][i].get("TimeLimit.truncated", False) for i in ends)
             self.bar.update(self.num_timesteps - self.bar.n)
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += int(run["eval_freq"])
@@ -365,6 +388,11 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     model.set_logger(configure(str(run_dir), ["csv"]))
     callback = _make_callbacks(cfg, run_dir, venv, total)
     callbacks: list[Any] = [callback]
+    from agents.ppo_schedules import KLAdaptiveCallback
+
+    adaptive = KLAdaptiveCallback.find(model)
+    if adaptive is not None:
+        callbacks.append(KLAdaptiveCallback(adaptive))
     pre = run.get("pretrain") or {}
     bc_info: dict[str, Any] = {}
     t_pre = time.time()

@@ -41,7 +41,8 @@ default:
     batch_size: 4096
     n_epochs: 4
     learning_rate: 2.0e-5
-    lr_schedule: constant        # constant | linear (decays to 0 at the end)
+    lr_schedule: constant        # constant | linear (decays to 0 at the end) | adaptive (to a KL per update)
+    adaptive_kl: null           # target approximate KL per update of the adaptive schedule (e.g. 0.01)
     gamma: 0.995
     gae_lambda: 0.95
     clip_range: 0.2
