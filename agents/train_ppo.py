@@ -192,7 +192,12 @@ def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
     if act not in ACTIVATIONS:
         raise ValueError(f"policy.activation_fn must be one of {ACTIVATIONS}, got {act!r}")
     pol["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[act]
-    return PPO("MlpPolicy", venv, learning_rate=learning_rate, policy_kwargs=pol, seed=int(cfg["run"]["seed"]),
+    policy_class: Any = "MlpPolicy"
+    if pol.pop("bounded_mean", False):
+        from agents.ppo_policy import BoundedMeanPolicy
+
+        policy_class = BoundedMeanPolicy
+    return PPO(policy_class, venv, learning_rate=learning_rate, policy_kwargs=pol, seed=int(cfg["run"]["seed"]),
                device="cpu", verbose=0, tensorboard_log=tensorboard, **ppo)
 
 

@@ -54,6 +54,7 @@ default:
     activation_fn: tanh         # tanh | relu | elu
     log_std_init: -2.5          # small exploration noise: the actor starts from behaviour cloning
     ortho_init: true
+    bounded_mean: false         # tanh on the Gaussian mean, keeping it inside the action box (agents/ppo_policy.py)
 
 dynamic: {}
 
@@ -72,7 +73,7 @@ dynamic_delays:
 # circuits never appear here (a test checks).
 scratch:
   run:
-    total_timesteps: 15_000_000
+    total_timesteps: 60_000_000  # a cap: the wall-time budget ends the run first
     max_wall_s: 1740            # 29 min of learning: the 30-minute budget with the final evaluation
     n_envs: 1024                # many cars per update: the batched sim's cost is per track group
     train_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Austin, Catalunya, IMS,
@@ -82,17 +83,20 @@ scratch:
     max_pending: 6
     reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 20.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Catalunya]   # training tracks only
-    eval_freq: 2_000_000
+    eval_freq: 1_000_000
     pretrain: {enabled: false}
   ppo:
     n_steps: 16                 # x 1024 cars = 16384 samples per update
     batch_size: 1024            # 16 minibatches x 5 epochs = 80 gradient steps per update
     n_epochs: 5
-    learning_rate: 3.0e-4
-    lr_schedule: linear
+    learning_rate: 3.0e-4       # the start: the adaptive schedule holds the KL per update near adaptive_kl
+    lr_schedule: adaptive
+    adaptive_kl: 0.01
     gamma: 0.998                # a 25 s horizon: a crash 20 s ahead must still cost more than speed gains
   policy:
+    net_arch: {pi: [64, 64], vf: [64, 64]}   # a third of 128x128's update cost: 2.5x the steps in the budget
     log_std_init: -1.0
+    bounded_mean: true          # the throttle mean must not drift past full throttle (agents/ppo_policy.py)
 
 # A few hundred steps with a tiny network (tests, CI).
 smoke:
