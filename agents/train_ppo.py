@@ -134,7 +134,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             int(run["n_envs"]), run["train_tracks"], procedural=int(run["procedural"]),
             refresh_every=int(run["refresh_every"]), seed=int(run["seed"]), plant=run["plant"],
             delay=float(run["delay"]), laps=int(run["laps"]), reward_weights=weights,
-            delay_choices=run.get("delay_choices"), **wrapper_kwargs(run),
+            delay_choices=run.get("delay_choices"), resample_tracks=not run.get("balance_tracks", False),
+            **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
         if run.get("delay_choices") is not None:

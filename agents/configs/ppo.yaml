@@ -19,6 +19,9 @@ default:
     train_tracks: [lakeside, oval, technical, sweeper, kidney, circle]
     procedural: 8               # "random:<seed>" tracks in the rolling pool
     refresh_every: 40           # steps between replacing one procedural track (0: fixed pool)
+    balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
+                                # track); false: a car draws a new track at each reset, so the tracks where
+                                # episodes end early (crashes) get fewer samples
     reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0, tracking: 0.0, tracking_scale: 1.0}
     normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11", "random:23", "random:42"]
@@ -81,6 +84,7 @@ scratch:
                    Shanghai, Sochi]
     delay_choices: [0.0, 0.05, 0.1, 0.1, 0.15, 0.2, 0.25, 0.3]   # 0.1 s listed twice: twice the weight
     max_pending: 6
+    balance_tracks: true        # every track keeps its share of the cars, however early its episodes end
     reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 20.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Catalunya]   # training tracks only
     eval_freq: 1_000_000
