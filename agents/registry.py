@@ -55,11 +55,12 @@ def default_ppo_policy() -> Path:
 
 
 def _policy_folder(folder: Path) -> Path:
-    from agents.ppo import MODEL_FILE
+    from agents.ppo import POLICY_FILE
 
-    if not (folder / MODEL_FILE).is_file():
-        raise FileNotFoundError(f"no PPO policy ({MODEL_FILE}) in {folder}; "
-                                "train one with `python -m agents.train_ppo` or set MPC_GYM_PPO_POLICY")
+    if not (folder / POLICY_FILE).is_file():
+        raise FileNotFoundError(f"no PPO policy ({POLICY_FILE}) in {folder}; train one with "
+                                "`python -m agents.train_ppo`, export it with `python -m agents.ppo export RUN DEST` "
+                                "and set MPC_GYM_PPO_POLICY=DEST")
     return folder
 
 

@@ -1,6 +1,6 @@
 """PPO seeds against the MPC, per track and per track group: the tables of a policy card.
 
-    python benchmarks/ppo_card.py --policies runs/scratch-s0 runs/scratch-s1 runs/scratch-s2
+    python benchmarks/ppo_card.py --policies runs/scratch-s0 runs/scratch-s1 runs/scratch-s2 --allow-pickle
     python benchmarks/ppo_card.py --policies agents/policies/ppo --groups heldout procedural --laps 2
 
 Every policy folder drives every track of the groups (``agents.tracksets``) at once on the batched
@@ -32,12 +32,14 @@ from mpc_gym.task import DEFAULT_DELAY
 DEFAULT_GROUPS = ("builtin", "lake", "train_circuits", "heldout", "procedural")
 
 
-def ppo_records(policy: str | Path, tracks: Sequence[str], delay: float, laps: int) -> list[dict[str, Any]]:
-    """One evaluation record per track for the policy folder ``policy`` (batched simulation)."""
+def ppo_records(policy: str | Path, tracks: Sequence[str], delay: float, laps: int,
+                allow_pickle: bool = False) -> list[dict[str, Any]]:
+    """One evaluation record per track for the policy folder ``policy`` (batched simulation);
+    ``allow_pickle`` lets it be a training run folder (see :meth:`agents.ppo.PPOAgent.load`)."""
     from agents.evaluation import evaluate_batched
     from agents.ppo import PPOAgent
 
-    agent = PPOAgent.load(policy, batch=len(tracks))
+    agent = PPOAgent.load(policy, batch=len(tracks), allow_pickle=allow_pickle)
     agent.set_delay(delay)
     plant = agent.config["run"]["plant"]
     return list(evaluate_batched(agent.act_batch, agent.reset, tracks, plant=plant, delay=delay, laps=laps))
@@ -124,6 +126,10 @@ def _cached_mpc(path: Path | None, tracks: Sequence[str], delay: float, laps: in
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--policies", nargs="+", default=[], help="policy or run folders (one per seed)")
+    p.add_argument("--allow-pickle", action="store_true",
+                   help="let --policies be training run folders (their model.zip + vecnormalize.pkl are "
+                        "unpickled, which runs any code in them: only your own runs; or export them first "
+                        "with python -m agents.ppo export RUN DEST)")
     p.add_argument("--records", nargs="+", type=Path, default=[],
                    help="re-render from --json files of earlier calls (their policies join --policies')")
     p.add_argument("--pick", nargs="+", type=int, default=None,
@@ -150,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         names += doc["policies"]
         ppo += doc["ppo"]
     names += [str(x) for x in args.policies]
-    ppo += [{r["track"]: r for r in ppo_records(pol, tracks, args.delay, args.laps)} for pol in args.policies]
+    ppo += [{r["track"]: r for r in ppo_records(pol, tracks, args.delay, args.laps, args.allow_pickle)} for pol in args.policies]
     if args.pick is not None:
         names, ppo = [names[i] for i in args.pick], [ppo[i] for i in args.pick]
     t_ppo = time.time() - t0

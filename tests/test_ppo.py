@@ -1,4 +1,7 @@
-"""PPO side: the batched SB3 VecEnv, a smoke training run, PPOAgent loading and its errors."""
+"""PPO side: the batched SB3 VecEnv, a smoke training run, PPOAgent loading and its errors.
+
+Training runs hold SB3's pickles; the agent loads the data-only folder ``export_policy`` writes
+(tests/test_ppo_loading.py covers that no code runs at load)."""
 
 from __future__ import annotations
 
@@ -107,6 +110,13 @@ def smoke_run(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def smoke_policy(smoke_run, tmp_path_factory) -> Path:
+    from agents.ppo import export_policy
+
+    return export_policy(smoke_run, tmp_path_factory.mktemp("ppo") / "policy")
+
+
 def test_smoke_training_saves_every_artifact(smoke_run):
     for name in ("model.zip", "vecnormalize.pkl", "config.yaml", "command.txt", "progress.csv",
                  "eval.csv", "learning_curve.png", "final_model.zip", "summary.yaml"):
@@ -116,11 +126,11 @@ def test_smoke_training_saves_every_artifact(smoke_run):
     assert "--task smoke" in (smoke_run / "command.txt").read_text()
 
 
-def test_reloaded_agent_acts_on_the_env(smoke_run):
+def test_reloaded_agent_acts_on_the_env(smoke_policy):
     from agents.ppo import PPOAgent
 
     env = TrackFollowEnv("circle")
-    agent = PPOAgent.load(smoke_run, env=env)
+    agent = PPOAgent.load(smoke_policy, env=env)
     obs, _ = env.reset(seed=0)
     agent.reset()
     for k in range(20):
@@ -130,22 +140,22 @@ def test_reloaded_agent_acts_on_the_env(smoke_run):
     np.testing.assert_array_equal(agent.history.commands[0, -1], action)
 
 
-def test_load_errors(smoke_run, tmp_path):
+def test_load_errors(smoke_policy, tmp_path):
     from agents.ppo import PPOAgent
 
     with pytest.raises(FileNotFoundError, match="does not exist"):
         PPOAgent.load(tmp_path / "nowhere")
     broken = tmp_path / "broken"
-    shutil.copytree(smoke_run, broken)
-    (broken / "vecnormalize.pkl").unlink()
-    with pytest.raises(FileNotFoundError, match="vecnormalize.pkl"):
+    shutil.copytree(smoke_policy, broken)
+    (broken / "obs_stats.npz").unlink()
+    with pytest.raises(FileNotFoundError, match="obs_stats.npz"):
         PPOAgent.load(broken)
     with pytest.raises(ValueError, match="waypoints"):
-        PPOAgent.load(smoke_run, env=TrackFollowEnv("circle", waypoint_count=10))
+        PPOAgent.load(smoke_policy, env=TrackFollowEnv("circle", waypoint_count=10))
     with pytest.raises(ValueError, match="pending"):
-        PPOAgent.load(smoke_run, env=TrackFollowEnv("circle", delay=0.2))
+        PPOAgent.load(smoke_policy, env=TrackFollowEnv("circle", delay=0.2))
     mismatched = tmp_path / "mismatched"
-    shutil.copytree(smoke_run, mismatched)
+    shutil.copytree(smoke_policy, mismatched)
     cfg = yaml.safe_load((mismatched / "config.yaml").read_text())
     cfg["wrapper"]["slots"] = 4
     (mismatched / "config.yaml").write_text(yaml.safe_dump(cfg))
@@ -277,7 +287,7 @@ def test_scratch_config_has_no_teacher_and_no_heldout_circuit():
 
 
 def test_scratch_smoke_training_saves_reloads_and_acts(tmp_path):
-    from agents.ppo import PPOAgent
+    from agents.ppo import PPOAgent, export_policy
     from agents.train_ppo import main
 
     out = tmp_path / "scratch"
@@ -287,7 +297,7 @@ def test_scratch_smoke_training_saves_reloads_and_acts(tmp_path):
     cfg = yaml.safe_load((out / "config.yaml").read_text())
     assert cfg["wrapper"]["delay_feature"] is True and cfg["wrapper"]["slots"] == 6
     env = TrackFollowEnv("circle", delay=0.25)
-    agent = PPOAgent.load(out, env=env)                                      # takes the env's delay
+    agent = PPOAgent.load(export_policy(out, tmp_path / "policy"), env=env)  # takes the env's delay
     obs, _ = env.reset(seed=0)
     for k in range(10):
         action, _ = agent.predict(obs, episode_start=np.array([k == 0]))
@@ -296,7 +306,7 @@ def test_scratch_smoke_training_saves_reloads_and_acts(tmp_path):
 
 
 def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path):
-    from agents.ppo import PPOAgent
+    from agents.ppo import PPOAgent, export_policy
     from agents.train_ppo import load_config, make_model, make_training_env, wrapper_config
 
     cfg = load_config(task="scratch", sets=TINY_SCRATCH)
@@ -309,7 +319,7 @@ def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path):
     venv.save(tmp_path / "vecnormalize.pkl")
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
     env = TrackFollowEnv("oval", delay=0.1)
-    after = PPOAgent.load(tmp_path, env=env)
+    after = PPOAgent.load(export_policy(tmp_path, tmp_path / "policy"), env=env)
     before.set_delay(0.1)
     obs, _ = env.reset(seed=3, options={"randomize": True})
     for k in range(30):
