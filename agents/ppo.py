@@ -200,8 +200,8 @@ def build_policy(config: Mapping[str, Any]) -> Any:
 def _read_config(folder: Path) -> dict[str, Any]:
     path = folder / CONFIG_FILE
     if not path.is_file():
-        raise FileNotFoundError(f"policy folder {folder} lacks {CONFIG_FILE} (the resolved training config); "
-                                f"{_EXPORT_HINT}")
+        raise FileNotFoundError(f"{folder} lacks {CONFIG_FILE}, the resolved training config that "
+                                f"`python -m agents.train_ppo` writes into its run folder and export copies")
     config = yaml.safe_load(path.read_text())
     if not isinstance(config, dict) or not isinstance(config.get("wrapper"), dict):
         raise ValueError(f"{path} is not a resolved PPO run config (no 'wrapper' section)")
