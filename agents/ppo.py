@@ -13,7 +13,8 @@ A policy folder is data, and loading it runs no code from it:
 - ``obs_stats.npz``: the observation statistics ``mean``, ``var``, ``count``, ``clip_obs`` and
   ``epsilon`` (:class:`ObservationStats`), read with ``np.load(allow_pickle=False)``;
 - ``config.yaml``: the resolved training config (``yaml.safe_load``): ``run`` (plant, delay, ...),
-  ``policy`` (``net_arch``, ``activation_fn`` by name, ``log_std_init``, ``ortho_init``) and
+  ``policy`` (``net_arch``, ``activation_fn`` by name, ``log_std_init``, ``ortho_init``,
+  ``bounded_mean``: :func:`policy_spec`) and
   ``wrapper`` (waypoints, spacing, control period, pending slots, whether the delay is a feature).
 
 A training run folder (``python -m agents.train_ppo``) holds SB3's ``model.zip`` and
@@ -54,7 +55,7 @@ from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
 from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, policy_features
 
 __all__ = ["PPOAgent", "ObservationStats", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "export_policy",
-           "build_policy", "policy_kwargs", "FALLBACK_BRAKE", "FALLBACK_HOLD", "main"]
+           "build_policy", "policy_spec", "FALLBACK_BRAKE", "FALLBACK_HOLD", "main"]
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
 """Where shipped policies live."""
@@ -152,12 +153,16 @@ class ObservationStats:
         return cls(mean, var, count, clip_obs, epsilon)
 
 
-def policy_kwargs(policy: Mapping[str, Any]) -> dict[str, Any]:
-    """SB3 ``policy_kwargs`` from a config's ``policy`` section: ``activation_fn`` resolved by name.
+def policy_spec(policy: Mapping[str, Any]) -> tuple[type, dict[str, Any]]:
+    """The SB3 policy class and ``policy_kwargs`` a config's ``policy`` section describes.
 
+    ``activation_fn`` is resolved by name (tanh, relu, elu); ``bounded_mean: true`` selects
+    :class:`agents.ppo_policy.BoundedMeanPolicy`, else SB3's ``ActorCriticPolicy`` (``MlpPolicy``).
+    Only these classes can be named: a config cannot make the loader import anything else.
     ValueError for an unknown activation name.
     """
     import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
     activations = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}
     kwargs = dict(policy)
@@ -165,7 +170,12 @@ def policy_kwargs(policy: Mapping[str, Any]) -> dict[str, Any]:
     if name not in activations:
         raise ValueError(f"policy.activation_fn must be one of {tuple(activations)}, got {name!r}")
     kwargs["activation_fn"] = activations[name]
-    return kwargs
+    policy_class: type = ActorCriticPolicy
+    if kwargs.pop("bounded_mean", False):
+        from agents.ppo_policy import BoundedMeanPolicy
+
+        policy_class = BoundedMeanPolicy
+    return policy_class, kwargs
 
 
 def _features_of(config: Mapping[str, Any]) -> int:
@@ -175,24 +185,23 @@ def _features_of(config: Mapping[str, Any]) -> int:
 
 
 def build_policy(config: Mapping[str, Any]) -> Any:
-    """A fresh SB3 ``ActorCriticPolicy`` (CPU, eval mode) with the network ``config`` describes.
+    """A fresh SB3 actor-critic policy (CPU, eval mode) with the network ``config`` describes.
 
     Observation space: :func:`mpc_gym.wrappers.features_space` of the ``wrapper`` section; action
-    space ``Box(-1, 1, (2,), float32)``; network from the ``policy`` section (:func:`policy_kwargs`),
-    as the training builds it. ValueError when the section holds an argument SB3 does not take.
+    space ``Box(-1, 1, (2,), float32)``; class and network from the ``policy`` section
+    (:func:`policy_spec`), as the training builds them. ValueError when the section holds an argument SB3 does not take.
     """
     from gymnasium import spaces
-    from stable_baselines3.common.policies import ActorCriticPolicy
 
     wrap = config["wrapper"]
     obs_space = features_space(int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)))
     act_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    policy_class, kwargs = policy_spec(config.get("policy") or {})
     try:
-        policy = ActorCriticPolicy(obs_space, act_space, lr_schedule=lambda _: 0.0,
-                                   **policy_kwargs(config.get("policy") or {}))
+        policy = policy_class(obs_space, act_space, lr_schedule=lambda _: 0.0, **kwargs)
     except TypeError as exc:
         raise ValueError(f"the config's policy section {dict(config.get('policy') or {})} is not a set of SB3 "
-                         f"ActorCriticPolicy arguments: {exc}") from exc
+                         f"{policy_class.__name__} arguments: {exc}") from exc
     policy.set_training_mode(False)
     return policy
 

@@ -188,6 +188,33 @@ def test_exported_policy_acts_bit_identically_to_the_training_run(smoke_run: Pat
     np.testing.assert_array_equal(safe.history.commands, legacy.history.commands)
 
 
+def test_a_bounded_mean_policy_exports_and_loads_as_itself(tmp_path: Path) -> None:
+    """``policy.bounded_mean: true`` (agents/ppo_policy.py) is rebuilt as that class, same actions."""
+    from agents.ppo import PPOAgent, export_policy
+    from agents.ppo_policy import BoundedMeanPolicy
+    from agents.train_ppo import load_config, make_model, make_training_env, wrapper_config
+
+    cfg = load_config(task="smoke", sets=["policy.bounded_mean=true"])
+    venv = make_training_env(cfg)
+    model = make_model(cfg, venv)
+    model.learn(256)
+    cfg["wrapper"] = wrapper_config(cfg["run"])
+    run = tmp_path / "run"
+    run.mkdir()
+    model.save(run / "model.zip")
+    venv.save(run / "vecnormalize.pkl")
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    before = PPOAgent(model, venv.obs_rms, cfg, clip_obs=venv.clip_obs, epsilon=venv.epsilon)
+    after = PPOAgent.load(export_policy(run, tmp_path / "policy"))
+    assert type(after.policy) is BoundedMeanPolicy
+    env = TrackFollowEnv("oval")
+    obs, _ = env.reset(seed=2, options={"randomize": True})
+    for _ in range(20):
+        a0, _ = before.predict(obs)
+        np.testing.assert_array_equal(after.predict(obs)[0], a0)
+        obs, *_ = env.step(a0)
+
+
 def test_export_command_line_and_evaluation_usage(smoke_run: Path, tmp_path: Path) -> None:
     from agents.ppo import main
 
