@@ -37,8 +37,6 @@ __all__ = ["CONFIG_PATH", "load_config", "wrapper_config", "make_training_env", 
 CONFIG_PATH = Path(__file__).resolve().parent / "configs" / "ppo.yaml"
 """The default hyperparameter file."""
 
-ACTIVATIONS = ("tanh", "relu", "elu")
-
 
 # Config -------------------------------------------------------------------------------------------
 def deep_merge(base: dict[str, Any], override: dict[str, Any], path: str = "") -> dict[str, Any]:
@@ -181,23 +179,15 @@ def learning_rate_schedule(cfg: dict[str, Any]) -> Any:
 
 def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
     """An SB3 PPO with the config's arguments (activation and schedule resolved by name)."""
-    import torch
     from stable_baselines3 import PPO
 
     ppo = dict(cfg["ppo"])
     learning_rate = learning_rate_schedule(cfg)
     del ppo["lr_schedule"], ppo["learning_rate"]
     ppo.pop("adaptive_kl", None)  # a schedule setting, not a PPO argument (absent in older run configs)
-    pol = dict(cfg["policy"])
-    act = pol.pop("activation_fn", "tanh")
-    if act not in ACTIVATIONS:
-        raise ValueError(f"policy.activation_fn must be one of {ACTIVATIONS}, got {act!r}")
-    pol["activation_fn"] = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}[act]
-    policy_class: Any = "MlpPolicy"
-    if pol.pop("bounded_mean", False):
-        from agents.ppo_policy import BoundedMeanPolicy
+    from agents.ppo import policy_spec
 
-        policy_class = BoundedMeanPolicy
+    policy_class, pol = policy_spec(cfg["policy"])  # the loader rebuilds the network the same way
     return PPO(policy_class, venv, learning_rate=learning_rate, policy_kwargs=pol, seed=int(cfg["run"]["seed"]),
                device="cpu", verbose=0, tensorboard_log=tensorboard, **ppo)
 
