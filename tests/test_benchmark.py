@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 
 import gymnasium as gym
@@ -40,10 +41,10 @@ class _Straight:
         return np.array([0.0, 0.2], dtype=np.float32), state
 
 
-def _square_csv(path: Path) -> Path:
-    """A rounded 200 m x 200 m square loop as an x,y waypoint file."""
+def _square_csv(path: Path, r: float = 100.0) -> Path:
+    """A rounded square loop of side ``2 r`` (m) as an x,y waypoint file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
-    r = 100.0
     x = r * np.sign(np.cos(t)) * np.abs(np.cos(t)) ** 0.5
     y = r * np.sign(np.sin(t)) * np.abs(np.sin(t)) ** 0.5
     with path.open("w") as fh:
@@ -132,8 +133,89 @@ def test_cli_arguments_override_the_suite():
     suite = cli.suite_from_args(args)
     assert suite.agents == ("mpc", "ppo") and suite.tracks == ("oval", "x/y/my.csv")
     assert suite.delays == (0.1, 0.2) and suite.laps == 2 and suite.seeds == 2 and not suite.sweep
-    with pytest.raises(SystemExit):
+    with pytest.raises(ValueError, match="unknown agent"):
         cli.suite_from_args(cli.build_parser().parse_args(["--agents", "mpc,bogus"]))
+
+
+TINY = ["--agents", "pure_pursuit", "--tracks", "circle", "--laps", "1", "--delays", "0.1", "--no-sweep",
+        "--no-highway", "--no-progress", "--jobs", "1"]
+"""One pure-pursuit lap of the circle through the command line (about a second)."""
+
+
+def _cli(argv: list[str], capsys) -> tuple[int, str]:
+    """``cli.main(argv)``'s exit code (argparse's SystemExit included) and its stderr."""
+    try:
+        code = cli.main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("extra, says", [
+    (["--tracks", "no_such_track"], "unknown track 'no_such_track'"),
+    (["--tracks", "missing/loop.csv"], "missing/loop.csv"),
+    (["--delays", "0.105"], "multiple of the physics step"),
+    (["--agents", ","], "at least one agent"),
+    (["--agents", "pure_pursuit,pure_pursuit"], "duplicate agent"),
+    (["--tracks", "circle,Circle"], "duplicate track"),
+    (["--sweep-delay", "--sweep-track", "nowhere"], "unknown track 'nowhere'"),
+    (["--jobs", "0"], "--jobs"),
+    (["--delays", "fast"], "--delays"),
+])
+def test_options_validated_before_any_work(tmp_path, capsys, extra, says):
+    """A bad option: exit 2 with one line on stderr, and no output folder."""
+    out = tmp_path / "out"
+    code, err = _cli([*TINY, "--out", str(out), *extra], capsys)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2, (code, err)
+    assert len(lines) == 1 and says in lines[0], err
+    assert not out.exists()
+
+
+def test_non_empty_out_refused_unless_resume_or_overwrite(tmp_path, capsys):
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    for flag in ([], ["--overwrite"]):  # --overwrite only replaces a benchmark's own folder
+        code, err = _cli([*TINY, "--out", str(foreign), *flag], capsys)
+        assert code == 2 and "not empty" in err and len(err.strip().splitlines()) == 1, err
+    assert os.listdir(foreign) == ["notes.txt"]
+    out = tmp_path / "bench"
+    assert _cli([*TINY, "--out", str(out)], capsys)[0] == 0
+    first = (out / "results.json").read_text()
+    code, err = _cli([*TINY, "--out", str(out)], capsys)
+    assert code == 2 and "--resume" in err and "--overwrite" in err
+    assert (out / "results.json").read_text() == first
+    assert _cli([*TINY, "--out", str(out), "--overwrite"], capsys)[0] == 0
+    assert len(load_results(out)["runs"]) == 1
+
+
+def test_csv_tracks_with_the_same_file_name_stay_apart(tmp_path):
+    """Two loop.csv in different folders: two run ids, two traces, two rows."""
+    a, b = _square_csv(tmp_path / "a" / "loop.csv"), _square_csv(tmp_path / "b" / "loop.csv", r=80.0)
+    suite = Suite(agents=("pure_pursuit",), tracks=(str(a), str(b)), plant="kinematic", laps=1,
+                  highway_check=False)
+    runs = suite.runs()
+    assert len({r.run_id for r in runs}) == 2 and [r.label for r in runs] == ["a/loop", "b/loop"]
+    out = tmp_path / "out"
+    doc = run_suite(suite, out, jobs=1, progress=False, plots=False)
+    assert [r["track"] for r in doc["runs"]] == ["a/loop", "b/loop"]
+    assert [r["error"] for r in doc["runs"]] == [None, None]
+    assert doc["runs"][0]["track_length"] > doc["runs"][1]["track_length"] + 100.0
+    assert len(list((out / "traces").glob("*.npz"))) == 2
+    report = (out / "report.md").read_text()
+    assert "| a/loop |" in report and "| b/loop |" in report
+
+
+def test_jobs_capped_at_the_cores_unless_forced(tmp_path, capsys):
+    cores = os.cpu_count() or 1
+    code, err = _cli([*TINY, "--jobs", str(cores + 3), "--out", str(tmp_path / "capped")], capsys)
+    assert code == 0 and "capped" in err
+    assert load_results(tmp_path / "capped")["environment"]["jobs"] == cores
+    code, err = _cli([*TINY, "--jobs", str(cores + 3), "--force-jobs", "--out", str(tmp_path / "forced")], capsys)
+    assert code == 0 and "capped" not in err
+    assert load_results(tmp_path / "forced")["environment"]["jobs"] == cores + 3
 
 
 def test_quick_end_to_end(tmp_path):
@@ -212,17 +294,14 @@ def _die_on_nonsense(task, out):
 
 
 def test_pool_survives_a_dying_worker():
-    from benchmarks.suite.runner import _run_pool
-
-    class _Bar:
-        def update(self, n):
-            pass
-
+    """os._exit inside a task: that task's record says so, the ones beside it finish normally."""
     items = [Task("ok", agent="a"), Task("die", agent="b"), Task("ok", agent="c"), Task("ok", agent="d")]
-    results = [None] * len(items)
-    _run_pool(items, list(range(len(items))), 2, None, results, _Bar(), fn=_die_on_nonsense)
-    assert results[1]["record"]["error"] == "RuntimeError: worker process died"
+    finished = []
+    results = run_tasks(items, jobs=2, progress=False, fn=_die_on_nonsense,
+                        on_result=lambda task, result: finished.append(task.agent))
+    assert results[1]["record"]["error"] == "WorkerDied: worker process died (exit code 3)"
     assert [results[i]["record"]["error"] for i in (0, 2, 3)] == [None, None, None]
+    assert sorted(finished) == ["a", "b", "c", "d"]
 
 
 def test_highway_delay_wrapper_holds_actions_back():
