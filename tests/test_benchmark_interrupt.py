@@ -21,7 +21,8 @@ import benchmarks
 from benchmarks.suite import cli
 from benchmarks.suite.results import load_results, validate_results
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc")
+pytestmark = [pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc"),
+              pytest.mark.timeout(900)]  # seconds each on a quiet machine; minutes when it is loaded
 
 SCRIPT = Path(benchmarks.__file__).resolve().parent / "run_benchmark.py"
 TINY = ["--agents", "pure_pursuit", "--tracks", "circle", "--laps", "1", "--delays", "0.1", "--no-sweep",
@@ -31,10 +32,31 @@ TIMING = ("wall_time",)
 """Run fields that measure the machine, not the run."""
 
 
+_STARTED: list[subprocess.Popen] = []
+
+
 def _start(args: list[str], **kw) -> subprocess.Popen:
+    """``run_benchmark.py args`` in a subprocess (stopped by :func:`_cleanup` if a test fails)."""
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "MPLBACKEND": "Agg"}
-    return subprocess.Popen([sys.executable, str(SCRIPT), *args], env=env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, str(SCRIPT), *args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
+    _STARTED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _cleanup():
+    """After each test, SIGTERM any benchmark it left running (which stops its workers), then kill."""
+    yield
+    while _STARTED:
+        proc = _STARTED.pop()
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.communicate()
 
 
 def _stat(pid: int) -> list[str] | None:
@@ -47,7 +69,7 @@ def _stat(pid: int) -> list[str] | None:
 
 
 def _workers_of(pid: int) -> dict[int, str]:
-    """Live multiprocessing children of ``pid``: pid -> start time (clock ticks since boot)."""
+    """Live worker processes (multiprocessing's spawn_main) of ``pid``: pid -> start time (clock ticks)."""
     out = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -56,7 +78,7 @@ def _workers_of(pid: int) -> dict[int, str]:
                 cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
             except OSError:
                 continue
-            if st is not None and int(st[1]) == pid and st[0] not in "ZX" and b"multiprocessing" in cmdline:
+            if st is not None and int(st[1]) == pid and st[0] not in "ZX" and b"spawn_main" in cmdline:
                 out[int(entry)] = st[19]
     return out
 
@@ -72,7 +94,7 @@ def _log_lines(out: Path) -> int:
     return sum(1 for line in log.read_text().splitlines() if line.strip()) if log.is_file() else 0
 
 
-def _wait_for_log(proc: subprocess.Popen, out: Path, timeout: float = 90.0) -> None:
+def _wait_for_log(proc: subprocess.Popen, out: Path, timeout: float = 240.0) -> None:
     """Block until the run log has a line (fails if the benchmark ends or times out first)."""
     t_end = time.monotonic() + timeout
     while _log_lines(out) < 1:
@@ -81,7 +103,7 @@ def _wait_for_log(proc: subprocess.Popen, out: Path, timeout: float = 90.0) -> N
         time.sleep(0.02)
 
 
-def _workers(proc: subprocess.Popen, count: int, timeout: float = 30.0) -> dict[int, str]:
+def _workers(proc: subprocess.Popen, count: int, timeout: float = 60.0) -> dict[int, str]:
     """The benchmark's worker processes, once ``count`` of them run."""
     t_end = time.monotonic() + timeout
     while len(kids := _workers_of(proc.pid)) < count:
@@ -114,7 +136,7 @@ def test_sigterm_keeps_finished_runs_and_resume_completes(tmp_path):
     _wait_for_log(proc, out)
     workers = _workers(proc, 1)
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 143, err
     assert not [pid for pid, start in workers.items() if _alive(pid, start)], "a worker survived"
     doc = _assert_consistent(out)
@@ -123,7 +145,7 @@ def test_sigterm_keeps_finished_runs_and_resume_completes(tmp_path):
     assert "--resume" in err and "interrupted" in (out / "report.md").read_text().lower()
 
     resumed = _start(["--resume", str(out), "--jobs", "2", "--no-progress"])
-    _, err = resumed.communicate(timeout=120)
+    _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err
     doc = _assert_consistent(out)
     assert len(doc["runs"]) == 6 and doc["environment"]["resumed"] == finished
@@ -141,7 +163,7 @@ def test_ctrl_c_stops_the_workers_and_exits_130(tmp_path):
     _wait_for_log(proc, out)
     workers = _workers(proc, 1)
     os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
     assert "Traceback" not in err, err
     assert not [pid for pid, start in workers.items() if _alive(pid, start)], "a worker survived"
@@ -159,7 +181,7 @@ def test_a_killed_worker_is_recorded_against_its_run(tmp_path):
     _wait_for_log(proc, out)
     victim = next(iter(_workers(proc, 2)))
     os.kill(victim, signal.SIGKILL)
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err
     doc = _assert_consistent(out)
     errors = [r["error"] for r in doc["runs"] if r["error"]]
@@ -171,9 +193,9 @@ def test_a_killed_worker_is_recorded_against_its_run(tmp_path):
     assert "## Failures" in report and "worker process died" in report.split("## Failures")[1]
 
     again = _start(["--resume", str(out), "--no-progress"])
-    _, err = again.communicate(timeout=60)
+    _, err = again.communicate(timeout=300)
     assert again.returncode == 1, err
     relaxed = _start(["--resume", str(out), "--no-progress", "--allow-errors"])
-    _, err = relaxed.communicate(timeout=60)
+    _, err = relaxed.communicate(timeout=300)
     assert relaxed.returncode == 0, err
     assert load_results(out)["runs"] == doc["runs"]

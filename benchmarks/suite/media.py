@@ -7,6 +7,7 @@ set every step through ``env.unwrapped.set_overlay`` from the agent's world-fram
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +71,8 @@ def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plan
     if not frames:
         raise RuntimeError("the renderer produced no frames")
     out = Path(out_dir) / f"{agent}_lap.gif"
-    frames[0].save(out, save_all=True, append_images=frames[1:], duration=int(1000 * control_dt * every),
-                   loop=0, optimize=True)
+    partial = out.with_name(f".{out.name}.part")  # renamed when complete: an interrupt leaves no half GIF
+    frames[0].save(partial, format="GIF", save_all=True, append_images=frames[1:],
+                   duration=int(1000 * control_dt * every), loop=0, optimize=True)
+    os.replace(partial, out)
     return out

@@ -367,6 +367,10 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                  f"{suite.get('seeds', 1)} seed(s) of the start offset; 'vs ref' is the best lap over the "
                  "quasi-steady-state centre-line lap of the same car (`mpc_gym.reference_lap_time`), "
                  "'laps' counts laps completed (off@x%: left the track after x% of the distance; stalled@x%: no progress for 30 s).")
+    if env.get("interrupted"):
+        lines += ["", f"**Interrupted** by {env['interrupted']} after {len(runs)} of {suite.get('runs', '?')} runs: "
+                  "the tables hold the runs that finished. Finish the suite with "
+                  "`python benchmarks/run_benchmark.py --resume <this folder>`."]
     for note in suite.get("notes", []) or []:
         lines += ["", f"Note: {note}"]
     for plant in _order((r["plant"] for r in main), ("dynamic", "kinematic")):
@@ -408,11 +412,15 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     else:
         lines.append("Not run in this suite.")
     errors = [r for r in runs if r.get("error")]
-    if errors:
+    other = [(what, c) for what, cs in (("highway-env check", checks), ("GIF", document.get("media") or []))
+             for c in cs if c.get("error")]
+    if errors or other:
         lines += ["", "## Failures", ""]
         seen: dict[str, list[str]] = defaultdict(list)
         for r in errors:
-            seen[r["error"]].append(f"{r['agent']}/{r['track']}/{r['delay']:.2f}s")
+            seen[r["error"]].append(f"{r['agent']}/{r['track']}/{r['delay']:.2f}s/seed {r.get('seed', 0)}")
+        for what, c in other:
+            seen[c["error"]].append(f"{what} of {c.get('agent', '?')}")
         for err, where in seen.items():
             lines.append(f"- `{err[:300]}` in {len(where)} run(s): {', '.join(where[:6])}"
                          + (" ..." if len(where) > 6 else ""))

@@ -12,11 +12,18 @@
      "highway_check": [...], "media": [...]}
 
 Units: s, m, m/s, ms (solve times).
+
+Beside it, while the suite runs: ``suite.json`` (the suite, written before the first run, read
+by ``--resume``) and ``runs.jsonl``, the run log (:class:`RunLog`): one line per finished task,
+``{"id": task id, "kind": ..., "record": ...}``, flushed and fsynced as each task finishes.
+results.json, results.csv and report.md are rewritten from the log, each file replaced
+atomically, so an interrupt leaves either the old or the new version, never half of one.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -26,7 +33,12 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["SCHEMA_VERSION", "REQUIRED_RUN_FIELDS", "versions", "write_json", "write_csv",
-           "validate_results", "load_results"]
+           "validate_results", "load_results", "write_text", "RunLog", "RUN_LOG", "SUITE_FILE"]
+
+RUN_LOG = "runs.jsonl"
+"""File name of the run log in the output folder."""
+SUITE_FILE = "suite.json"
+"""File name of the suite definition in the output folder."""
 
 SCHEMA_VERSION = 1
 
@@ -96,11 +108,60 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def write_json(path: str | Path, document: dict[str, Any]) -> Path:
-    """Write the results document (NaN-free, indented) to ``path``."""
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically: a temporary file beside it, then a rename."""
     p = Path(path)
-    p.write_text(json.dumps(_clean(document), indent=1, sort_keys=False) + "\n")
+    tmp = p.with_name(f".{p.name}.part")
+    tmp.write_text(text)
+    os.replace(tmp, p)
     return p
+
+
+def write_json(path: str | Path, document: dict[str, Any]) -> Path:
+    """Write the results document (NaN-free, indented) to ``path`` (atomically)."""
+    return write_text(path, json.dumps(_clean(document), indent=1, sort_keys=False) + "\n")
+
+
+class RunLog:
+    """The append-only run log: one JSON line per finished task, on disk before the next starts.
+
+    ``path`` is ``<out>/runs.jsonl``. A line cut short by a crash (the last one, without its
+    newline) is dropped by :meth:`read`, and removed from the file, so the task runs again.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def read(self) -> dict[str, dict[str, Any]]:
+        """Finished tasks: ``{task id: {"kind": ..., "record": ...}}``, in the order they finished."""
+        if not self.path.is_file():
+            return {}
+        data = self.path.read_bytes()
+        whole = data[: data.rfind(b"\n") + 1]
+        if len(whole) < len(data):  # a torn last line
+            with self.path.open("r+b") as fh:
+                fh.truncate(len(whole))
+        out: dict[str, dict[str, Any]] = {}
+        for n, line in enumerate(whole.decode().splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+                out[entry["id"]] = {"kind": entry["kind"], "record": entry["record"]}
+            except (ValueError, KeyError, TypeError):
+                raise ValueError(f"run log {self.path} line {n} is not a task entry: {line[:80]!r}") from None
+        return out
+
+    def append(self, task_id: str, result: dict[str, Any]) -> dict[str, Any]:
+        """Append one finished task (flushed, fsynced); return the entry as it reads back from JSON."""
+        entry = {"id": task_id, "kind": result["kind"], "record": _clean(result["record"])}
+        line = json.dumps(entry)
+        with self.path.open("a") as fh:
+            fh.write(line + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        back = json.loads(line)
+        return {"kind": back["kind"], "record": back["record"]}
 
 
 def load_results(path: str | Path) -> dict[str, Any]:
@@ -118,19 +179,18 @@ CSV_FIELDS = ("agent", "track", "plant", "delay", "seed", "laps", "kind", "laps_
 
 
 def write_csv(path: str | Path, runs: list[dict[str, Any]]) -> Path:
-    """The runs, one row each, flat: lap times joined by ";", solve times as three columns."""
-    p = Path(path)
-    with p.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
-        w.writeheader()
-        for run in runs:
-            row = dict(run)
-            row["lap_times"] = ";".join(f"{t:.3f}" for t in run.get("lap_times") or [])
-            sm = run.get("solve_ms") or {}
-            for k in ("median", "p99", "max"):
-                row[f"solve_ms_{k}"] = sm.get(k)
-            w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
-    return p
+    """The runs, one row each, flat: lap times joined by ";", solve times as three columns (atomically)."""
+    fh = io.StringIO(newline="")
+    w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+    w.writeheader()
+    for run in runs:
+        row = dict(run)
+        row["lap_times"] = ";".join(f"{t:.3f}" for t in run.get("lap_times") or [])
+        sm = run.get("solve_ms") or {}
+        for k in ("median", "p99", "max"):
+            row[f"solve_ms_{k}"] = sm.get(k)
+        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_FIELDS})
+    return write_text(path, fh.getvalue())
 
 
 def validate_results(document: dict[str, Any]) -> list[str]:

@@ -2,18 +2,24 @@
 
 A task is a run (:class:`~benchmarks.suite.spec.RunSpec`), the highway-env external check or
 the MPC GIF. :func:`execute` runs one task and never raises: an exception becomes the record's
-``error``. :func:`run_tasks` maps it over a process pool (spawned workers, one BLAS/torch
-thread each, so two cores are not oversubscribed) with a progress bar.
+``error``. :func:`run_tasks` maps it over worker processes (spawned, one BLAS/torch thread
+each, so two cores are not oversubscribed) with a progress bar. Each worker is fed one task at
+a time through its own pipe, so when a worker dies (a crash in compiled code, the OOM killer, a
+``kill``) the task it held is known: that task, and only that one, is recorded as failed and a
+fresh worker takes the rest. On an interrupt (Ctrl-C, SIGTERM) the workers are terminated
+before :func:`run_tasks` lets the exception through.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 import time
 import traceback
 import warnings
+from collections import deque
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -24,7 +30,11 @@ from mpc_gym.task import DEFAULT_DELAY
 
 from .spec import RunSpec
 
-__all__ = ["Task", "execute", "run_one", "run_tasks", "failed_record", "RUN_FIELDS", "reference_time"]
+__all__ = ["Task", "execute", "run_one", "run_tasks", "failed_record", "RUN_FIELDS", "reference_time",
+           "WORKER_DIED"]
+
+WORKER_DIED = "WorkerDied: worker process died"
+"""Start of the ``error`` of a task whose worker process died while running it."""
 
 RUN_FIELDS = (
     "agent", "track", "plant", "delay", "seed", "laps", "kind", "laps_completed", "lap_times",
@@ -47,6 +57,13 @@ class Task:
     track: str = "lakeside"
     plant: str = "dynamic"
     delay: float = DEFAULT_DELAY
+
+    @property
+    def id(self) -> str:
+        """A unique, file-name-safe id: the run's :attr:`RunSpec.run_id`, else kind and agent."""
+        if self.kind == "run" and self.run is not None:
+            return self.run.run_id
+        return f"{self.kind}__{self.agent}" + (f"__{self.track}" if self.kind == "gif" else "")
 
     @property
     def cost(self) -> float:
@@ -142,7 +159,10 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
         folder = Path(out_dir) / "traces"
         folder.mkdir(parents=True, exist_ok=True)
         name = f"{spec.run_id}.npz"
-        np.savez_compressed(folder / name, **{k: v.astype(np.float32) for k, v in trace.items()})
+        partial = folder / f".{name}.part"  # renamed when complete: a killed worker leaves no half file
+        with partial.open("wb") as fh:
+            np.savez_compressed(fh, **{k: v.astype(np.float32) for k, v in trace.items()})
+        os.replace(partial, folder / name)
         rec["trace_file"] = f"traces/{name}"
     return rec
 
@@ -171,80 +191,190 @@ def execute(task: Task, out_dir: str | None = None) -> dict[str, Any]:
                                               "traceback": traceback.format_exc(limit=4)}}
 
 
-def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = None,
-              progress: bool = True) -> list[dict[str, Any]]:
-    """Execute ``tasks`` on ``jobs`` processes (in this process when ``jobs == 1``).
+Result = dict[str, Any]
+"""What :func:`execute` returns: ``{"kind": task kind, "record": the task's record}``."""
 
-    Returns the results in the order of ``tasks``. The longest tasks are started first.
+
+def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = None, progress: bool = True,
+              fn: Callable[[Task, str | None], Result] = execute,
+              on_result: Callable[[Task, Result], None] | None = None, done: int = 0) -> list[Result]:
+    """Execute ``tasks`` with ``fn`` on ``jobs`` worker processes (in this process when ``jobs == 1``).
+
+    Returns the results in the order of ``tasks``; the longest tasks are started first.
+    ``on_result(task, result)`` is called in this process as each task finishes (the run log);
+    ``done`` tasks already finished earlier start the progress bar. A task whose worker dies gets
+    a failed record (:data:`WORKER_DIED`). An interrupt (KeyboardInterrupt, or any exception
+    raised by a signal handler) stops every worker and is re-raised.
     """
     from tqdm.auto import tqdm
 
     items = list(tasks)
     order = sorted(range(len(items)), key=lambda i: -items[i].cost)
-    results: list[dict[str, Any] | None] = [None] * len(items)
+    results: list[Result | None] = [None] * len(items)
     out = str(out_dir) if out_dir is not None else None
-    bar = tqdm(total=len(items), desc="benchmark", unit="run", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=len(items) + done, initial=done, desc="benchmark", unit="run", disable=not progress,
+               dynamic_ncols=True)
+
+    def finish(i: int, result: Result) -> None:
+        results[i] = result
+        if on_result is not None:
+            on_result(items[i], result)
+        bar.update(1)
+
     try:
         if jobs <= 1:
             for i in order:
-                results[i] = execute(items[i], out)
-                bar.update(1)
+                finish(i, fn(items[i], out))
         else:
-            _run_pool(items, order, jobs, out, results, bar)
+            _run_workers(items, order, jobs, out, fn, finish)
     finally:
         bar.close()
     return [r if r is not None else _crashed(t, RuntimeError("not run")) for r, t in zip(results, items)]
 
 
-def _run_pool(items: list[Task], order: list[int], jobs: int, out: str | None,
-              results: list[dict[str, Any] | None], bar: Any,
-              fn: Callable[[Task, str | None], dict[str, Any]] = execute) -> None:
-    """Run ``fn(task, out)`` for ``items`` (in ``order``) on spawned workers, ``jobs`` at a time.
+def _worker_main(conn: Any, fn: Callable[[Task, str | None], Result], out: str | None) -> None:
+    """A worker: receive ``(index, task)``; send ``("start", index)``, run it, send ``("done", index,
+    result)``; until ``None`` or the parent is gone.
 
-    A worker that dies (a crash in compiled code, the OOM killer) breaks the pool. The tasks that
-    were in flight are suspects: each is rerun alone in a pool of one worker, so only the task
-    that kills a worker by itself is recorded as failed ("worker process died"), never a task
-    that happened to run beside it.
+    Ctrl-C reaches every process of the terminal's group; the worker ignores it and leaves the
+    decision to the parent, which terminates it.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _quiet()
+    try:
+        while (message := conn.recv()) is not None:
+            i, task = message
+            conn.send(("start", i))
+            try:
+                result = fn(task, out)
+            except Exception as exc:  # noqa: BLE001 - execute() never raises; a custom fn might
+                result = _crashed(task, exc)
+            try:
+                conn.send(("done", i, result))
+            except (TypeError, AttributeError, ValueError) as exc:  # pickling failed: an unsendable record
+                conn.send(("done", i, _crashed(task, exc)))
+    except (EOFError, OSError):  # the parent is gone
+        return
+
+
+def _death(exitcode: int | None) -> RuntimeError:
+    """The error of a task whose worker ended with ``exitcode`` (negative: killed by that signal)."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"killed by signal {-exitcode}"
+    else:
+        how = f"exit code {exitcode}"
+    return RuntimeError(f"worker process died ({how})")
+
+
+@dataclass
+class _Worker:
+    """A worker process, its end of the pipe, the task it holds and whether it has started it."""
+
+    proc: Any
+    conn: Any
+    task: int
+    started: bool = False
+
+
+def _run_workers(items: list[Task], order: list[int], jobs: int, out: str | None,
+                 fn: Callable[[Task, str | None], Result], finish: Callable[[int, Result], None],
+                 max_early_deaths: int = 3) -> None:
+    """Run ``fn(task, out)`` for ``items`` (in ``order``) on at most ``jobs`` spawned workers.
+
+    Each worker holds one task at a time and says when it starts it, so a dead worker's task is
+    known: a started task is finished with a :data:`WORKER_DIED` record; a task whose worker died
+    before starting it (while spawning) goes back to the queue, up to ``max_early_deaths`` times
+    in a row. A new worker is started for the tasks left.
     """
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+    from multiprocessing.connection import wait
 
-    queue = list(order)
-    suspects: list[int] = []
     ctx = mp.get_context("spawn")
-    while queue or suspects:
-        alone = bool(suspects)
-        pending = [suspects.pop(0)] if alone else queue
-        width = 1 if alone else min(jobs, len(queue))
-        with ProcessPoolExecutor(max_workers=width, mp_context=ctx, initializer=_quiet) as pool:
-            running: dict[Any, int] = {}
-            broken = False
-            while (pending or running) and not broken:
-                while pending and len(running) < width:
-                    i = pending.pop(0)
-                    running[pool.submit(fn, items[i], out)] = i
-                finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    i = running.pop(fut)
+    queue = deque(order)
+    workers: list[_Worker] = []
+    early_deaths = 0
+
+    def give(w: _Worker) -> bool:
+        """Hand ``w`` the next task (False when there is none or ``w`` is gone)."""
+        if not queue:
+            return False
+        w.task, w.started = queue[0], False
+        try:
+            w.conn.send((w.task, items[w.task]))
+        except OSError:
+            return False
+        queue.popleft()
+        return True
+
+    try:
+        while queue or workers:
+            while queue and len(workers) < jobs:
+                here, there = ctx.Pipe()
+                proc = ctx.Process(target=_worker_main, args=(there, fn, out), daemon=True,
+                                   name="benchmark-worker")
+                proc.start()
+                there.close()
+                w = _Worker(proc, here, -1)
+                if give(w):
+                    workers.append(w)
+                else:
+                    _stop(proc, here)
+            ready = set(wait([x for w in workers for x in (w.conn, w.proc.sentinel)]))
+            for w in list(workers):
+                idle = False
+                while w.conn in ready and w.conn.poll():  # results first: a worker may send, then die
                     try:
-                        results[i] = fut.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        running[fut] = i  # handled with the others below
+                        message = w.conn.recv()
+                    except Exception:  # noqa: BLE001 - EOF or a message cut off by the death
+                        break
+                    if message[0] == "start":
+                        w.started, early_deaths = True, 0
                         continue
-                    except Exception as exc:  # noqa: BLE001 - a failed task is a result
-                        results[i] = _crashed(items[i], exc)
-                    bar.update(1)
-            if broken and alone:
-                for i in running.values():
-                    results[i] = _crashed(items[i], RuntimeError("worker process died"))
-                    bar.update(1)
-            elif broken:
-                suspects += sorted(running.values(), key=order.index)
+                    finish(message[1], message[2])
+                    idle = w.proc.sentinel in ready or not give(w)
+                    break
+                if idle:
+                    _quit(w)
+                    workers.remove(w)
+                elif w.proc.sentinel in ready:
+                    w.proc.join()
+                    w.conn.close()
+                    workers.remove(w)
+                    early_deaths += not w.started
+                    if w.started or early_deaths > max_early_deaths:
+                        finish(w.task, _crashed(items[w.task], _death(w.proc.exitcode), "WorkerDied"))
+                    else:
+                        queue.appendleft(w.task)
+    finally:
+        for w in workers:
+            w.proc.terminate()
+        for w in workers:
+            _stop(w.proc, w.conn)
 
 
-def _crashed(task: Task, exc: BaseException) -> dict[str, Any]:
+def _quit(w: _Worker) -> None:
+    """Tell an idle worker to end, and wait for it."""
+    try:
+        w.conn.send(None)
+    except OSError:
+        pass
+    _stop(w.proc, w.conn)
+
+
+def _stop(proc: Any, conn: Any, grace: float = 5.0) -> None:
+    """Wait up to ``grace`` s for a worker to end, then kill it; close its pipe."""
+    proc.join(grace)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    conn.close()
+
+
+def _crashed(task: Task, exc: BaseException, kind: str | None = None) -> dict[str, Any]:
+    error = f"{kind or type(exc).__name__}: {exc}"
     if task.kind == "run" and task.run is not None:
-        return {"kind": "run", "record": failed_record(task.run, f"{type(exc).__name__}: {exc}")}
-    return {"kind": task.kind, "record": {"agent": task.agent, "error": f"{type(exc).__name__}: {exc}"}}
+        return {"kind": "run", "record": failed_record(task.run, error)}
+    return {"kind": task.kind, "record": {"agent": task.agent, "error": error}}

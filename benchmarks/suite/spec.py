@@ -8,13 +8,19 @@ Units: seconds (delays), laps as counts.
 
 from __future__ import annotations
 
+import os
+from collections import defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 
+from mpc_gym.delay import PHYSICS_DT, delay_steps
 from mpc_gym.track_library import track_name
 
 __all__ = [
     "RunSpec",
     "Suite",
+    "SuiteError",
+    "check_tracks",
     "track_label",
     "default_suite",
     "quick_suite",
@@ -33,6 +39,44 @@ SWEEP_AGENTS = ("mpc", "mpc_nocomp", "ppo", "ppo_bc")
 
 SWEEP_DELAYS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
 """Delays of the sweep, s (multiples of the 0.01 s physics step)."""
+
+
+class SuiteError(ValueError):
+    """An option of the benchmark is invalid (raised before any run starts; the CLI exits 2)."""
+
+
+def _is_csv(spec: str) -> bool:
+    return spec.lower().endswith(".csv") or Path(spec).is_file()
+
+
+def _track_key(spec: str) -> str:
+    """What makes two track specs the same track: a CSV's real path, otherwise its name (any case)."""
+    return os.path.realpath(spec) if _is_csv(spec) else track_name(spec).lower()
+
+
+def track_labels(specs: tuple[str, ...]) -> dict[str, str]:
+    """The name of each track spec in results, distinct across ``specs``.
+
+    A track's name is :func:`track_label`; CSV files whose names collide (``a/loop.csv`` and
+    ``b/loop.csv``, or a ``circle.csv`` beside the built-in ``circle``) are told apart by as many
+    parent folders as needed: ``"a/loop"`` and ``"b/loop"``.
+    """
+    labels = {spec: track_label(spec) for spec in specs}
+    groups: dict[str, list[str]] = defaultdict(list)
+    for spec, label in labels.items():
+        groups[label].append(spec)
+    for label, same in groups.items():
+        csvs = [s for s in same if _is_csv(s)]
+        if len(same) < 2 or not csvs:
+            continue
+        taken = {label} if len(csvs) < len(same) else set()  # a built-in keeps the plain name
+        parts = {s: Path(os.path.realpath(s)).with_suffix("").parts for s in csvs}
+        for depth in range(2, max(len(p) for p in parts.values()) + 1):
+            named = {s: "/".join(p[-depth:]) for s, p in parts.items()}
+            if len(set(named.values())) == len(csvs) and not taken & set(named.values()):
+                break
+        labels.update(named)
+    return labels
 
 
 def track_label(spec: str) -> str:
@@ -63,11 +107,13 @@ class RunSpec:
     """Laps to drive (the episode is truncated after them)."""
     kind: str = "main"
     """"main" (the table grid) or "sweep" (the delay sweep)."""
+    name: str | None = None
+    """The track's name in results when the suite had to tell two tracks apart (see :func:`track_labels`)."""
 
     @property
     def label(self) -> str:
-        """The track's name in results (see :func:`track_label`)."""
-        return track_label(self.track)
+        """The track's name in results: ``name`` if set, else :func:`track_label` of the spec."""
+        return self.name or track_label(self.track)
 
     @property
     def run_id(self) -> str:
@@ -103,26 +149,77 @@ class Suite:
     """Remarks for the report (e.g. optional tracks that were skipped)."""
 
     def __post_init__(self) -> None:
+        """Check everything that needs no file: a :class:`SuiteError` (a ``ValueError``) names the problem."""
         if self.plant not in ("dynamic", "kinematic"):
-            raise ValueError(f"plant must be 'dynamic' or 'kinematic', got {self.plant!r}")
-        if not self.agents:
-            raise ValueError("at least one agent is needed")
-        if not self.tracks:
-            raise ValueError("at least one track is needed")
+            raise SuiteError(f"plant must be 'dynamic' or 'kinematic', got {self.plant!r}")
+        for what, values in (("agent", self.agents), ("track", self.tracks), ("delay", self.delays)):
+            if not values:
+                raise SuiteError(f"at least one {what} is needed")
         if self.laps < 1 or self.seeds < 1 or self.sweep_laps < 1:
-            raise ValueError("laps, seeds and sweep_laps must be >= 1")
+            raise SuiteError("laps, seeds and sweep_laps must be >= 1")
         for d in (*self.delays, *self.sweep_delays):
-            if d < 0:
-                raise ValueError(f"delays must be >= 0 s, got {d}")
+            try:
+                delay_steps(d, PHYSICS_DT)
+            except ValueError as exc:
+                raise SuiteError(str(exc)) from None
+        _no_duplicates("agent", self.agents, str)
+        _no_duplicates("track", self.tracks, _track_key)
+        _no_duplicates("delay", self.delays, lambda d: delay_steps(d, PHYSICS_DT))
+        if self.sweep:
+            _no_duplicates("sweep agent", self.sweep_agents, str)
+            _no_duplicates("sweep delay", self.sweep_delays, lambda d: delay_steps(d, PHYSICS_DT))
+        ids = [r.run_id for r in self.runs()]
+        if len(set(ids)) != len(ids):  # the checks above should make this impossible
+            raise SuiteError(f"two runs share the id {next(i for i in ids if ids.count(i) > 1)!r}")
+
+    @property
+    def all_tracks(self) -> tuple[str, ...]:
+        """The track specs the suite drives: its tracks, then the sweep track if it is a new one."""
+        extra = (self.sweep_track,) if self.sweep and _track_key(self.sweep_track) not in {
+            _track_key(t) for t in self.tracks} else ()
+        return (*self.tracks, *extra)
 
     def runs(self) -> list[RunSpec]:
         """Every run of the suite: the main grid, then the delay sweep."""
-        out = [RunSpec(a, t, self.plant, float(d), s, self.laps, "main")
+        labels = track_labels(self.all_tracks)
+        keys = {_track_key(t): t for t in self.all_tracks}
+        sweep_track = keys.get(_track_key(self.sweep_track), self.sweep_track)
+
+        def name(track: str) -> str | None:
+            return labels[track] if labels[track] != track_label(track) else None
+
+        out = [RunSpec(a, t, self.plant, float(d), s, self.laps, "main", name(t))
                for d in self.delays for t in self.tracks for a in self.agents for s in range(self.seeds)]
         if self.sweep:
-            out += [RunSpec(a, self.sweep_track, self.plant, float(d), s, self.sweep_laps, "sweep")
+            out += [RunSpec(a, sweep_track, self.plant, float(d), s, self.sweep_laps, "sweep", name(sweep_track))
                     for a in self.sweep_agents for d in self.sweep_delays for s in range(self.seeds)]
         return out
+
+
+def _no_duplicates(what: str, values: tuple, key) -> None:
+    """SuiteError if two of ``values`` are the same by ``key``."""
+    seen: dict = {}
+    for v in values:
+        k = key(v)
+        if k in seen:
+            same = f"{v!r}" if seen[k] == v else f"{seen[k]!r} and {v!r}"
+            raise SuiteError(f"duplicate {what} {same}: give each once")
+        seen[k] = v
+
+
+def check_tracks(suite: Suite) -> None:
+    """Build every track of ``suite`` once (a few ms each, the sweep track too): a :class:`SuiteError`
+    for an unknown name, a missing or unreadable CSV, before any run starts."""
+    from mpc_gym.track_library import make_track
+
+    for spec in dict.fromkeys((*suite.all_tracks, suite.sweep_track)):  # the sweep track even when unused
+        if _is_csv(spec) and not Path(spec).is_file():
+            raise SuiteError(f"track CSV {spec!r} not found (relative to {os.getcwd()})")
+        try:
+            make_track(spec)
+        except Exception as exc:  # noqa: BLE001 - any failure to read a track is the user's option
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise SuiteError(f"track {spec!r}: {first}" if repr(spec) not in first else first) from None
 
 
 ALL_AGENTS = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "ppo_bc", "pure_pursuit")
