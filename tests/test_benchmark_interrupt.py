@@ -159,7 +159,10 @@ def test_sigterm_keeps_finished_runs_and_resume_completes(tmp_path):
 def test_ctrl_c_stops_the_workers_and_exits_130(tmp_path):
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: exit 130, nothing left running."""
     out = tmp_path / "out"
-    proc = _start([*TINY, "--seeds", "6", "--jobs", "2", "--out", str(out)], start_new_session=True)
+    # A terminal's foreground job: its own process group, SIGINT handled (a shell leaves it ignored
+    # in background jobs, and Python keeps an ignored SIGINT ignored).
+    proc = _start([*TINY, "--seeds", "6", "--jobs", "2", "--out", str(out)], start_new_session=True,
+                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for_log(proc, out)
     workers = _workers(proc, 1)
     os.killpg(proc.pid, signal.SIGINT)

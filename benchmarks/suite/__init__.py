@@ -6,10 +6,10 @@ Installed with the project (``pip install -e .`` puts ``benchmarks`` beside ``mp
 =============  ===============================================================================
 module         contents
 =============  ===============================================================================
-``spec``       :class:`RunSpec` / :class:`Suite`, the default and quick suites, track labels
-``runner``     one run or task at a time (errors recorded, never raised), the process pool
-``core``       :func:`run_suite`: run everything and write every output
-``results``    results.json (version 1) / results.csv writers and the schema check
+``spec``       :class:`RunSpec` / :class:`Suite` (validated), the default and quick suites, track labels
+``runner``     one run or task at a time (errors recorded, never raised), the worker processes
+``core``       :func:`run_suite`: check, run everything (resumable, interruptible), write every output
+``results``    results.json (version 1) / results.csv writers, the run log, the schema check
 ``report``     report.md: tables per plant and delay, generated summary sentences
 ``plots``      PNG plots: driven paths, cte and speed along s, delay sweep, overview
 ``highway``    the external check on highway-env's own racetrack-v0 with a delay wrapper

@@ -20,9 +20,10 @@ import time
 import traceback
 import warnings
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -240,6 +241,8 @@ def _worker_main(conn: Any, fn: Callable[[Task, str | None], Result], out: str |
     decision to the parent, which terminates it.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):  # blocked by the parent from the fork on (see _sigint_blocked)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     _quiet()
     try:
         while (message := conn.recv()) is not None:
@@ -255,6 +258,23 @@ def _worker_main(conn: Any, fn: Callable[[Task, str | None], Result], out: str |
                 conn.send(("done", i, _crashed(task, exc)))
     except (EOFError, OSError):  # the parent is gone
         return
+
+
+@contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Hold SIGINT back in this thread (where the platform can) while a worker is started.
+
+    The worker inherits the blocked signal and unblocks it once it ignores SIGINT, so a Ctrl-C
+    while it boots does not print a traceback from it; here the signal arrives after the block.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _death(exitcode: int | None) -> RuntimeError:
@@ -315,7 +335,8 @@ def _run_workers(items: list[Task], order: list[int], jobs: int, out: str | None
                 here, there = ctx.Pipe()
                 proc = ctx.Process(target=_worker_main, args=(there, fn, out), daemon=True,
                                    name="benchmark-worker")
-                proc.start()
+                with _sigint_blocked():
+                    proc.start()
                 there.close()
                 w = _Worker(proc, here, -1)
                 if give(w):
