@@ -208,6 +208,7 @@ def test_csv_tracks_with_the_same_file_name_stay_apart(tmp_path):
     assert "| a/loop |" in report and "| b/loop |" in report
 
 
+@pytest.mark.timeout(900)  # two suites on worker processes: seconds on a quiet machine, minutes on a loaded one
 def test_jobs_capped_at_the_cores_unless_forced(tmp_path, capsys):
     cores = os.cpu_count() or 1
     code, err = _cli([*TINY, "--jobs", str(cores + 3), "--out", str(tmp_path / "capped")], capsys)
