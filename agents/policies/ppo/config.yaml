@@ -1,5 +1,5 @@
 run:
-  total_timesteps: 30000000
+  total_timesteps: 60000000
   seed: 1
   n_envs: 1024
   vec_env: batched
@@ -38,11 +38,12 @@ run:
   - Sochi
   procedural: 8
   refresh_every: 40
+  balance_tracks: true
   reward_weights:
     progress: 0.1
     cte: 0.0
     action_rate: 0.01
-    off_track: 20.0
+    off_track: 50.0
     tracking: 0.08
     tracking_scale: 0.5
   normalize:
@@ -59,7 +60,7 @@ run:
   - lake
   - Catalunya
   eval_laps: 2
-  eval_freq: 2000000
+  eval_freq: 1000000
   torch_threads: 1
   max_wall_s: 1740
   pretrain:
@@ -76,8 +77,9 @@ ppo:
   n_steps: 16
   batch_size: 1024
   n_epochs: 5
-  learning_rate: 0.0001
-  lr_schedule: constant
+  learning_rate: 0.0003
+  lr_schedule: adaptive
+  adaptive_kl: 0.01
   gamma: 0.998
   gae_lambda: 0.95
   clip_range: 0.2
@@ -87,19 +89,16 @@ ppo:
 policy:
   net_arch:
     pi:
-    - 128
-    - 128
+    - 64
+    - 64
     vf:
-    - 128
-    - 128
+    - 64
+    - 64
   activation_fn: tanh
   log_std_init: -1.0
   ortho_init: true
+  bounded_mean: true
 task: scratch
-resumed_from:
-  run: /work/runs/E1-s1/model.zip
-  model: /work/runs/E1-s1/model.zip
-  timesteps: 2000896
 wrapper:
   waypoint_count: 20
   waypoint_spacing: 5.0

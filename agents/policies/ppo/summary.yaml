@@ -1,5 +1,5 @@
-wall_time_s: 1747.6
-timesteps: 15174656
-steps_per_s: 8682.9
-best_score: 0.9926308013843906
-best_timesteps: 6000640
+wall_time_s: 1761.0
+timesteps: 11994112
+steps_per_s: 6810.7
+best_score: 1.1819656107691416
+best_timesteps: 11994112
