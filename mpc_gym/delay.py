@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import is_real
+
 __all__ = ["PHYSICS_DT", "Timing", "resolve_timing", "delay_steps", "DelayLine", "BatchDelayLine"]
 
 PHYSICS_DT = 0.01
@@ -22,13 +24,15 @@ PHYSICS_DT = 0.01
 def delay_steps(delay: float, physics_dt: float, name: str = "delay") -> int:
     """Number of physics steps in ``delay`` seconds; ValueError unless a non-negative multiple.
 
+    ``delay`` must be a real number (`mpc_gym.checks.is_real`: not a bool, not a string).
+
     >>> delay_steps(0.1, 0.01)
     10
     """
-    try:
-        value = float(delay)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number of seconds, a non-negative multiple of the physics step {physics_dt} s, got {delay!r}") from None
+    if not is_real(delay):
+        raise ValueError(f"{name} must be a number of seconds, a non-negative multiple of the physics step "
+                         f"{physics_dt} s, got {delay!r} ({type(delay).__name__})")
+    value = float(delay)
     steps = round(value / physics_dt) if math.isfinite(value) else -1
     if value < 0 or not math.isfinite(value) or abs(steps * physics_dt - value) > 1e-9:
         raise ValueError(

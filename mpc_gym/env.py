@@ -3,23 +3,25 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .checks import finite_number, real_array, whole_number
 from .delay import PHYSICS_DT, DelayLine, resolve_timing
 from .geometry import wrap_angle
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
-from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
+from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
 from .track_library import make_track
 from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
 
 __all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle", "is_off_track", "random_starts", "default_max_time",
-           "episode_truncated", "observation_space", "action_space"]
+           "episode_truncated", "observation_space", "action_space", "speed_bound", "START_OPTIONS",
+           "reset_overrides", "check_start_on_track", "check_models"]
 
 START_HEADING = 0.1
 """Random starts: heading within +- this of the track's, rad."""
@@ -49,6 +51,94 @@ def random_starts(rng: np.random.Generator, length: np.ndarray, half_width: Call
     return s, n, heading, speed
 
 
+START_OPTIONS: tuple[str, ...] = ("s", "n", "heading", "speed")
+"""The start-state keys of ``reset(options=...)``: s (m), n (m, positive left), heading (rad,
+relative to the track), speed (m/s); besides them only ``"randomize"`` (a bool)."""
+
+
+def speed_bound(vehicle: VehicleParams) -> float:
+    """The upper bound of the observation's ``speed``: twice the car's top speed, m/s.
+
+    Full throttle tops out at ``top_speed``, so a car never drives past it; a start faster
+    than this bound is refused at reset (it would leave the observation space).
+    """
+    return 2.0 * vehicle.top_speed
+
+
+def reset_overrides(options: Mapping[str, Any] | None, count: int | None,
+                    max_speed: float) -> tuple[bool | None, dict[str, np.ndarray]]:
+    """Check ``reset(options=...)``: ``(randomize or None if not given, {key: float array (count,)})``.
+
+    The one check of reset options for the single env (``count=None``: every value a real
+    number) and the batched simulation (``count`` cars: a real number or an array of ``count``).
+    Values must be finite; ``speed`` in [0, ``max_speed``] m/s; ``randomize`` a bool; no other
+    keys. Whether the start is on the road is `check_start_on_track`'s to tell (it needs s).
+    """
+    if options is None:
+        options = {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a dict (or None), got {type(options).__name__}: {options!r}")
+    unknown = set(options) - {*START_OPTIONS, "randomize"}
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(map(str, unknown))}; "
+                         f"allowed: {list(START_OPTIONS)} and 'randomize'")
+    randomize = options.get("randomize")
+    if randomize is not None and not isinstance(randomize, (bool, np.bool_)):
+        raise ValueError(f"reset option 'randomize' must be True or False, got {randomize!r}")
+    out: dict[str, np.ndarray] = {}
+    for key in START_OPTIONS:
+        if key not in options:
+            continue
+        value = options[key]
+        name = f"reset option {key!r}"
+        if count is None:
+            arr = np.array([finite_number(value, name)])
+        else:
+            arr = real_array(value, name)
+            if arr.ndim > 1 or arr.size not in (1, count):
+                raise ValueError(f"{name} must be a number or {count} values (one per car reset), "
+                                 f"got shape {arr.shape}")
+            arr = np.broadcast_to(arr.reshape(-1), (count,))
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite (no NaN/inf), got {value!r}")
+        out[key] = arr
+    speed = out.get("speed")
+    if speed is not None and (np.any(speed < 0.0) or np.any(speed > max_speed)):
+        bad = float(speed[(speed < 0.0) | (speed > max_speed)][0])
+        raise ValueError(f"reset option 'speed' must lie in [0, {max_speed:g}] m/s (the observation's bounds, "
+                         f"twice the top speed), got {bad:g}")
+    return (None if randomize is None else bool(randomize)), out
+
+
+def check_start_on_track(track: Track, s: np.ndarray, n: np.ndarray) -> None:
+    """ValueError if a start at arc length ``s`` (m), lateral offset ``n`` (m) is off ``track``.
+
+    The same test as the episode end (`is_off_track`): on the edge is still on the road.
+    """
+    off = np.atleast_1d(is_off_track(track, np.asarray(s, dtype=float), np.asarray(n, dtype=float)))
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        s_i, n_i = float(np.ravel(s)[i]), float(np.ravel(n)[i])
+        raise ValueError(
+            f"reset option 'n' = {n_i:g} m puts the car off the track {track.name!r} at s = {s_i:.2f} m, "
+            f"where the road spans n in [-{float(track.width_right(s_i)):g}, {float(track.width_left(s_i)):g}] m; "
+            "choose n inside it"
+        )
+
+
+def check_models(vehicle: VehicleParams | None, reward_weights: RewardWeights | None) -> tuple[VehicleParams, RewardWeights]:
+    """``vehicle`` and ``reward_weights`` (defaults for None); ValueError for anything else."""
+    if vehicle is None:
+        vehicle = VehicleParams()
+    if reward_weights is None:
+        reward_weights = RewardWeights()
+    if not isinstance(vehicle, VehicleParams):
+        raise ValueError(f"vehicle must be a mpc_gym.VehicleParams (or None), got {type(vehicle).__name__}")
+    if not isinstance(reward_weights, RewardWeights):
+        raise ValueError(f"reward_weights must be a mpc_gym.RewardWeights (or None), got {type(reward_weights).__name__}")
+    return vehicle, reward_weights
+
+
 def default_max_time(laps: int, track_length: float | np.ndarray) -> float | np.ndarray:
     """The default episode time limit: 60 s plus 1 s per 8 m of the laps to drive, s."""
     return 60.0 + laps * track_length / 8.0
@@ -72,7 +162,7 @@ def observation_space(task: TaskSpec) -> spaces.Dict:
         {
             "waypoints": spaces.Box(-big, big, shape=(task.waypoint_count, 2), dtype=np.float64),
             "pose": spaces.Box(-big, big, shape=(3,), dtype=np.float64),
-            "speed": spaces.Box(0.0, 2.0 * task.vehicle.top_speed, shape=(1,), dtype=np.float64),
+            "speed": spaces.Box(0.0, speed_bound(task.vehicle), shape=(1,), dtype=np.float64),
             "steering": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
             "throttle": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
         }
@@ -131,7 +221,10 @@ class TrackFollowEnv(gym.Env):
     On the start line (s = 0) at rest, on the centre line, heading along the track. `reset(options=
     {"s": m, "n": m, "heading": rad (relative to the track), "speed": m/s})` sets any of these;
     `options={"randomize": True}` draws them from `self.np_random` (anywhere on the track, within
-    a third of the half width, +-0.1 rad, 0-20 m/s).
+    a third of the half width, +-0.1 rad, 0-20 m/s). The values must be finite numbers, `n` on the
+    road at `s` (within its width on that side), `speed` in [0, 2 `top_speed`] (the observation's
+    bounds), `randomize` a bool; anything else is a `ValueError` (see `reset_overrides`).
+    `step()` or `render()` before the first `reset()` raises `gymnasium.error.ResetNeeded`.
 
     ## Episode End
     Terminated when the car's reference point leaves the track (|cte| beyond the half width at
@@ -149,6 +242,11 @@ class TrackFollowEnv(gym.Env):
     (None, "human", "rgb_array"), `control_dt` (s, `mpc_gym.task.CONTROL_DT` = 0.05),
     `steer_delay`/`throttle_delay` (s, default `delay`), `vehicle` (`VehicleParams`),
     `reward_weights` (`RewardWeights`), `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`.
+
+    Numbers must be numbers (a bool or a string is a `ValueError`, see `mpc_gym.checks`):
+    `max_time` and `waypoint_spacing` finite and positive, `laps` and `waypoint_count` integers,
+    the control period at most `max_time` and every delay shorter than it (so a huge delay or
+    period is refused before its delay line is allocated or its step run).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -176,25 +274,26 @@ class TrackFollowEnv(gym.Env):
             raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if not isinstance(laps, (int, np.integer)) or laps < 1:
-            raise ValueError(f"laps must be a positive integer, got {laps!r}")
+        # Every argument is checked before anything is built (the delay lines last: their size
+        # is bounded by the episode).
+        self.laps = whole_number(laps, "laps", 1)
+        if max_time is not None:
+            max_time = finite_number(max_time, "max_time", "s", positive=True)
+        self.waypoint_count = whole_number(waypoint_count, "waypoint_count", 4)
+        self.waypoint_spacing = finite_number(waypoint_spacing, "waypoint_spacing", "m", positive=True)
+        self.vehicle, self.reward_weights = check_models(vehicle, reward_weights)
         self.physics_dt = PHYSICS_DT
         timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
+
+        self.track: Track = make_track(track)
+        self.plant = plant
+        self.max_time = float(max_time if max_time is not None else default_max_time(self.laps, self.track.length))
+        check_episode_timing(timing.control_dt, {"delay": timing.delay, "steer_delay": timing.steer_delay,
+                                                 "throttle_delay": timing.throttle_delay}, self.max_time)
         self.control_dt, self.substeps = timing.control_dt, timing.substeps
         self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
         self._steer_line = DelayLine(timing.steer_steps)
         self._throttle_line = DelayLine(timing.throttle_steps)
-        if waypoint_count < 4 or waypoint_spacing <= 0:
-            raise ValueError("waypoint_count must be >= 4 and waypoint_spacing > 0 m")
-
-        self.track: Track = make_track(track)
-        self.plant = plant
-        self.vehicle = vehicle if vehicle is not None else VehicleParams()
-        self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
-        self.laps = int(laps)
-        self.max_time = float(max_time if max_time is not None else default_max_time(self.laps, self.track.length))
-        self.waypoint_count = int(waypoint_count)
-        self.waypoint_spacing = float(waypoint_spacing)
         self.render_mode = render_mode
         self._render_size = tuple(render_size)
         self._camera = camera
@@ -222,21 +321,17 @@ class TrackFollowEnv(gym.Env):
     # Gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = dict(options or {})
+        randomize, overrides = reset_overrides(options, None, speed_bound(self.vehicle))
         track = self.track
-        if options.pop("randomize", False):
+        if randomize:
             drawn = random_starts(self.np_random, np.array([track.length]),
                                   lambda s: np.minimum(track.width_left(s), track.width_right(s)))
-            defaults = dict(zip(("s", "n", "heading", "speed"), (float(v[0]) for v in drawn)))
+            defaults = dict(zip(START_OPTIONS, (float(v[0]) for v in drawn)))
         else:
-            defaults = {"s": 0.0, "n": 0.0, "heading": 0.0, "speed": 0.0}
-        unknown = set(options) - set(defaults)
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: {sorted(defaults)} and 'randomize'")
-        start = {**defaults, **{k: float(v) for k, v in options.items()}}
-        if start["speed"] < 0:
-            raise ValueError(f"reset option speed must be >= 0 m/s, got {start['speed']}")
+            defaults = dict.fromkeys(START_OPTIONS, 0.0)
+        start = {**defaults, **{k: float(v[0]) for k, v in overrides.items()}}
         s0 = start["s"] % track.length
+        check_start_on_track(track, np.array([s0]), np.array([start["n"]]))
         x, y = (float(c) for c in track.position(s0, start["n"]))
         psi = wrap_angle(float(track.heading(s0)) + start["heading"])
         v = start["speed"]
@@ -254,6 +349,8 @@ class TrackFollowEnv(gym.Env):
         return self._observation(), self._info(False, zero_rewards)
 
     def step(self, action):
+        if not self._state:
+            raise gym.error.ResetNeeded("call reset() before step(): the car has no state yet")
         steer_cmd, throttle_cmd = self._validate_action(action)
         d_steer = steer_cmd - self._command[0]
         d_throttle = throttle_cmd - self._command[1]
@@ -294,6 +391,8 @@ class TrackFollowEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'.")
             return None
+        if not self._state:
+            raise gym.error.ResetNeeded("call reset() before render(): there is no car to draw yet")
         if self._renderer is None:
             from .render import TrackRenderer
 

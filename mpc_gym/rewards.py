@@ -16,12 +16,17 @@ from typing import Any
 
 import numpy as np
 
+from .checks import finite_number
+
 __all__ = ["RewardWeights", "reward_terms"]
 
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Weights of the reward terms (per control step)."""
+    """Weights of the reward terms (per control step): finite, non-negative numbers (not bools).
+
+    ``tracking_scale`` must be positive. A bad weight is a ``ValueError`` naming the field.
+    """
 
     progress: float = 0.1
     """Reward per metre of progress along the centre line, 1/m (negative when driving back)."""
@@ -38,11 +43,8 @@ class RewardWeights:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or value < 0:
-                raise ValueError(f"RewardWeights.{f.name} must be a non-negative number, got {value!r}")
-        if not self.tracking_scale > 0:
-            raise ValueError(f"RewardWeights.tracking_scale must be > 0 m, got {self.tracking_scale!r}")
+            finite_number(getattr(self, f.name), f"RewardWeights.{f.name}", non_negative=True)
+        finite_number(self.tracking_scale, "RewardWeights.tracking_scale", "m", positive=True)
 
 
 def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_track: Any,

@@ -17,12 +17,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from .checks import finite_number, whole_number
 from .delay import PHYSICS_DT, delay_steps, resolve_timing
 from .vehicle import PLANTS, VehicleParams
 
 __all__ = [
     "TaskSpec",
     "pending_slots",
+    "check_episode_timing",
     "CONTROL_DT",
     "DEFAULT_DELAY",
     "WAYPOINT_COUNT",
@@ -48,6 +50,23 @@ def pending_slots(delay: float, control_dt: float) -> int:
     if control_dt <= 0 or delay < 0:
         raise ValueError(f"need control_dt > 0 s and delay >= 0 s, got {control_dt!r}, {delay!r}")
     return int(math.ceil(delay / control_dt - 1e-9))
+
+
+def check_episode_timing(control_dt: float, delays: dict[str, float], max_time: float) -> None:
+    """ValueError unless the control period (s) fits in the episode and every delay (s) is shorter.
+
+    ``delays`` maps argument names (``"delay"``, ``"steer_delay"``, ...) to seconds; ``max_time``
+    is the episode's time limit, s. Checked before anything is allocated: a 1e6 s delay would
+    need a delay line of 1e8 physics steps, a 1e6 s control period 1e8 physics steps per
+    ``step()``; a delay as long as the episode would mean no command ever acts.
+    """
+    if control_dt > max_time:
+        raise ValueError(f"control_dt = {control_dt:g} s is longer than the episode (max_time = {max_time:g} s); "
+                         "use a control period of at most max_time (default 0.05 s) or raise max_time")
+    for name, value in delays.items():
+        if value >= max_time:
+            raise ValueError(f"{name} = {value:g} s is not shorter than the episode (max_time = {max_time:g} s): "
+                             "no command would act before it ends; use a shorter delay or raise max_time")
 
 
 @dataclass(frozen=True)
@@ -81,13 +100,10 @@ class TaskSpec:
             raise ValueError(f"TaskSpec.plant must be one of {sorted(PLANTS)}, got {self.plant!r}")
         if not isinstance(self.vehicle, VehicleParams):
             raise ValueError(f"TaskSpec.vehicle must be a VehicleParams, got {type(self.vehicle).__name__}")
-        if not (isinstance(self.physics_dt, (int, float)) and math.isfinite(self.physics_dt) and self.physics_dt > 0):
-            raise ValueError(f"TaskSpec.physics_dt must be a positive number of seconds, got {self.physics_dt!r}")
+        finite_number(self.physics_dt, "TaskSpec.physics_dt", "s", positive=True)
         resolve_timing(self.control_dt, self.steer_delay, self.steer_delay, self.throttle_delay, self.physics_dt)
-        if int(self.waypoint_count) != self.waypoint_count or self.waypoint_count < 4:
-            raise ValueError(f"TaskSpec.waypoint_count must be an integer >= 4, got {self.waypoint_count!r}")
-        if not self.waypoint_spacing > 0:
-            raise ValueError(f"TaskSpec.waypoint_spacing must be > 0 m, got {self.waypoint_spacing!r}")
+        whole_number(self.waypoint_count, "TaskSpec.waypoint_count", 4)
+        finite_number(self.waypoint_spacing, "TaskSpec.waypoint_spacing", "m", positive=True)
 
     @classmethod
     def from_delay(cls, delay: float = DEFAULT_DELAY, **fields_: object) -> "TaskSpec":

@@ -27,11 +27,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .checks import finite_number, real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
-from .env import default_max_time, episode_truncated, is_off_track, random_starts, wrap_angle
+from .env import (START_OPTIONS, check_models, check_start_on_track, default_max_time, episode_truncated,
+                  is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
-from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec
+from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
 from .track_library import make_track
 from .vehicle import NUMPY_OPS, PLANTS, VehicleParams
@@ -44,7 +46,9 @@ class BatchedTrackSim:
 
     Arguments mirror `TrackFollowEnv`; ``tracks`` is one track spec or a sequence of them (each
     car starts on ``tracks[i % len(tracks)]``), ``randomize_start`` draws start states as the
-    single env's ``reset(options={"randomize": True})`` does.
+    single env's ``reset(options={"randomize": True})`` does. Arguments are checked as the single
+    env's are (numbers are numbers, the control period and every delay, per-car and
+    ``delay_choices`` included, fit in the shortest car's episode).
     """
 
     def __init__(
@@ -68,22 +72,27 @@ class BatchedTrackSim:
         seed: int | None = None,
         delay_choices: Sequence[float] | None = None,
     ) -> None:
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.num_envs = whole_number(num_envs, "num_envs", 1)
         if plant not in PLANTS:
             raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
+        self.laps = whole_number(laps, "laps", 1)
+        if max_time is not None:
+            max_time = finite_number(max_time, "max_time", "s", positive=True)
+        self.waypoint_count = whole_number(waypoint_count, "waypoint_count", 4)
+        self.waypoint_spacing = finite_number(waypoint_spacing, "waypoint_spacing", "m", positive=True)
+        self.vehicle, self.reward_weights = check_models(vehicle, reward_weights)
         specs = [tracks] if isinstance(tracks, (str, Track)) else list(tracks)
         if not specs:
             raise ValueError("tracks must name at least one track")
         self.tracks: list[Track] = [make_track(t) for t in specs]
-        self.num_envs = int(num_envs)
         self.plant = plant
-        self.vehicle = vehicle if vehicle is not None else VehicleParams()
-        self.reward_weights = reward_weights if reward_weights is not None else RewardWeights()
+        self._max_time_arg = max_time
         self.physics_dt = PHYSICS_DT
         self.per_car_delay = np.ndim(delay) > 0 or delay_choices is not None
         if not self.per_car_delay:
             timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
+            self._check_episode_timing(timing.control_dt, {"delay": timing.delay, "steer_delay": timing.steer_delay,
+                                                           "throttle_delay": timing.throttle_delay}, self.tracks)
             self.control_dt, self.substeps = timing.control_dt, timing.substeps
             self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
             self._steer_line = BatchDelayLine(timing.steer_steps, num_envs)
@@ -95,17 +104,17 @@ class BatchedTrackSim:
                 raise ValueError("per-car delays (a delay sequence or delay_choices) act on both channels; "
                                  "steer_delay and throttle_delay must be None")
             if delay_choices is not None:
-                values = [float(d) for d in delay_choices]
+                values = list(delay_choices)
                 if not values:
                     raise ValueError("delay_choices must hold at least one delay")
-                cars = np.full(num_envs, values[0])
             else:
-                cars = np.asarray(delay, dtype=float).reshape(-1)
-                if cars.shape != (num_envs,):
-                    raise ValueError(f"a per-car delay needs {num_envs} values, got {cars.shape[0]}")
-                values = list(cars)
+                values = list(real_array(delay, "delay").reshape(-1))
+                if len(values) != num_envs:
+                    raise ValueError(f"a per-car delay needs {num_envs} values, got {len(values)}")
             steps = [resolve_timing(control_dt, d, None, None, PHYSICS_DT) for d in values]
             timing = steps[0]
+            cars = np.full(num_envs, timing.delay) if delay_choices is not None else np.array([t.delay for t in steps])
+            self._check_episode_timing(timing.control_dt, {"delay": max(t.delay for t in steps)}, self.tracks)
             self.control_dt, self.substeps = timing.control_dt, timing.substeps
             self.delay_choices = None if delay_choices is None else np.array([t.delay for t in steps])
             self._choice_steps = np.array([t.steer_steps for t in steps], dtype=np.int64)
@@ -115,10 +124,6 @@ class BatchedTrackSim:
             self._steer_line = BatchDelayLine(lags, num_envs, capacity=capacity)
             self._throttle_line = BatchDelayLine(lags, num_envs, capacity=capacity)
             self._delay_steps = lags.copy()
-        self.laps = int(laps)
-        self._max_time_arg = max_time
-        self.waypoint_count = int(waypoint_count)
-        self.waypoint_spacing = float(waypoint_spacing)
         self.randomize_start = bool(randomize_start)
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
@@ -152,8 +157,18 @@ class BatchedTrackSim:
         """
         if not 0 <= k < len(self.tracks):
             raise ValueError(f"track slot must be in [0, {len(self.tracks) - 1}], got {k}")
-        self.tracks[k] = make_track(track)
+        new = make_track(track)
+        self._check_episode_timing(self.control_dt, {"delay": self.delay}, [new])
+        self.tracks[k] = new
         self._refresh_track_arrays()
+
+    def _check_episode_timing(self, control_dt: float, delays: dict[str, float], tracks: Sequence[Track]) -> None:
+        """`check_episode_timing` against the shortest episode any car can have on ``tracks`` (s)."""
+        if self._max_time_arg is not None:
+            shortest = float(self._max_time_arg)
+        else:
+            shortest = float(default_max_time(self.laps, min(t.length for t in tracks)))
+        check_episode_timing(control_dt, delays, shortest)
 
     def _refresh_track_arrays(self) -> None:
         lengths = np.array([t.length for t in self.tracks])
@@ -175,6 +190,9 @@ class BatchedTrackSim:
         ``randomize_start`` (or the option "randomize" for this reset) else on the start line at
         rest. ``seed`` re-seeds `rng` once, as Gymnasium's ``reset(seed=)``: later resets without a
         seed continue the stream (so they do not replay the same starts).
+
+        Options are checked as the single env's (`mpc_gym.env.reset_overrides`, a start off the
+        road is an error); a rejected reset changes nothing (track draws and rng included).
         """
         if seed is not None:
             self.rng = np.random.default_rng(seed)
@@ -182,22 +200,26 @@ class BatchedTrackSim:
         idx = np.arange(n) if mask is None else np.flatnonzero(mask)
         if idx.size == 0:
             return self.observation()
+        k = idx.size
+        randomize, overrides = reset_overrides(options, k, speed_bound(self.vehicle))
+        rng_state, track_index = self.rng.bit_generator.state, self.track_index.copy()
         if self.resample_tracks and len(self.tracks) > 1:
             self.track_index[idx] = self.rng.integers(0, len(self.tracks), size=idx.size)
             self._refresh_track_arrays()
-        options = dict(options or {})
-        k = idx.size
         length = self.track_length[idx]
-        if options.pop("randomize", self.randomize_start):
-            s0, n0, h0, v0 = random_starts(self.rng, length, lambda s: self._half_width(idx, s))
+        if self.randomize_start if randomize is None else randomize:
+            drawn = random_starts(self.rng, length, lambda s: self._half_width(idx, s))
         else:
-            s0, n0, h0, v0 = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
-        s0 = np.broadcast_to(np.asarray(options.pop("s", s0), float), (k,)) % length
-        n0 = np.broadcast_to(np.asarray(options.pop("n", n0), float), (k,))
-        h0 = np.broadcast_to(np.asarray(options.pop("heading", h0), float), (k,))
-        v0 = np.broadcast_to(np.asarray(options.pop("speed", v0), float), (k,))
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; allowed: s, n, heading, speed, randomize")
+            drawn = (np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k))
+        s0, n0, h0, v0 = (overrides.get(key, default) for key, default in zip(START_OPTIONS, drawn))
+        s0 = s0 % length
+        try:
+            for track, sel in self._split(idx):
+                check_start_on_track(track, s0[sel], n0[sel])
+        except ValueError:
+            self.rng.bit_generator.state, self.track_index = rng_state, track_index
+            self._refresh_track_arrays()
+            raise
         if self.delay_choices is not None:
             lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
             self._delay_steps[idx] = lags
