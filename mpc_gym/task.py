@@ -75,7 +75,9 @@ class TaskSpec:
 
     Construct it directly for an agent that drives something other than this package's env
     (a simulator bridge, a replay); otherwise read it from ``env.unwrapped.task``. Validated on
-    construction: the periods and delays must be multiples of the physics step.
+    construction: the periods and delays must be multiples of the physics step, every number a
+    real number (a bool or a string is a ``ValueError``, see `mpc_gym.checks`), the waypoint
+    spacing finite and positive, the waypoint count an integer >= 4.
     """
 
     plant: str = "dynamic"

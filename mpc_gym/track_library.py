@@ -15,7 +15,8 @@ a shipped circuit's name     :func:`~mpc_gym.track.shipped.shipped_track`: ``"la
 ``"racetrack-v0"``,          :func:`highway_env_track`: highway-env's racetracks,
 ``"racetrack-large-v0"``,    converted at run time from highway-env's own road network
 ``"racetrack-oval-v0"``
-a path to a ``.csv`` file    :meth:`Track.from_csv`
+a path to a ``.csv`` file    :meth:`Track.from_csv` (``make_track(path, close=True)``
+                             joins the ends of an open path)
 ===========================  =========================================================
 
 Built-in tracks (designed here from straights and arcs joined by clothoid-like transitions;
@@ -442,12 +443,24 @@ def track_name(spec: Track | str | os.PathLike[str]) -> str:
     return Path(text).stem if _is_csv_path(text) else text
 
 
-def make_track(spec: Track | str | os.PathLike[str]) -> Track:
-    """Turn a track spec (see the module table and :func:`list_tracks`) into a :class:`Track`."""
+def make_track(spec: Track | str | os.PathLike[str], *, close: bool = False) -> Track:
+    """Turn a track spec (see the module table and :func:`list_tracks`) into a :class:`Track`.
+
+    ``close=True`` joins the ends of a CSV file whose path is open (see :meth:`Track.from_csv`);
+    it applies to CSV paths only (the other specs are closed loops by construction).
+    """
+    if not isinstance(close, (bool, np.bool_)):
+        raise ValueError(f"close must be True or False, got {close!r}")
+    if isinstance(spec, os.PathLike):
+        return Track.from_csv(spec, close=bool(close))
+    if isinstance(spec, str) and spec.lower() not in _NAMES and spec not in HIGHWAY_ENV_TRACKS \
+            and not spec.startswith("random:") and _is_csv_path(spec):
+        return Track.from_csv(spec, close=bool(close))
+    if close:
+        raise ValueError(f"close=True applies to CSV files only, not to {spec!r}: built-in, shipped, "
+                         "procedural and highway-env tracks are closed loops already")
     if isinstance(spec, Track):
         return spec
-    if isinstance(spec, os.PathLike):
-        return Track.from_csv(spec)
     if isinstance(spec, str):
         name = _NAMES.get(spec.lower())
         if name in BUILTIN_TRACKS:
@@ -465,8 +478,6 @@ def make_track(spec: Track | str | os.PathLike[str]) -> Track:
             if seed < 0:
                 raise ValueError(f"procedural track spec {spec!r} needs a non-negative integer seed, e.g. 'random:42'")
             return procedural_track(seed)
-        if _is_csv_path(spec):
-            return Track.from_csv(spec)
     raise ValueError(
         f"unknown track {spec!r}; valid choices: a Track, a built-in name ({', '.join(BUILTIN_TRACKS)}), "
         f"a shipped circuit ({', '.join(SHIPPED_TRACKS)}), "

@@ -22,7 +22,14 @@ Input rules (a ``ValueError`` says what was wrong and how to fix it, nothing is 
   than 0.1 % of the median spacing count as repeats, they would only put a kink in the
   curve); if fewer than 4 distinct points remain, or the points are collinear, or the fitted
   curve has a cusp, the input is rejected as degenerate;
-* widths are scalars or one value per waypoint, finite and strictly positive.
+* waypoints that fold back (the path turns by more than 135 degrees at one point, going back
+  the way it came) are rejected, naming the point;
+* widths are scalars or one value per waypoint, finite and strictly positive;
+* numbers are real numbers: bools and strings are refused (:mod:`mpc_gym.checks`).
+
+CSV files (:meth:`Track.from_csv`) are also refused when the path is open (last point far
+from the first, unless ``close=True``) or the centre line, after smoothing, turns tighter than
+the car can (``min_radius``, default L / tan(max_steer) = 5.73 m); their errors name file lines.
 
 A centre line that crosses itself is *not* rejected (a figure of eight with a bridge is a
 track); :meth:`Track.is_self_intersecting` tells, and the built-in and procedural tracks

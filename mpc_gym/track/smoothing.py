@@ -15,6 +15,8 @@ import math
 import numpy as np
 from scipy.interpolate import splev, splprep
 
+from .validation import repeat_mask
+
 __all__ = ["auto_smoothing", "smooth_loop", "limit_curvature"]
 
 
@@ -22,10 +24,15 @@ def auto_smoothing(xy: np.ndarray) -> tuple[float, float | None]:
     """Default ``(smoothing, radius_floor)`` (m) for waypoints ``xy``, by their median spacing.
 
     Over 8 m apart: hand-placed waypoints, interpolated as they are (``(0, None)``). Denser:
-    a survey with GPS jitter, ``(6.0, 10.0)`` (see :meth:`Track.from_csv`).
+    a survey with GPS jitter, ``(6.0, 10.0)`` (see :meth:`Track.from_csv`). The spacing is that
+    of the distinct points (:func:`~.validation.repeat_mask`): repeated rows, which the track
+    drops anyway, do not make a file look denser than it is.
     """
     xy = np.asarray(xy, dtype=float)
-    if len(xy) < 8 or not np.all(np.isfinite(xy)):
+    if xy.ndim != 2 or xy.shape[1] != 2 or not np.all(np.isfinite(xy)):
+        return 0.0, None
+    xy = xy[repeat_mask(xy)]
+    if len(xy) < 8:
         return 0.0, None
     spacing = float(np.median(np.hypot(*np.diff(xy, axis=0).T)))
     if spacing > 8.0:

@@ -17,12 +17,18 @@ import numpy as np
 from scipy.interpolate import CubicSpline, splev, splprep
 from scipy.spatial import cKDTree
 
-from .formats import read_waypoint_csv
+from ..checks import finite_number
+from ..vehicle import VehicleParams
+from .formats import read_waypoint_table
 from .polyline import polyline_self_intersects
 from .smoothing import auto_smoothing, smooth_loop
-from .validation import as_waypoints, as_width, drop_repeats
+from .validation import as_waypoints, as_width, check_closed, check_fold_backs, drop_repeats, repeat_mask
 
-__all__ = ["Track"]
+__all__ = ["Track", "DEFAULT_MIN_RADIUS"]
+
+DEFAULT_MIN_RADIUS = VehicleParams().wheelbase / math.tan(VehicleParams().max_steer)
+"""The tightest radius the default car can turn, L / tan(max_steer) = 2.67 m / tan(25 deg) = 5.73 m:
+:meth:`Track.from_csv` refuses a centre line tighter than this (after smoothing)."""
 
 _TABLE_SPACING = 0.5
 """Target spacing of the arc-length lookup table / spline knots, m."""
@@ -55,6 +61,9 @@ class Track:
         spreading their turn over the neighbouring metres (total turn preserved, the rest of
         the loop untouched but for a small closing correction). For surveyed files whose
         centre line has kinks tighter than any car can follow.
+    point_labels:
+        How error messages name each waypoint (default ``"waypoint <i>"``, counting from 0);
+        :meth:`from_csv` passes ``"line <k>"``, the line of the file the point is on.
 
     Attributes
     ----------
@@ -81,19 +90,19 @@ class Track:
         name: str = "track",
         smoothing: float = 0.0,
         radius_floor: float | None = None,
+        point_labels: Sequence[str] | None = None,
     ) -> None:
-        pts = as_waypoints(xy)
+        pts = as_waypoints(xy, point_labels)
         n_in = len(pts)
-        wl = as_width(width_left, n_in, "width_left")
-        wr = as_width(width_right, n_in, "width_right")
-        smoothing = float(smoothing)
-        if not math.isfinite(smoothing) or smoothing < 0.0:
-            raise ValueError(f"smoothing is a filter length in metres and must be >= 0, got {smoothing!r}")
+        if point_labels is not None and len(point_labels) != n_in:
+            raise ValueError(f"point_labels must name each of the {n_in} waypoints, got {len(point_labels)}")
+        wl = as_width(width_left, n_in, "width_left", point_labels)
+        wr = as_width(width_right, n_in, "width_right", point_labels)
+        smoothing = finite_number(smoothing, "smoothing (a filter length)", "m", non_negative=True)
         if radius_floor is not None:
-            radius_floor = float(radius_floor)
-            if not math.isfinite(radius_floor) or radius_floor <= 0.0:
-                raise ValueError(f"radius_floor must be a positive radius in metres or None, got {radius_floor!r}")
-        pts, wl, wr = drop_repeats(pts, wl, wr)
+            radius_floor = finite_number(radius_floor, "radius_floor (or None)", "m", positive=True)
+        pts, wl, wr, kept = drop_repeats(pts, wl, wr)
+        check_fold_backs(pts, None if point_labels is None else [point_labels[i] for i in kept])
         self.name = str(name)
         self.smoothing = smoothing
         self.radius_floor = radius_floor
@@ -477,36 +486,72 @@ class Track:
         smoothing: float | None = None,
         radius_floor: float | None = None,
         name: str | None = None,
+        close: bool = False,
+        min_radius: float | None = None,
     ) -> "Track":
         """Load a track from a CSV of waypoints.
 
         Formats: a header ``x,y`` (the lake-track waypoint files), or the TUM racetrack-database
         header ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` (right and left widths in metres), or no
-        header with 2 (x, y) or 4 (x, y, right, left) columns. Where the file has no widths,
-        the road is ``default_width`` m wide in total, centred on the line.
+        header with 2 (x, y) or 4 (x, y, right, left) columns; comma-separated (a semicolon or
+        tab file is refused with a hint). Where the file has no widths, the road is
+        ``default_width`` m wide in total, centred on the line.
 
-        ``smoothing`` (filter length, m; see :class:`Track`) defaults by the waypoint spacing:
-        sparse waypoints (median spacing over 8 m, hand-placed like the lake track's) are
-        interpolated as they are; dense ones (a survey, like the TUM files' 5 m GPS points) get
-        ``smoothing=6`` m and ``radius_floor=10`` m, which removes the GPS jitter from the
-        curvature and the few kinks in those files that no car could follow (a centre line
-        tighter than its half width would put the inner edge behind the centre of the turn).
-        Give ``smoothing`` (and ``radius_floor``) explicitly to override. The track's name
-        defaults to the file stem.
+        ``smoothing`` (filter length, m; see :class:`Track`) defaults by the spacing of the
+        distinct waypoints (repeated rows do not count): sparse waypoints (median spacing over
+        8 m, hand-placed like the lake track's) are interpolated as they are; dense ones (a
+        survey, like the TUM files' 5 m GPS points) get ``smoothing=6`` m and ``radius_floor=10``
+        m, which removes the GPS jitter from the curvature and the few kinks in those files that
+        no car could follow (a centre line tighter than its half width would put the inner edge
+        behind the centre of the turn). Give ``smoothing`` (and ``radius_floor``) explicitly to
+        override. The track's name defaults to the file stem.
+
+        Refused, with the file line named (lines counted as an editor shows them, header and
+        comments included): a cell that is not a number, non-finite points, non-positive
+        widths, waypoints that fold back (cusps, see :func:`~.validation.check_fold_backs`), an
+        open path (the last point far from the first, see :func:`~.validation.check_closed`)
+        unless ``close=True`` joins its ends with a straight, and a centre line that, after
+        smoothing, turns tighter than ``min_radius`` m (default `DEFAULT_MIN_RADIUS`, the default
+        car's L / tan(max_steer) = 5.73 m; 0 accepts any radius).
         """
         p = Path(path)
-        xy, wr, wl = read_waypoint_csv(p)
+        table = read_waypoint_table(p)
+        if not isinstance(close, (bool, np.bool_)):
+            raise ValueError(f"close must be True or False, got {close!r}")
+        limit = DEFAULT_MIN_RADIUS if min_radius is None else finite_number(min_radius, "min_radius", "m",
+                                                                             non_negative=True)
+        xy, wr, wl = table.xy, table.width_right, table.width_left
         if wl is None:
-            dw = float(default_width)
-            if not math.isfinite(dw) or dw <= 0.0:
-                raise ValueError(f"default_width must be a positive number of metres, got {default_width!r}")
+            dw = finite_number(default_width, "default_width", "m", positive=True)
             wl = wr = 0.5 * dw
+        labels = [f"line {k}" for k in table.lines]
         if smoothing is None:
             smoothing, auto_floor = auto_smoothing(xy)
             if radius_floor is None:
                 radius_floor = auto_floor
-        return cls(xy, wl, wr, name=name if name is not None else p.stem, smoothing=smoothing,
-                   radius_floor=radius_floor)
+        try:
+            if not close and np.all(np.isfinite(xy)):
+                kept = np.flatnonzero(repeat_mask(xy))
+                if len(kept) >= 4:  # fewer: the track's own check says so
+                    check_closed(xy[kept], [labels[i] for i in kept])
+            track = cls(xy, wl, wr, name=name if name is not None else p.stem, smoothing=smoothing,
+                        radius_floor=radius_floor, point_labels=labels)
+        except ValueError as exc:
+            raise ValueError(f"track file {str(p)!r}: {exc}") from exc
+        radius = track.min_radius()
+        if radius < limit:
+            i = int(np.argmax(np.abs(track.table_curvature)))
+            at = track.table_xy[i]
+            near = labels[int(np.argmin(np.hypot(*(xy - at).T)))]
+            why = ("the default car's turning radius, wheelbase / tan(max_steer)" if min_radius is None
+                   else "min_radius")
+            raise ValueError(
+                f"track file {str(p)!r}: the centre line turns with a radius of {radius:.2f} m at "
+                f"s = {track.table_s[i]:.1f} m ({at[0]:.1f}, {at[1]:.1f}), near {near}, tighter than the car can "
+                f"turn ({limit:.2f} m, {why}); add points to round the corner, smooth the file "
+                "(smoothing=6, radius_floor=10), or pass min_radius=0 to accept it"
+            )
+        return track
 
 
 Track.__module__ = "mpc_gym.track"  # its public home (pickles and docs name mpc_gym.track.Track)
