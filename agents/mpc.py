@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -47,15 +48,23 @@ from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import VehicleParams
 from mpc_gym.wrappers import CommandHistory
 
-from .geometry import Path, along_heading, braking_speed_profile, fit_poly3, rear_axle_offset, to_car_frame, to_world_frame
+from .geometry import (Path, along_heading, braking_speed_profile, clean_polyline, fit_poly3, rear_axle_offset, to_car_frame,
+                       to_world_frame)
 from .mpc_model import NU, build_problem, make_rhs, slip_model
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
 from .pipeline import predict_through_delay
 
-__all__ = ["MPCWeights", "MPCConfig", "MPCAgent"]
+__all__ = ["MPCWeights", "MPCConfig", "MPCAgent", "BadObservation", "read_observation"]
 
 MPH = 0.44704
 """One mile per hour in m/s."""
+
+N_MAX = 100
+"""Longest horizon :class:`MPCConfig` accepts, stages."""
+N_MAX_REASON = ("each SQP iteration solves a dense QP in the 2N controls, whose cost grows as N^3, and the "
+                "waypoints the environment sends (20, 5 m apart) cover about 100 m; for a longer look-ahead "
+                "raise dt instead of N")
+"""Why :data:`N_MAX` (the problem itself builds in time and memory linear in N)."""
 
 
 @dataclass(frozen=True)
@@ -176,6 +185,9 @@ class MPCConfig:
     (v the speed when the plan starts); 0 disables. Damps the weave at high speed."""
     brake_fallback: float = -0.5
     """Throttle of the safe braking command used when no plan is available, normalised."""
+    min_waypoints: int = 3
+    """Fewest distinct waypoints an observation must carry to be solved on; with fewer (or with
+    any NaN/inf) the agent does not solve but falls back (shifted plan, then braking)."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -183,6 +195,10 @@ class MPCConfig:
 
         if not isinstance(self.N, int) or self.N < 2:
             bad("N", "must be an integer >= 2")
+        if self.N > N_MAX:
+            bad("N", f"must be <= {N_MAX}: {N_MAX_REASON}")
+        if not isinstance(self.min_waypoints, int) or self.min_waypoints < 2:
+            bad("min_waypoints", "must be an integer >= 2 (two points give the direction of the road)")
         if not isinstance(self.substeps, int) or self.substeps < 1:
             bad("substeps", "must be an integer >= 1")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -243,7 +259,7 @@ class MPCConfig:
 
 
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
-                      poly_fit_distance=1.0)
+                      poly_fit_distance=1.0, min_waypoints=2)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}
 
@@ -256,6 +272,72 @@ def _build(cfg: MPCConfig, vehicle: VehicleParams) -> tuple[Any, IpoptSolver | S
         _BUILT[key] = (problem, make_solver(problem, cfg.solver, cfg.qp_solver, cfg.max_iter, cfg.tol,
                                             cfg.accept_tol))
     return _BUILT[key]
+
+
+class BadObservation(ValueError):
+    """An observation the MPC cannot drive on; the message says which key and what was wrong."""
+
+
+_SINGLE_NDIM = {"pose": 1, "speed": 1, "waypoints": 2}
+"""Dimensions of one car's observation arrays (a VecEnv adds a leading batch axis)."""
+
+
+def _as_floats(obs: Mapping[str, Any], key: str) -> np.ndarray:
+    if key not in obs:
+        raise BadObservation(f"the observation has no {key!r} (keys: {sorted(obs)})")
+    try:
+        return np.asarray(obs[key], dtype=float)
+    except (TypeError, ValueError):
+        raise BadObservation(f"observation[{key!r}] is not numeric: {str(obs[key])[:60]!r}") from None
+
+
+def read_observation(obs: Mapping[str, Any], min_waypoints: int = 3) -> tuple[tuple[float, float, float], float, np.ndarray]:
+    """``((x, y, psi), speed, waypoints)`` of one car's observation (m, rad, m/s; waypoints (M, 2) m).
+
+    Raises :class:`BadObservation` saying what was wrong: a missing or non-numeric key, a pose
+    that is not three numbers, a speed that is not one, waypoints that are not (M, 2), any NaN or
+    inf, or fewer than ``min_waypoints`` distinct waypoints (one point is not a road).
+    """
+    pose = _as_floats(obs, "pose").ravel()
+    if pose.size != 3:
+        raise BadObservation(f"observation['pose'] must be (x, y, psi), got {pose.size} values")
+    speed = _as_floats(obs, "speed").ravel()
+    if speed.size != 1:
+        raise BadObservation(f"observation['speed'] must be one value, got {speed.size}")
+    wps = _as_floats(obs, "waypoints")
+    if wps.ndim != 2 or wps.shape[1] != 2:
+        raise BadObservation(f"observation['waypoints'] must be (M, 2) points, got shape {wps.shape}")
+    for key, value in (("pose", pose), ("speed", speed), ("waypoints", wps)):
+        if not np.all(np.isfinite(value)):
+            raise BadObservation(f"observation[{key!r}] contains NaN or inf")
+    distinct = len(clean_polyline(wps))
+    if distinct < min_waypoints:
+        raise BadObservation(f"{distinct} distinct waypoints, fewer than min_waypoints = {min_waypoints}")
+    return (float(pose[0]), float(pose[1]), float(pose[2])), float(speed[0]), wps
+
+
+def _one_car(observation: Any) -> tuple[Mapping[str, Any], bool]:
+    """``(one car's observation, batched)``: a VecEnv's batch of one is unwrapped.
+
+    Batched when every readable key of :data:`_SINGLE_NDIM` has one extra leading axis of the same
+    length. ValueError for something that is not an observation dict, or a batch of several cars.
+    """
+    if not isinstance(observation, Mapping):
+        raise ValueError("MPCAgent.predict takes the environment's observation dict (keys 'pose', 'speed', "
+                         f"'waypoints'), got {type(observation).__name__}")
+    leading = set()
+    for key, ndim in _SINGLE_NDIM.items():
+        try:
+            arr = np.asarray(observation[key], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            continue
+        leading.add(arr.shape[0] if arr.ndim == ndim + 1 else None)
+    if len(leading) != 1 or None in leading:
+        return observation, False  # one car (or malformed: read_observation says why)
+    (count,) = leading
+    if count != 1:
+        raise ValueError(f"MPCAgent drives one car; got a batch of {count} observations (build one agent per car)")
+    return {k: (v[0] if np.ndim(v) >= 1 else v) for k, v in observation.items()}, True
 
 
 class MPCAgent:
@@ -318,6 +400,9 @@ class MPCAgent:
         self._plan_states: np.ndarray | None = None
         self._overlay_inputs: tuple | None = None
         self.last_result: SolveResult | None = None
+        self.last_status = "reset"
+        """What the last :meth:`predict` did: the solver's status ("ok", or "max_iter" for a usable
+        unconverged solve) when it drove a fresh plan, else "fallback (<why>)"."""
         if not hasattr(self, "_times"):
             self.reset_stats()
 
@@ -331,9 +416,11 @@ class MPCAgent:
 
     # Statistics ------------------------------------------------------------------------------
     def solve_stats(self) -> dict[str, Any]:
-        """Summary of all solves since :meth:`reset_stats`: wall time (ms) median/p99/max,
-        iterations, failures (solver reported no usable solution), fallbacks to the shifted plan
-        and safe-braking commands."""
+        """Summary of all steps since :meth:`reset_stats`: solves, their wall time (ms)
+        median/p99/max and iterations; ``failures`` (steps without a usable solve: failed solves,
+        ``bad_observations`` rejected by :func:`read_observation` and exceptions), the fallback
+        commands sent (``fallbacks``: the shifted plan; ``brakes``: braking in lane), every
+        status counted (``statuses``) and the ``last_status``."""
         t = np.asarray(self._times) * 1e3
         it = np.asarray(self._iters, dtype=float)
         statuses: dict[str, int] = {}
@@ -349,37 +436,40 @@ class MPCAgent:
             "max_iterations": int(np.max(it)) if len(it) else 0,
             "failures": int(sum(1 for s in self._statuses if s not in ("ok", "max_iter"))),
             "not_converged": statuses.get("max_iter", 0),
+            "bad_observations": statuses.get("bad_observation", 0),
             "fallbacks": self.fallbacks,
             "brakes": self.brakes,
             "statuses": statuses,
+            "last_status": self.last_status,
         }
 
     # Acting ----------------------------------------------------------------------------------
-    def predict(self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
+    def predict(self, observation: Mapping[str, Any], state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """Action for ``observation`` (a single observation dict, or a batch of one from a VecEnv).
 
         Returns ``(action, state)`` as stable-baselines3 does: action float32 in [-1, 1], shape (2,)
-        (or (1, 2) for a batched observation); ``state`` is passed through. ValueError for a batch
-        of more than one car (build one agent per car); otherwise never raises on bad
-        observations: it falls back to the previous plan or a braking command.
+        (or (1, 2) for a batched observation); ``state`` is passed through. ValueError when
+        ``observation`` is not a dict or is a batch of more than one car (build one agent per car).
+        Otherwise it never raises: on an observation it cannot drive on (a missing or malformed
+        key, NaN/inf, fewer than ``min_waypoints`` waypoints; see :func:`read_observation`) or a
+        failed solve it falls back (:meth:`_fallback`: the previous plan shifted, then braking in
+        lane), says why in :attr:`last_status` and counts it in :meth:`solve_stats`.
         """
         if episode_start is not None and bool(np.any(episode_start)):
             self.reset()
-        pose = np.asarray(observation["pose"], dtype=float)
-        batched = pose.ndim == 2
-        if batched:
-            if pose.shape[0] != 1:
-                raise ValueError(f"MPCAgent drives one car; got a batch of {pose.shape[0]} observations "
-                                 "(build one agent per car)")
-            obs = {k: np.asarray(v)[0] for k, v in observation.items()}
-        else:
-            obs = observation
+        obs, batched = _one_car(observation)
         try:
-            model_u = self._act(obs)
-        except Exception:  # noqa: BLE001 - never raise mid-episode; count and fall back
-            self._statuses.append("exception")
-            model_u = self._fallback()
+            pose, speed, waypoints = read_observation(obs, self.config.min_waypoints)
+        except BadObservation as exc:
+            self._statuses.append("bad_observation")
+            model_u = self._fallback(str(exc))
+        else:
+            try:
+                model_u = self._act(pose, speed, waypoints)
+            except Exception as exc:  # noqa: BLE001 - never raise mid-episode; count and fall back
+                self._statuses.append("exception")
+                model_u = self._fallback(f"{type(exc).__name__}: {exc}")
         model_u = np.clip(np.nan_to_num(np.asarray(model_u, dtype=np.float64), nan=0.0), -1.0, 1.0)
         action = model_u.copy()
         if self._slip is not None:
@@ -392,18 +482,14 @@ class MPCAgent:
         out = action.astype(np.float32)
         return (out[None, :] if batched else out), state
 
-    def _act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def _act(self, pose: tuple[float, float, float], v: float, wps: np.ndarray) -> np.ndarray:
+        """Solve on a checked observation: pose (x, y, psi) m/rad, speed m/s, waypoints (M, 2) m."""
         cfg, lay = self.config, self.layout
-        x, y, psi = (float(v) for v in np.asarray(obs["pose"], dtype=float).ravel()[:3])
-        v = float(np.asarray(obs["speed"], dtype=float).ravel()[0])
-        if not all(math.isfinite(q) for q in (x, y, psi, v)):
-            self._statuses.append("bad_observation")
-            return self._fallback()
+        x, y, psi = pose
         v = max(v, 0.0)
         # Car frame at the rear axle.
         xr, yr = along_heading(x, y, psi, -cfg.pose_offset)
-        wps = np.asarray(obs.get("waypoints", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
-        local = to_car_frame(wps, xr, yr, psi) if len(wps) else np.zeros((0, 2))
+        local = to_car_frame(wps, xr, yr, psi)
         path = Path(local)
         kappa_path = path.curvature()
         self._kappa_apply = 0.0
@@ -440,7 +526,8 @@ class MPCAgent:
         self._statuses.append(result.status)
         self.last_result = result
         if not result.success or not np.all(np.abs(result.u) <= 1.0 + 1e-6):
-            return self._fallback()
+            return self._fallback(f"solver: {result.status}, step {result.step_norm:.3g}")
+        self.last_status = result.status
         self._plan = np.clip(result.u, -1.0, 1.0)
         self._plan_age = 0
         self._plan_states = result.states
@@ -492,9 +579,15 @@ class MPCAgent:
         u = np.column_stack([np.interp(grid, idx, self._plan[:, j]) for j in range(NU)])
         return u.ravel()
 
-    def _fallback(self) -> np.ndarray:
-        """Previous plan shifted by the elapsed time, then a safe braking command."""
+    def _fallback(self, reason: str) -> np.ndarray:
+        """The command when there is no fresh plan (``reason`` says why, in :attr:`last_status`).
+
+        The previous plan shifted by the time elapsed since it was made, while it lasts (N stages);
+        then braking (``brake_fallback``) to a stop with the last steering held, so that the car
+        keeps the arc it was driving on (stays in lane) while it slows down.
+        """
         cfg = self.config
+        self.last_status = f"fallback ({reason})"
         if self._plan is not None:
             self._plan_age += 1
             k = self.task.control_dt * self._plan_age / cfg.dt

@@ -105,7 +105,9 @@ class Problem:
 
     ``u`` (2N) decision variables, ``p`` parameters, ``residual`` r(u, p) with objective
     ``0.5 |r|^2``, ``states`` the predicted trajectory (4, N+1), and the control bounds
-    ``lbu``/``ubu`` (2N lists), the problem's only constraints.
+    ``lbu``/``ubu`` (2N lists), the problem's only constraints; ``gauss_newton`` the residual and
+    its Jacobian as a function ``(u, p) -> (residual, jacobian)`` (MX, linear in N, see
+    :func:`_gauss_newton_function`).
     """
 
     u: ca.SX
@@ -115,6 +117,7 @@ class Problem:
     ubu: list[float]
     states: ca.SX
     layout: ProblemLayout
+    gauss_newton: ca.Function
 
 
 def _ops(small_angle: bool, smoothing: float = 0.0) -> Any:
@@ -269,97 +272,166 @@ def longitudinal_model(cfg: Any, vehicle: VehicleParams, v: Any, throttle: Any, 
     return longitudinal_accel(v, throttle, vehicle, ops)
 
 
+CARRY = NX + NU + 1
+"""What one stage hands to the next: the state (4), the control just applied (2) and the classic
+controller's heading error (1, used by ``target="poly3"``)."""
+
+STAGE_PARAMS = 6
+"""Per-stage parameters: target point x, y and heading, reference speed, speed limit, curvature."""
+
+GLOBAL_PARAMS = 5
+"""Parameters every stage reads: the speed when the plan starts (m/s, for the steering-rate scale)
+and the cubic's four coefficients."""
+
+
+def stage_function(cfg: Any, vehicle: VehicleParams) -> ca.Function:
+    """One stage of the horizon, ``(carry, u, stage params, globals) -> (carry_next, residual)`` (SX).
+
+    The single definition of the objective: :func:`build_problem` chains it N times (expanded, SX)
+    and differentiates it stage by stage for the SQP's Jacobian (:func:`_gauss_newton_function`).
+
+    Residual terms (each times the square root of its weight): lateral error (m), heading error
+    (rad), speed error (m/s), steering (rad), throttle (normalised), steering rate (rad per step),
+    throttle rate (per step), and with ``cfg.lateral_accel_limit`` the excess over the grip limit.
+    """
+    carry = ca.SX.sym("carry", CARRY)
+    uk = ca.SX.sym("u", NU)
+    sp = ca.SX.sym("stage", STAGE_PARAMS)
+    gp = ca.SX.sym("globals", GLOBAL_PARAMS)
+    step = model_step_function(cfg, vehicle)
+    w = cfg.weights
+    L = vehicle.wheelbase
+    ops = _ops(cfg.small_angle, cfg.throttle_smoothing)
+    slip = slip_model(vehicle) if cfg.tyre_slip else None
+    xk, prev, epsi = carry[:NX], carry[NX:NX + NU], carry[NX + NU]
+    xr, yr, psir, vref, vmax, kap = (sp[i] for i in range(STAGE_PARAMS))
+    v_start, c = gp[0], gp[1:5]
+    off = cfg.pose_offset
+    sq = ca.sqrt
+    delta = uk[0] * vehicle.max_steer
+    x_next = step(xk, uk, kap)
+    if cfg.target == "poly3":
+        # The lake-track controller's error states: cte from the previous stage's heading error.
+        v_ = xk[3]
+        e_lat = (_poly(c, xk[0]) - xk[1]) + v_ * ca.sin(epsi) * cfg.dt
+        epsi_next = (xk[2] - ca.atan(_dpoly(c, xk[0]))) + v_ / L * delta * cfg.dt
+        e_psi = epsi_next
+    else:
+        px = x_next[0] + off * ca.cos(x_next[2])
+        py = x_next[1] + off * ca.sin(x_next[2])
+        e_lat = -(px - xr) * ca.sin(psir) + (py - yr) * ca.cos(psir)
+        e_psi = x_next[2] - psir
+        if cfg.tyre_slip:
+            # Direction of travel of the pose point rather than the body heading.
+            e_psi = e_psi + slip.rear_slip(x_next[3] ** 2 * kap) + off * kap
+        epsi_next = epsi
+    # Steering-rate weight grows with speed squared above steer_rate_speed (a lateral-jerk-like
+    # penalty: the same steering change yields v^2/L times the lateral acceleration change).
+    v_rate = cfg.steer_rate_speed
+    rate_scale = ca.fmax(1.0, (v_start / v_rate) ** 2) if v_rate > 0 else 1.0
+    res = [
+        sq(w.cte) * e_lat,
+        sq(w.epsi) * e_psi,
+        sq(w.v) * (x_next[3] - vref),
+        sq(w.steer) * delta,
+        sq(w.throttle) * uk[1],
+        sq(w.steer_rate) * rate_scale * (uk[0] - prev[0]) * vehicle.max_steer,
+        sq(w.throttle_rate) * (uk[1] - prev[1]),
+    ]
+    if cfg.lateral_accel_limit:
+        if cfg.friction_circle:
+            # Combined grip: sqrt(a_x^2 + a_y^2) <= a_lat_max with a_y = v^2 kappa_ref and a_x
+            # the model's longitudinal acceleration (drag included, as in the plant's ellipse).
+            a_x = longitudinal_model(cfg, vehicle, xk[3], uk[1], ops)
+            a_y = xk[3] ** 2 * kap
+            total = ca.sqrt(a_x * a_x + a_y * a_y + 1e-6)
+            res.append(sq(w.speed_limit) * ca.fmax(total - cfg.a_lat_max, 0.0))
+        else:
+            res.append(sq(w.speed_limit) * ca.fmax(x_next[3] - vmax, 0.0))
+    carry_next = ca.vertcat(x_next, uk, epsi_next)
+    return ca.Function("mpc_stage", [carry, uk, sp, gp], [carry_next, ca.vertcat(*res)],
+                       ["carry", "u", "stage", "globals"], ["carry_next", "residual"])
+
+
+def _poly(c: Any, x: Any) -> Any:
+    """The cubic ``c0 + c1 x + c2 x^2 + c3 x^3``."""
+    return c[0] + x * (c[1] + x * (c[2] + x * c[3]))
+
+
+def _dpoly(c: Any, x: Any) -> Any:
+    """Its slope ``dy/dx``."""
+    return c[1] + x * (2.0 * c[2] + x * 3.0 * c[3])
+
+
+def _split_parameters(p: Any, lay: ProblemLayout) -> tuple[Any, Any, Any]:
+    """``(initial carry, stage params (6, N), globals (5,))`` from the parameter vector ``p``."""
+    x0, u_prev, c = p[lay.x0], p[lay.u_prev], p[lay.poly]
+    epsi0 = x0[2] - ca.atan(_dpoly(c, x0[0]))
+    stage = ca.reshape(p[lay.xr.start: lay.kappa.stop], lay.n, STAGE_PARAMS).T
+    return ca.vertcat(x0, u_prev, epsi0), stage, ca.vertcat(x0[3], c)
+
+
 def build_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
     """Build the condensed least-squares problem for configuration ``cfg`` (an ``MPCConfig``).
 
-    Residual terms per stage k = 0..N-1 (state k+1), each multiplied by the square root of its
-    weight: lateral error (m), heading error (rad), speed error (m/s), steering (rad), throttle
-    (normalised), steering rate (rad per step) and throttle rate (per step). The rates of the
+    :func:`stage_function` chained over the N stages (state k+1 from control k); the rates of the
     first control are taken against ``u_prev``, the last command sent.
     """
     n = cfg.N
     lay = ProblemLayout(n, state_size(cfg))
     u = ca.SX.sym("u", NU * n)
     p = ca.SX.sym("p", lay.size)
-    step = model_step_function(cfg, vehicle)
-    w = cfg.weights
-    L = vehicle.wheelbase
-    ops = _ops(cfg.small_angle, cfg.throttle_smoothing)
-    slip = slip_model(vehicle) if cfg.tyre_slip else None
-
-    x0 = p[lay.x0]
-    u_prev = p[lay.u_prev]
-    c = p[lay.poly]
-    xr, yr, psir, vref, vmax = p[lay.xr], p[lay.yr], p[lay.psir], p[lay.vref], p[lay.vmax]
-
-    def poly(xx):
-        return c[0] + xx * (c[1] + xx * (c[2] + xx * c[3]))
-
-    def dpoly(xx):
-        return c[1] + xx * (2.0 * c[2] + xx * 3.0 * c[3])
-
-    states = [x0]
-    res: list[ca.SX] = []
-    off = cfg.pose_offset
-    xk = x0
-    # Classic error states (the lake-track controller integrates cte and epsi).
-    cte = poly(x0[0]) - x0[1]
-    epsi = x0[2] - ca.atan(dpoly(x0[0]))
-    prev = u_prev
-    sq = ca.sqrt
-    # Steering-rate weight grows with speed squared above steer_rate_speed (a lateral-jerk-like
-    # penalty: the same steering change yields v^2/L times the lateral acceleration change).
-    v_rate = cfg.steer_rate_speed
-    rate_scale = ca.fmax(1.0, (x0[3] / v_rate) ** 2) if v_rate > 0 else 1.0
+    stage = stage_function(cfg, vehicle)
+    carry, sp, gp = _split_parameters(p, lay)
+    states, res = [p[lay.x0]], []
     for k in range(n):
-        uk = u[NU * k: NU * (k + 1)]
-        delta = uk[0] * vehicle.max_steer
-        x_next = step(xk, uk, p[lay.kappa][k])
-        if cfg.target == "poly3":
-            v_ = xk[3]
-            cte = (poly(xk[0]) - xk[1]) + v_ * ca.sin(epsi) * cfg.dt
-            epsi = (xk[2] - ca.atan(dpoly(xk[0]))) + v_ / L * delta * cfg.dt
-            e_lat, e_psi = cte, epsi
-        else:
-            px = x_next[0] + off * ca.cos(x_next[2])
-            py = x_next[1] + off * ca.sin(x_next[2])
-            e_lat = -(px - xr[k]) * ca.sin(psir[k]) + (py - yr[k]) * ca.cos(psir[k])
-            e_psi = x_next[2] - psir[k]
-            if cfg.tyre_slip:
-                # Direction of travel of the pose point rather than the body heading.
-                kap = p[lay.kappa][k]
-                e_psi = e_psi + slip.rear_slip(x_next[3] ** 2 * kap) + off * kap
-        res += [
-            sq(w.cte) * e_lat,
-            sq(w.epsi) * e_psi,
-            sq(w.v) * (x_next[3] - vref[k]),
-            sq(w.steer) * delta,
-            sq(w.throttle) * uk[1],
-            sq(w.steer_rate) * rate_scale * (uk[0] - prev[0]) * vehicle.max_steer,
-            sq(w.throttle_rate) * (uk[1] - prev[1]),
-        ]
-        if cfg.lateral_accel_limit:
-            if cfg.friction_circle:
-                # Combined grip: sqrt(a_x^2 + a_y^2) <= a_lat_max with a_y = v^2 kappa_ref and a_x
-                # the model's longitudinal acceleration (drag included, as in the plant's ellipse).
-                a_x = longitudinal_model(cfg, vehicle, xk[3], uk[1], ops)
-                a_y = xk[3] ** 2 * p[lay.kappa][k]
-                total = ca.sqrt(a_x * a_x + a_y * a_y + 1e-6)
-                res.append(sq(w.speed_limit) * ca.fmax(total - cfg.a_lat_max, 0.0))
-            else:
-                res.append(sq(w.speed_limit) * ca.fmax(x_next[3] - vmax[k], 0.0))
-        prev = uk
-        states.append(x_next)
-        xk = x_next
+        carry, r = stage(carry, u[NU * k: NU * (k + 1)], sp[:, k], gp)
+        res.append(r)
+        states.append(carry[:NX])
     sb, tb = cfg.steer_bound, cfg.throttle_bounds
-    lbu = [-sb, tb[0]] * n
-    ubu = [sb, tb[1]] * n
     return Problem(
         u=u,
         p=p,
         residual=ca.vertcat(*res),
-        lbu=lbu,
-        ubu=ubu,
+        lbu=[-sb, tb[0]] * n,
+        ubu=[sb, tb[1]] * n,
         states=ca.horzcat(*states),
         layout=lay,
+        gauss_newton=_gauss_newton_function(stage, lay),
     )
+
+
+def _gauss_newton_function(stage: ca.Function, lay: ProblemLayout) -> ca.Function:
+    """``(u (2N), p) -> (residual, jacobian d residual / d u)`` by forward sensitivities (MX).
+
+    The derivatives of one stage (:func:`stage_function` with respect to its carry and control,
+    a small SX function generated once) chained through the horizon with sparse matrix products:
+    ``dr_k/du = R_c S_k + R_u E_k`` and ``S_{k+1} = C_c S_k + C_u E_k`` (``S_k`` the carry's
+    sensitivity, ``E_k`` selecting control k). The generated code grows linearly with N; the
+    expanded SX Jacobian and its ``J'J`` grow as ~N^2.5 (gcc took 48 s and 1.3 GB at N = 30).
+    """
+    n = lay.n
+    carry_s = ca.SX.sym("carry", CARRY)
+    u_s = ca.SX.sym("u", NU)
+    sp_s = ca.SX.sym("stage", STAGE_PARAMS)
+    gp_s = ca.SX.sym("globals", GLOBAL_PARAMS)
+    c_next, r = stage(carry_s, u_s, sp_s, gp_s)
+    derivs = ca.Function("mpc_stage_derivatives", [carry_s, u_s, sp_s, gp_s],
+                         [c_next, r, ca.jacobian(c_next, carry_s), ca.jacobian(c_next, u_s),
+                          ca.jacobian(r, carry_s), ca.jacobian(r, u_s)])
+    u = ca.MX.sym("u", NU * n)
+    p = ca.MX.sym("p", lay.size)
+    carry, sp, gp = _split_parameters(p, lay)
+    sens = ca.MX(CARRY, NU * n)  # the initial carry does not depend on the controls
+    res, rows = [], []
+    for k in range(n):
+        carry, r_k, c_c, c_u, r_c, r_u = derivs(carry, u[NU * k: NU * (k + 1)], sp[:, k], gp)
+
+        def place(block: ca.MX) -> ca.MX:
+            return ca.horzcat(ca.MX(block.size1(), NU * k), block, ca.MX(block.size1(), NU * (n - k - 1)))
+
+        res.append(r_k)
+        rows.append(ca.mtimes(r_c, sens) + place(r_u))
+        sens = ca.mtimes(c_c, sens) + place(c_u)
+    return ca.Function("mpc_gauss_newton", [u, p], [ca.vertcat(*res), ca.vertcat(*rows)],
+                       ["u", "p"], ["residual", "jacobian"])

@@ -13,8 +13,11 @@ Variants (``MPCConfig.solver``):
 ``"sqp_c"`` (default)
     The very same SQP (all iterations, with an early exit once the step is below ``tol``)
     generated as C by ``casadi.CodeGenerator``, compiled once with the system C compiler and
-    cached under ``~/.cache/mpc_gym/<hash>/`` (``MPC_GYM_CACHE`` overrides), loaded through
-    ``casadi.external``. Without a compiler it warns once and uses ``"sqp"``.
+    cached in a private folder (``$MPC_GYM_CACHE``, else ``$XDG_CACHE_HOME/mpc_gym`` or
+    ``~/.cache/mpc_gym``, mode 0700; see :func:`cache_dir`), one entry per hash of the generated C,
+    flags and toolchain, with the SHA-256 of source and library checked before every load (a
+    damaged or foreign library is rebuilt). Loaded through ctypes. Without a compiler it warns
+    once and uses ``"sqp"``.
 
 Gauss-Newton converges to a KKT point of the true problem (the gradient ``J'r`` is exact; only
 the Hessian is approximated), so every variant agrees with IPOPT at convergence.
@@ -23,9 +26,13 @@ the Hessian is approximated), so every variant agrees with IPOPT at convergence.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
+import json
 import os
+import platform
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
@@ -39,7 +46,7 @@ import numpy as np
 
 from .mpc_model import NU, Problem
 
-__all__ = ["SolveResult", "IpoptSolver", "SQPSolver", "make_solver", "cache_dir", "compiler"]
+__all__ = ["SolveResult", "IpoptSolver", "SQPSolver", "make_solver", "cache_dir", "cache_location", "compiler"]
 
 _WARNED: set[str] = set()
 
@@ -50,17 +57,51 @@ def _warn_once(key: str, message: str) -> None:
         warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
-def cache_dir() -> Path:
-    """Folder for compiled solvers (outside the repository): ``$MPC_GYM_CACHE`` or ~/.cache/mpc_gym."""
-    env = os.environ.get("MPC_GYM_CACHE")
-    base = Path(env) if env else Path.home() / ".cache" / "mpc_gym"
+CACHE_ENV = "MPC_GYM_CACHE"
+"""Environment variable naming the folder for compiled solvers."""
+
+
+def cache_location() -> Path:
+    """Where compiled solvers are cached: ``$MPC_GYM_CACHE``, else ``$XDG_CACHE_HOME/mpc_gym``, else
+    ``~/.cache/mpc_gym`` (not created or checked here; see :func:`cache_dir`)."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "mpc_gym"
+
+
+def _unsafe(path: Path) -> str | None:
+    """Why the folder ``path`` must not hold libraries we load, or None when it is private."""
+    st = path.stat()
+    if not stat.S_ISDIR(st.st_mode):
+        return "it is not a directory"
+    if st.st_uid != os.getuid():
+        return f"it is owned by uid {st.st_uid}, not by you (uid {os.getuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"it is writable by other users (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def cache_dir() -> Path | None:
+    """The private folder for compiled solvers (:func:`cache_location`, created with mode 0700).
+
+    None, with a warning, when it cannot be created or is not private (not owned by you, or
+    writable by group or others): solvers are then built in a private temporary folder that is
+    deleted afterwards. A shared temporary directory is never used as the cache.
+    """
+    base = cache_location()
     try:
-        base.mkdir(parents=True, exist_ok=True)
+        base.mkdir(mode=0o700, parents=True, exist_ok=True)
+        why = _unsafe(base)
+    except OSError as exc:
+        why = f"it cannot be created ({exc.strerror or exc})"
+    if why is None:
         return base
-    except OSError:
-        fallback = Path(tempfile.gettempdir()) / "mpc_gym_cache"
-        fallback.mkdir(parents=True, exist_ok=True)
-        return fallback
+    _warn_once(f"cache:{base}", f"agents.mpc: not caching compiled solvers in {base}: {why}. Building in a private "
+                                f"temporary folder instead (deleted afterwards; slower start). Point {CACHE_ENV} at a "
+                                "folder you own with mode 0700 to cache them.")
+    return None
 
 
 def compiler() -> str | None:
@@ -138,11 +179,12 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     Iterations are unrolled ``max_iter`` times; each is a ``Function.conditional`` that skips the
     QP once the previous step's inf-norm is below ``tol``, so converged solves cost little.
     """
-    u, p = problem.u, problem.p
-    nu = u.numel()
-    r = problem.residual
-    jac = ca.jacobian(r, u)
-    hess = ca.mtimes(jac.T, jac) + regularisation * ca.SX.eye(nu)
+    nu, npar = problem.u.numel(), problem.p.numel()
+    # The Jacobian by stage-wise sensitivities and J'J as one sparse product (MX): the generated
+    # code grows linearly with N (the expanded SX J'J grew as ~N^2.5, gcc took 48 s at N = 30).
+    u, p = ca.MX.sym("u", nu), ca.MX.sym("p", npar)
+    r, jac = problem.gauss_newton(u, p)
+    hess = ca.mtimes(jac.T, jac) + regularisation * ca.MX.eye(nu)
     grad = ca.mtimes(jac.T, r)
     lbu, ubu = ca.DM(problem.lbu), ca.DM(problem.ubu)
     outs = [ca.densify(hess), ca.densify(grad), lbu - u, ubu - u]
@@ -153,14 +195,14 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     qp = ca.conic("mpc_qp", qp_solver, qp_struct, _qp_options(qp_solver))
 
     um = ca.MX.sym("u", nu)
-    pm = ca.MX.sym("p", p.numel())
+    pm = ca.MX.sym("p", npar)
     dn = ca.MX.sym("dn")
     data = qp_data(um, pm)
     args = dict(zip(names, data))
     d = qp(h=args["H"], g=args["g"], lbx=args["lbx"], ubx=args["ubx"])["x"]
     # Globalisation: the best of a few step lengths on the objective (the QP step stays inside
     # the box for every length in (0, 1], so the objective is the merit function).
-    f_obj = ca.Function("objective", [u, p], [0.5 * ca.sumsqr(r)])
+    f_obj = ca.Function("objective", [problem.u, problem.p], [0.5 * ca.sumsqr(problem.residual)])
     best, f_best = um + d, f_obj(um + d, pm)
     for alpha in line_search:
         cand = um + alpha * d
@@ -173,52 +215,163 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     cond = ca.Function.conditional("sqp_iter", [skip], step)
 
     u0 = ca.MX.sym("u0", nu)
-    pp = ca.MX.sym("p", p.numel())
+    pp = ca.MX.sym("p", npar)
     uk, dk, iters = u0, ca.MX(np.inf), ca.MX(0)
     for _ in range(max_iter):
         idx = ca.if_else(dk < tol, 0, 1)
         uk, dk, inc = cond(idx, uk, pp, dk)
         iters = iters + inc
-    states_f = ca.Function("states", [u, p], [problem.states])
+    states_f = ca.Function("states", [problem.u, problem.p], [problem.states])
     return ca.Function("mpc_sqp", [u0, pp], [uk, states_f(uk, pp), iters, dk],
                        ["u0", "p"], ["u", "states", "iterations", "step_norm"])
 
 
-def _compile(fun: ca.Function, qp_solver: str) -> Path | None:
-    """Generate C for ``fun``, compile it once and cache it by hash; None without a compiler."""
+LIBRARY = "mpc_sqp.so"
+MANIFEST = "manifest.json"
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@functools.lru_cache(maxsize=None)
+def _toolchain(cc: str) -> str:
+    """What else decides the library's bytes: compiler (resolved path and version), CasADi, and the
+    machine (``-march=native``: architecture, CPU model and flags)."""
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        version = ""
+    cpu = ""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = "\n".join(sorted({ln for ln in lines if ln.startswith(("model name", "flags"))}))
+    except OSError:
+        pass
+    return "\n".join([str(shutil.which(cc)), version, ca.__version__, platform.machine(), cpu])
+
+
+def _compile_flags(qp_solver: str) -> tuple[list[str], list[str]]:
+    """C compiler flags and libraries for the generated SQP."""
+    casadi_dir = Path(ca.__file__).parent
+    flags = ["-O3", "-fPIC", "-shared", "-march=native", "-fno-math-errno"]
+    libs: list[str] = []
+    if qp_solver == "daqp":
+        flags += ["-I" + str(casadi_dir / "include")]
+        libs = [str(casadi_dir / "libdaqpstat.a"), "-lm"]
+    return flags, libs
+
+
+def _verified_library(entry: Path, source_sha: str) -> bytes | None:
+    """The cached library's bytes if ``entry`` holds the one built from this source (both hashes
+    recorded at build time match), else None with a warning saying what was wrong."""
+    if not entry.exists():
+        return None
+    try:
+        manifest = json.loads((entry / MANIFEST).read_text())
+        lib = (entry / LIBRARY).read_bytes()
+    except (OSError, ValueError) as exc:
+        why = f"unreadable ({exc})"
+    else:
+        if not isinstance(manifest, dict) or manifest.get("source_sha256") != source_sha:
+            why = "it was built from other code"
+        elif manifest.get("library_sha256") != _sha256(lib):
+            why = "the library is damaged or was replaced"
+        else:
+            return lib
+    warnings.warn(f"agents.mpc: the cached solver {entry} failed its check ({why}); rebuilding it", RuntimeWarning,
+                  stacklevel=4)
+    return None
+
+
+def _build_library(qp_solver: str, cc: str, work: Path) -> bytes | None:
+    """Compile ``work/mpc_sqp.c`` in the folder ``work``; the library's bytes, or None if the compiler fails."""
+    flags, libs = _compile_flags(qp_solver)
+    out = work / LIBRARY
+    proc = subprocess.run([cc, *flags, str(work / "mpc_sqp.c"), "-o", str(out), *libs], capture_output=True, text=True)
+    if proc.returncode != 0:
+        _warn_once("cc-fail", f"agents.mpc: compiling the SQP failed ({proc.stderr[-300:]}); using the uncompiled SQP")
+        return None
+    return out.read_bytes()
+
+
+def _install(work: Path, entry: Path, source_sha: str, lib: bytes) -> None:
+    """Move the build folder ``work`` into the cache as ``entry``, atomically (rename), with a manifest
+    of both hashes; a damaged entry it replaces is moved aside and deleted first."""
+    (work / "mpc_sqp.c").unlink()
+    manifest = {"source_sha256": source_sha, "library_sha256": _sha256(lib), "casadi": ca.__version__}
+    (work / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    if entry.exists():
+        trash = Path(tempfile.mkdtemp(prefix=".trash-", dir=entry.parent))
+        os.replace(entry, trash / "old")
+        shutil.rmtree(trash, ignore_errors=True)
+    try:
+        os.rename(work, entry)
+    except OSError:
+        pass  # another process installed it meanwhile: ours is loaded from memory anyway
+
+
+def _sweep(base: Path, age: float = 3600.0) -> None:
+    """Delete build, trash and load leftovers older than ``age`` s in the cache ``base`` (a process
+    killed by SIGKILL/SIGTERM cannot clean up after itself; any other exit does)."""
+    now = time.time()
+    for path in base.glob(".*-*"):
+        try:
+            if path.name.startswith((".build-", ".trash-", ".load-")) and now - path.lstat().st_mtime > age:
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
+        except OSError:
+            pass
+
+
+def _compile(fun: ca.Function, qp_solver: str) -> bytes | None:
+    """The compiled library of ``fun``, from the cache when it verifies, else built (and cached).
+
+    The cache entry's name hashes the generated C, the flags and the toolchain (:func:`_toolchain`);
+    its manifest records the SHA-256 of the source and of the library, both checked before use.
+    Code generation and compilation happen in a temporary folder (inside the private cache, or a
+    private temporary folder when there is none) removed on any exit, interruptions included.
+    None without a C compiler or when it fails.
+    """
     cc = compiler()
     if cc is None:
         _warn_once("no-cc", "agents.mpc: no C compiler found; using the uncompiled SQP (slower)")
         return None
-    casadi_dir = Path(ca.__file__).parent
-    tmp = Path(tempfile.mkdtemp(prefix="mpc_gym_cg_"))
-    try:
+    base = cache_dir()
+    if base is not None:
+        _sweep(base)
+    with tempfile.TemporaryDirectory(prefix=".build-", dir=base) as tmp:
+        work = Path(tmp) / "entry"
+        work.mkdir(mode=0o700)
         cg = ca.CodeGenerator("mpc_sqp.c", {"with_header": False})
         cg.add(fun)
-        cg.generate(str(tmp) + os.sep)
-        source = (tmp / "mpc_sqp.c").read_bytes()
-        flags = ["-O3", "-fPIC", "-shared", "-march=native", "-fno-math-errno"]
-        libs: list[str] = []
-        if qp_solver == "daqp":
-            flags += ["-I" + str(casadi_dir / "include")]
-            libs = [str(casadi_dir / "libdaqpstat.a"), "-lm"]
-        key = hashlib.sha256(source + " ".join(flags + libs).encode() + ca.__version__.encode()).hexdigest()[:16]
-        out_dir = cache_dir() / key
-        lib = out_dir / "mpc_sqp.so"
-        if lib.exists():
+        cg.generate(str(work) + os.sep)
+        source = (work / "mpc_sqp.c").read_bytes()
+        flags, libs = _compile_flags(qp_solver)
+        source_sha = _sha256(source)
+        key = _sha256("\0".join([source_sha, *flags, *libs, _toolchain(cc)]).encode())[:32]
+        entry = base / key if base is not None else None
+        lib = _verified_library(entry, source_sha) if entry is not None else None
+        if lib is not None:
             return lib
-        out_dir.mkdir(parents=True, exist_ok=True)
-        partial = out_dir / f"mpc_sqp.{os.getpid()}.so"
-        cmd = [cc, *flags, str(tmp / "mpc_sqp.c"), "-o", str(partial), *libs]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            _warn_once("cc-fail", f"agents.mpc: compiling the SQP failed ({proc.stderr[-300:]}); "
-                                  "using the uncompiled SQP")
-            return None
-        os.replace(partial, lib)
+        lib = _build_library(qp_solver, cc, work)
+        if lib is not None and entry is not None:
+            _install(work, entry, source_sha, lib)
         return lib
+
+
+def _load(lib: bytes) -> ctypes.CDLL:
+    """Load the library ``lib`` (verified bytes) from a private file of its own, deleted once loaded.
+
+    A file of its own: later changes to the cache (a rebuild, damage) never touch the mapped copy
+    (no SIGBUS), and ``dlopen`` cannot hand back an older library loaded under the same name.
+    """
+    fd, name = tempfile.mkstemp(suffix=".so", prefix=".load-", dir=cache_dir())
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(lib)
+        return ctypes.CDLL(name)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        os.unlink(name)
 
 
 class _CtypesCall:
@@ -228,8 +381,8 @@ class _CtypesCall:
     and ``<name>_work``.
     """
 
-    def __init__(self, lib_path: Path, name: str, n_in: list[int], n_out: list[int]) -> None:
-        self._lib = ctypes.CDLL(str(lib_path))
+    def __init__(self, lib: ctypes.CDLL, name: str, n_in: list[int], n_out: list[int]) -> None:
+        self._lib = lib
         dbl_p = ctypes.POINTER(ctypes.c_double)
         ll = ctypes.c_longlong
         work = getattr(self._lib, name + "_work")
@@ -281,7 +434,7 @@ class SQPSolver:
             if lib is not None:
                 n_in = [problem.u.numel(), problem.p.numel()]
                 n_out = [problem.u.numel(), self._nx * (self._n + 1), 1, 1]
-                self._c = _CtypesCall(lib, "mpc_sqp", n_in, n_out)
+                self._c = _CtypesCall(_load(lib), "mpc_sqp", n_in, n_out)
                 self.compiled = True
         self.name = ("sqp_c" if self.compiled else "sqp") + f"/{qp_solver}"
 
