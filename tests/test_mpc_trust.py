@@ -276,7 +276,7 @@ def test_unusable_observation_falls_back(kind: str, batched: bool, agent: MPCAge
         bad = {k: np.asarray(v)[None] if not isinstance(v, str) else v for k, v in bad.items()}
     action, _ = agent.predict(bad)
     action = np.asarray(action).reshape(-1)
-    np.testing.assert_allclose(action, plan[1], atol=1e-6)  # 0.05 s later: the plan's next stage
+    np.testing.assert_allclose(action, plan[0], atol=1e-6)  # 0.05 s later: still the plan's first stage (0.1 s)
     stats = agent.solve_stats()
     assert stats["solves"] == 2 and stats["bad_observations"] == 1 and stats["fallbacks"] == 1
     assert stats["last_status"].startswith("fallback") and "ok" not in stats["last_status"]
