@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import signal
 import stat
 import subprocess
 import sys
@@ -203,8 +204,12 @@ def test_interrupted_build_leaves_nothing_behind(tmp_path: Path, monkeypatch: py
     fake.chmod(0o700)
     monkeypatch.setenv("CC", str(fake))
     cfg, problem = _problem("A")
-    with pytest.raises(KeyboardInterrupt):
-        SQPSolver(problem, cfg.qp_solver, cfg.max_iter, cfg.tol)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started in the background
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            SQPSolver(problem, cfg.qp_solver, cfg.max_iter, cfg.tol)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     leftovers = [p for p in cache.rglob("*")] + list((tmp_path / "tmp").iterdir())
     assert leftovers == []
     monkeypatch.delenv("CC")
