@@ -167,6 +167,15 @@ class IpoptSolver:
                            "ok" if ok else str(stats.get("return_status", "failed")), 0.0, ok)
 
 
+EXPAND_MAX_N = 12
+"""Longest horizon (stages) whose QP data (J'J, J'r) are expanded to scalar code (SX) before code
+generation. Expanded, the default N = 10 solves 2.3x faster (`benchmarks/mpc_speed.py`: median
+0.136 against 0.310 ms, the same 600 lakeside problems) but its C grows as ~N^2.5 (build, gcc
+included: 4.4 s at N = 10, 6.5 s and 140 MB at N = 12, 11.5 s at N = 15, 45 s and 1 GB at N = 30);
+kept as MX chains of stage sensitivities it grows near-linearly (2.5 s at N = 10, 5.1 s and 99 MB at
+N = 30; the C about doubles from N = 13 to 26, 2.6x from 26 to 52 as the sparsity patterns grow as N^2)."""
+
+
 def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: float,
                        regularisation: float = 1e-9,
                        line_search: tuple[float, ...] = (0.5, 0.25)) -> ca.Function:
@@ -181,7 +190,8 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     """
     nu, npar = problem.u.numel(), problem.p.numel()
     # The Jacobian by stage-wise sensitivities and J'J as one sparse product (MX): the generated
-    # code grows linearly with N (the expanded SX J'J grew as ~N^2.5, gcc took 48 s at N = 30).
+    # code grows linearly with N. Short horizons expand it to scalar code (SX), which solves faster
+    # but grows as ~N^2.5 (see EXPAND_MAX_N).
     u, p = ca.MX.sym("u", nu), ca.MX.sym("p", npar)
     r, jac = problem.gauss_newton(u, p)
     hess = ca.mtimes(jac.T, jac) + regularisation * ca.MX.eye(nu)
@@ -190,6 +200,8 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     outs = [ca.densify(hess), ca.densify(grad), lbu - u, ubu - u]
     names = ["H", "g", "lbx", "ubx"]
     qp_data = ca.Function("qp_data", [u, p], outs, ["u", "p"], names)
+    if nu // NU <= EXPAND_MAX_N:
+        qp_data = qp_data.expand()
 
     qp_struct = {"h": ca.Sparsity.dense(nu, nu), "a": ca.Sparsity.dense(0, nu)}  # box constraints only
     qp = ca.conic("mpc_qp", qp_solver, qp_struct, _qp_options(qp_solver))

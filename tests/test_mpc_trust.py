@@ -25,7 +25,7 @@ import pytest
 
 from agents.mpc import MPCAgent, MPCConfig
 from agents.mpc_model import build_problem
-from agents.mpc_solvers import SQPSolver, build_sqp_function, cache_dir, compiler
+from agents.mpc_solvers import EXPAND_MAX_N, SQPSolver, build_sqp_function, cache_dir, compiler
 from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, kinematic_step
 
@@ -345,10 +345,29 @@ def _generated_bytes(N: int) -> int:
 
 
 def test_generated_code_grows_linearly_with_the_horizon() -> None:
-    """The C the compiler gets (a proxy for its time and memory) about doubles from N = 10 to 20;
-    it grew 5.4 times with the expanded condensed Hessian (N = 30: 48 s, 1.3 GB of gcc)."""
-    small, large = _generated_bytes(10), _generated_bytes(20)
+    """Beyond the expanded short horizons, the C the compiler gets (a proxy for its time and
+    memory) about doubles with N (13 -> 26: 2.0x; 26 -> 52: 2.6x, the sensitivities' sparsity
+    patterns growing as N^2); it grew 5.4 times from N = 10 to 20 with the expanded condensed
+    Hessian (N = 30: 48 s, 1.3 GB of gcc)."""
+    n = EXPAND_MAX_N + 1
+    small, large = _generated_bytes(n), _generated_bytes(2 * n)
     assert large / small < 2.2, (small, large)
+
+
+@pytest.mark.parametrize("N", [EXPAND_MAX_N, EXPAND_MAX_N + 1])
+def test_stagewise_jacobian_matches_the_symbolic_one(N: int) -> None:
+    """The SQP's residual and Jacobian (stage-wise sensitivities, expanded or not) are those of the
+    expanded least-squares problem the IPOPT reference solves."""
+    cfg = MPCConfig.default(N=N)
+    problem = build_problem(cfg, VEH)
+    rng = np.random.default_rng(1)
+    u0 = rng.uniform(-0.3, 0.3, problem.u.numel())
+    r_sx = ca.Function("r", [problem.u, problem.p], [problem.residual])
+    p = rng.normal(0.0, 1.0, problem.p.numel())
+    r_mx, jac_mx = problem.gauss_newton(u0, p)
+    jac_sx = ca.Function("j", [problem.u, problem.p], [ca.jacobian(problem.residual, problem.u)])(u0, p)
+    np.testing.assert_allclose(np.asarray(r_mx).ravel(), np.asarray(r_sx(u0, p)).ravel(), atol=1e-10)
+    np.testing.assert_allclose(np.asarray(ca.densify(jac_mx)), np.asarray(ca.densify(jac_sx)), atol=1e-9)
 
 
 def test_horizon_beyond_the_bound_is_refused_with_the_reason() -> None:
