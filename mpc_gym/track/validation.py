@@ -21,6 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from ..checks import real_array
+from ..geometry import segment_turns
 
 __all__ = ["as_waypoints", "as_width", "repeat_mask", "drop_repeats", "check_fold_backs", "check_closed",
            "FOLD_BACK_TURN", "OPEN_GAP_RATIO"]
@@ -124,10 +125,9 @@ def check_fold_backs(pts: np.ndarray, labels: Sequence[str] | None = None) -> No
     A fold-back turns by more than `FOLD_BACK_TURN` degrees at one waypoint; the curve through
     it would loop or cusp there (and smoothing would only hide that the data go backwards).
     """
-    seg = np.roll(pts, -1, axis=0) - pts  # segment i: point i -> i + 1
-    prev = np.roll(seg, 1, axis=0)  # the segment arriving at point i
-    turn = np.degrees(np.abs(np.arctan2(prev[:, 0] * seg[:, 1] - prev[:, 1] * seg[:, 0],
-                                        (prev * seg).sum(axis=1))))
+    # The turn at each point of the loop: the polyline from the last point round to the first.
+    _, turns, _ = segment_turns(np.concatenate([pts[-1:], pts, pts[:1]]))
+    turn = np.degrees(np.abs(turns))
     if np.any(turn > FOLD_BACK_TURN):
         i = int(np.flatnonzero(turn > FOLD_BACK_TURN)[0])
         raise ValueError(
