@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -21,7 +21,7 @@ from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
 
 __all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle", "is_off_track", "random_starts", "default_max_time",
            "episode_truncated", "observation_space", "action_space", "speed_bound", "START_OPTIONS",
-           "reset_overrides", "check_start_on_track", "check_models"]
+           "reset_overrides", "check_start_on_track", "EpisodeArgs", "check_episode_args"]
 
 START_HEADING = 0.1
 """Random starts: heading within +- this of the track's, rad."""
@@ -126,8 +126,30 @@ def check_start_on_track(track: Track, s: np.ndarray, n: np.ndarray) -> None:
         )
 
 
-def check_models(vehicle: VehicleParams | None, reward_weights: RewardWeights | None) -> tuple[VehicleParams, RewardWeights]:
-    """``vehicle`` and ``reward_weights`` (defaults for None); ValueError for anything else."""
+class EpisodeArgs(NamedTuple):
+    """The arguments the single env and the batched simulation share, checked (:func:`check_episode_args`)."""
+
+    laps: int
+    max_time: float | None
+    """s, or None for the default (:func:`default_max_time`)."""
+    waypoint_count: int
+    waypoint_spacing: float
+    """m."""
+    vehicle: VehicleParams
+    reward_weights: RewardWeights
+
+
+def check_episode_args(plant: str, laps: Any, max_time: Any, waypoint_count: Any, waypoint_spacing: Any,
+                       vehicle: VehicleParams | None, reward_weights: RewardWeights | None) -> EpisodeArgs:
+    """The arguments `TrackFollowEnv` and `BatchedTrackSim` share, checked before anything is built.
+
+    ``plant`` one of `PLANTS`; ``laps`` an integer >= 1; ``max_time`` finite and positive (s) or
+    None; ``waypoint_count`` an integer >= 4; ``waypoint_spacing`` finite and positive (m);
+    ``vehicle``/``reward_weights`` their classes or None (the defaults). ValueError naming the
+    argument otherwise.
+    """
+    if plant not in PLANTS:
+        raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
     if vehicle is None:
         vehicle = VehicleParams()
     if reward_weights is None:
@@ -136,7 +158,14 @@ def check_models(vehicle: VehicleParams | None, reward_weights: RewardWeights | 
         raise ValueError(f"vehicle must be a mpc_gym.VehicleParams (or None), got {type(vehicle).__name__}")
     if not isinstance(reward_weights, RewardWeights):
         raise ValueError(f"reward_weights must be a mpc_gym.RewardWeights (or None), got {type(reward_weights).__name__}")
-    return vehicle, reward_weights
+    return EpisodeArgs(
+        laps=whole_number(laps, "laps", 1),
+        max_time=None if max_time is None else finite_number(max_time, "max_time", "s", positive=True),
+        waypoint_count=whole_number(waypoint_count, "waypoint_count", 4),
+        waypoint_spacing=finite_number(waypoint_spacing, "waypoint_spacing", "m", positive=True),
+        vehicle=vehicle,
+        reward_weights=reward_weights,
+    )
 
 
 def default_max_time(laps: int, track_length: float | np.ndarray) -> float | np.ndarray:
@@ -270,18 +299,14 @@ class TrackFollowEnv(gym.Env):
         render_size: tuple[int, int] = (800, 600),
         camera: str = "follow",
     ) -> None:
-        if plant not in PLANTS:
-            raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         # Every argument is checked before anything is built (the delay lines last: their size
         # is bounded by the episode).
-        self.laps = whole_number(laps, "laps", 1)
-        if max_time is not None:
-            max_time = finite_number(max_time, "max_time", "s", positive=True)
-        self.waypoint_count = whole_number(waypoint_count, "waypoint_count", 4)
-        self.waypoint_spacing = finite_number(waypoint_spacing, "waypoint_spacing", "m", positive=True)
-        self.vehicle, self.reward_weights = check_models(vehicle, reward_weights)
+        args = check_episode_args(plant, laps, max_time, waypoint_count, waypoint_spacing, vehicle, reward_weights)
+        self.laps, max_time = args.laps, args.max_time
+        self.waypoint_count, self.waypoint_spacing = args.waypoint_count, args.waypoint_spacing
+        self.vehicle, self.reward_weights = args.vehicle, args.reward_weights
         self.physics_dt = PHYSICS_DT
         timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
 

@@ -27,9 +27,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .checks import finite_number, real_array, whole_number
+from .checks import real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
-from .env import (START_OPTIONS, check_models, check_start_on_track, default_max_time, episode_truncated,
+from .env import (START_OPTIONS, check_episode_args, check_start_on_track, default_max_time, episode_truncated,
                   is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
@@ -73,14 +73,10 @@ class BatchedTrackSim:
         delay_choices: Sequence[float] | None = None,
     ) -> None:
         self.num_envs = whole_number(num_envs, "num_envs", 1)
-        if plant not in PLANTS:
-            raise ValueError(f"plant must be one of {sorted(PLANTS)}, got {plant!r}")
-        self.laps = whole_number(laps, "laps", 1)
-        if max_time is not None:
-            max_time = finite_number(max_time, "max_time", "s", positive=True)
-        self.waypoint_count = whole_number(waypoint_count, "waypoint_count", 4)
-        self.waypoint_spacing = finite_number(waypoint_spacing, "waypoint_spacing", "m", positive=True)
-        self.vehicle, self.reward_weights = check_models(vehicle, reward_weights)
+        args = check_episode_args(plant, laps, max_time, waypoint_count, waypoint_spacing, vehicle, reward_weights)
+        self.laps, max_time = args.laps, args.max_time
+        self.waypoint_count, self.waypoint_spacing = args.waypoint_count, args.waypoint_spacing
+        self.vehicle, self.reward_weights = args.vehicle, args.reward_weights
         specs = [tracks] if isinstance(tracks, (str, Track)) else list(tracks)
         if not specs:
             raise ValueError("tracks must name at least one track")
