@@ -198,7 +198,11 @@ class BatchedTrackSim:
             return self.observation()
         k = idx.size
         randomize, overrides = reset_overrides(options, k, speed_bound(self.vehicle))
-        rng_state, track_index = self.rng.bit_generator.state, self.track_index.copy()
+        # Drawn and default starts lie on the road by construction; only a given s or n is checked
+        # (and for that check, the state a rejected reset must restore is kept).
+        given_place = "s" in overrides or "n" in overrides
+        if given_place:
+            rng_state, track_index = self.rng.bit_generator.state, self.track_index.copy()
         if self.resample_tracks and len(self.tracks) > 1:
             self.track_index[idx] = self.rng.integers(0, len(self.tracks), size=idx.size)
             self._refresh_track_arrays()
@@ -209,13 +213,14 @@ class BatchedTrackSim:
             drawn = (np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k))
         s0, n0, h0, v0 = (overrides.get(key, default) for key, default in zip(START_OPTIONS, drawn))
         s0 = s0 % length
-        try:
-            for track, sel in self._split(idx):
-                check_start_on_track(track, s0[sel], n0[sel])
-        except ValueError:
-            self.rng.bit_generator.state, self.track_index = rng_state, track_index
-            self._refresh_track_arrays()
-            raise
+        if given_place:
+            try:
+                for track, sel in self._split(idx):
+                    check_start_on_track(track, s0[sel], n0[sel])
+            except ValueError:
+                self.rng.bit_generator.state, self.track_index = rng_state, track_index
+                self._refresh_track_arrays()
+                raise
         if self.delay_choices is not None:
             lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
             self._delay_steps[idx] = lags
