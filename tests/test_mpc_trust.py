@@ -87,9 +87,11 @@ def populated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return out
 
 
-def _copy_cache(src: Path, dst: Path) -> Path:
+def _use_copy_of(src: Path, dst: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A private copy ``dst`` of the cache ``src``, made the cache of this test ($MPC_GYM_CACHE)."""
     shutil.copytree(src, dst)
     os.chmod(dst, 0o700)
+    monkeypatch.setenv("MPC_GYM_CACHE", str(dst))
     return dst
 
 
@@ -143,8 +145,7 @@ def test_unsafe_cache_dir_is_never_used(kind: str, tmp_path: Path, monkeypatch: 
 @pytest.mark.parametrize("damage", ["truncated", "garbage"])
 def test_damaged_library_is_rebuilt(damage: str, populated: dict[str, Path], tmp_path: Path,
                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    cache = _copy_cache(populated["A"], tmp_path / "cache")
-    monkeypatch.setenv("MPC_GYM_CACHE", str(cache))
+    cache = _use_copy_of(populated["A"], tmp_path / "cache", monkeypatch)
     lib = _library(cache)
     data = lib.read_bytes()
     if damage == "truncated":
@@ -165,8 +166,7 @@ def test_damaged_library_is_rebuilt(damage: str, populated: dict[str, Path], tmp
 def test_foreign_library_is_never_loaded(planted: str, populated: dict[str, Path], tmp_path: Path,
                                          monkeypatch: pytest.MonkeyPatch) -> None:
     """Variant A's library (or its whole cache entry) planted under variant B's key is rebuilt."""
-    cache = _copy_cache(populated["B"], tmp_path / "cache")
-    monkeypatch.setenv("MPC_GYM_CACHE", str(cache))
+    cache = _use_copy_of(populated["B"], tmp_path / "cache", monkeypatch)
     foreign_lib = _library(populated["A"])
     target = _library(cache)
     if planted == "library":
@@ -182,8 +182,7 @@ def test_foreign_library_is_never_loaded(planted: str, populated: dict[str, Path
 def test_variants_have_their_own_entries(populated: dict[str, Path], tmp_path: Path,
                                          monkeypatch: pytest.MonkeyPatch) -> None:
     """Variants of the default configuration never share a cache entry (the key hashes the code)."""
-    cache = _copy_cache(populated["A"], tmp_path / "cache")
-    monkeypatch.setenv("MPC_GYM_CACHE", str(cache))
+    cache = _use_copy_of(populated["A"], tmp_path / "cache", monkeypatch)
     entries_a = {p.parent.name for p in cache.rglob("*.so")}
     _solve_matches_uncompiled("B")
     entries = {p.parent.name for p in cache.rglob("*.so")}
