@@ -18,6 +18,8 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from mpc_gym.checks import finite_number
+
 __all__ = ["KLAdaptiveLR", "KLAdaptiveCallback"]
 
 
@@ -30,8 +32,7 @@ class KLAdaptiveLR:
     def __init__(self, lr0: float, target_kl: float, *, factor: float = 1.5,
                  lr_min: float = 1e-5, lr_max: float = 1e-3) -> None:
         for name, value in (("lr0", lr0), ("target_kl", target_kl), ("lr_min", lr_min), ("lr_max", lr_max)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"KLAdaptiveLR: {name} must be a positive number, got {value!r}")
+            finite_number(value, f"KLAdaptiveLR: {name}", positive=True)
         if not factor > 1:
             raise ValueError(f"KLAdaptiveLR: factor must be > 1, got {factor!r}")
         if not lr_min <= lr0 <= lr_max:
