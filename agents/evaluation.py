@@ -28,6 +28,7 @@ from typing import Any, Callable, Mapping, Sequence, TypedDict
 
 import numpy as np
 
+from mpc_gym.stall import StallWatch
 from mpc_gym.task import DEFAULT_DELAY
 
 __all__ = [
@@ -47,8 +48,6 @@ __all__ = [
 STALL_TIME = 30.0
 """Default stall window, s: an episode ends when the car gained less than 1 m along the track in
 this long (``stalled``)."""
-STALL_DISTANCE = 1.0
-"""Least progress along the track over the stall window, m."""
 
 TRACE_FIELDS = ("t", "s", "distance", "cte", "speed", "x", "y", "psi", "steering", "throttle")
 """Per-step trace columns: time (s), arc length (m), unwrapped distance along the centre line
@@ -189,7 +188,7 @@ class EpisodeBook:
         """Distance driven along the centre line so far, m."""
         self._half = 0.5 * self.length
         self._s = s0.copy()
-        self._distances = [self.distance]  # after each step (index 0: the start)
+        self._stall = StallWatch(self.n, self.stall_steps) if self.stall_steps else None
         self._steps: list[tuple[Any, ...]] = []  # per step: (live, cte, speed, lap, last lap time, time)
 
     def update(self, info: Mapping[str, Any], terminated: Any, truncated: Any) -> np.ndarray:
@@ -205,7 +204,6 @@ class EpisodeBook:
         ds = (s - self._s + self._half) % self.length - self._half
         self._s = s
         self.distance = self.distance + ds * live  # + 0 for the cars whose episode has ended
-        self._distances.append(self.distance)
         if "last_lap_time" in info:
             last = info["last_lap_time"]
         else:  # the single env's info: the list of lap times so far
@@ -213,9 +211,8 @@ class EpisodeBook:
         self._steps.append((live, info["cte"], info["speed"], info["lap"], last, info["time"]))
         terminated, truncated = np.asarray(terminated, dtype=bool), np.asarray(truncated, dtype=bool)
         self.off_track = self.off_track | (live & terminated)
-        k = len(self._steps)
-        if self.stall_steps and k >= self.stall_steps:
-            self.stalled = self.stalled | (live & (self.distance - self._distances[k - self.stall_steps] < STALL_DISTANCE))
+        if self._stall is not None:
+            self.stalled = self.stalled | (live & self._stall.update(self.distance))
         self.alive = live & ~(terminated | truncated | self.stalled)
         return self.alive
 

@@ -133,11 +133,13 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             refresh_every=int(run["refresh_every"]), seed=int(run["seed"]), plant=run["plant"],
             delay=float(run["delay"]), laps=int(run["laps"]), reward_weights=weights,
             delay_choices=run.get("delay_choices"), resample_tracks=not run.get("balance_tracks", False),
-            **wrapper_kwargs(run),
+            stall_time=run.get("stall_time"), **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
         if run.get("delay_choices") is not None:
             raise ValueError("run.delay_choices (randomised delay) needs run.vec_env: batched")
+        if run.get("stall_time") is not None:
+            raise ValueError("run.stall_time (the training stall rule) needs run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]
@@ -231,7 +233,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.rows: list[dict[str, Any]] = []
             self.t0 = time.time()
             self.ended = 0    # episodes ended in this rollout
-            self.crashed = 0  # of which off track (terminated, not truncated)
+            self.crashed = 0  # of which off track or stalled (terminated, not truncated)
+            self.stalled = 0  # of which stalled (run.stall_time)
 
         def _on_training_start(self) -> None:
             freq = int(run["eval_freq"])
@@ -242,18 +245,21 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
                 self.evaluate()  # the behaviour-cloned actor is a candidate too
 
         def _on_rollout_start(self) -> None:
-            self.ended = self.crashed = 0
+            self.ended = self.crashed = self.stalled = 0
 
         def _on_rollout_end(self) -> None:
             self.logger.record("rollout/episodes_ended", self.ended)
             self.logger.record("rollout/off_track_share", self.crashed / max(self.ended, 1))
+            self.logger.record("rollout/stall_share", self.stalled / max(self.ended, 1))
 
         def _on_step(self) -> bool:
             dones = self.locals["dones"]
             if dones.any():
                 ends = np.flatnonzero(dones)
                 self.ended += len(ends)
-                self.crashed += sum(not self.locals["infos"][i].get("TimeLimit.truncated", False) for i in ends)
+                infos = self.locals["infos"]
+                self.crashed += sum(not infos[i].get("TimeLimit.truncated", False) for i in ends)
+                self.stalled += sum(infos[i].get("stalled", False) for i in ends)
             self.bar.update(self.num_timesteps - self.bar.n)
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += int(run["eval_freq"])

@@ -7,6 +7,9 @@
   episode's first one, ``info["terminal_observation"]`` the last one of the ended episode;
 * ``info["TimeLimit.truncated"]`` is True when an episode was cut (laps done, time limit or a
   track refresh) rather than terminated (off track), so PPO bootstraps through it;
+* optionally (``stall_time``, s) a car that gains less than 1 m along the track in that long is
+  terminated with the off-track penalty (`mpc_gym.stall`), as if it had left the road: standing
+  still must not be a refuge from the risk of a crash (its ``info["stalled"]`` is True);
 * the agents' own last commands (`CommandHistory`) are kept per car and cleared on reset;
 * optionally a rolling pool of procedural tracks: every ``refresh_every`` steps one procedural
   track of the pool is replaced by a fresh seed and the cars on it are truncated and restarted.
@@ -23,6 +26,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from .checks import finite_number
+from .stall import StallWatch
 from .track import Track
 from .track_library import make_track
 from .vector import BatchedTrackSim
@@ -39,7 +44,7 @@ class BatchedSB3VecEnv(VecEnv):
     ``slots``: pending-command slots (default ceil(delay / control_dt)). ``delay_feature``: the
     layout for one policy across delays (each car's own delay as a feature, its older slots
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
-    ``slots`` = max_pending.
+    ``slots`` = max_pending. ``stall_time``: the stall window, s (None: no stall rule).
     """
 
     def __init__(
@@ -52,6 +57,7 @@ class BatchedSB3VecEnv(VecEnv):
         slots: int | None = None,
         delay_feature: bool = False,
         seed: int = 0,
+        stall_time: float | None = None,
         **sim_kwargs: Any,
     ) -> None:
         self._next_track_seed = 100_000 + 1000 * int(seed)
@@ -75,6 +81,10 @@ class BatchedSB3VecEnv(VecEnv):
         obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         super().__init__(num_envs, obs_space, act_space)
+        self._stall = None
+        if stall_time is not None:
+            window = finite_number(stall_time, "stall_time", "s", positive=True) / self.sim.control_dt
+            self._stall = StallWatch(num_envs, max(1, int(round(window))))
         self._actions: np.ndarray | None = None
         self._steps = 0
         self.render_mode = None
@@ -111,6 +121,8 @@ class BatchedSB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.history.reset()
+        if self._stall is not None:
+            self._stall.reset()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self.features(obs)
 
@@ -128,6 +140,12 @@ class BatchedSB3VecEnv(VecEnv):
             self._refresh_cursor += 1
             self.sim.replace_track(k, self._new_procedural())
             truncated |= self.sim.track_index == k
+        stalled = np.zeros(self.num_envs, dtype=bool)
+        if self._stall is not None:
+            stalled = self._stall.update(self.sim.distance) & ~(terminated | truncated)
+            if stalled.any():
+                reward = reward - self.sim.reward_weights.off_track * stalled
+                terminated = terminated | stalled
         features = self.features(obs)
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -136,8 +154,12 @@ class BatchedSB3VecEnv(VecEnv):
                 infos[i]["terminal_observation"] = features[i].copy()
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i]["lap"] = int(info["lap"][i])
+                if stalled[i]:
+                    infos[i]["stalled"] = True
             new_obs = self.sim.reset(done)
             self.history.reset(done)
+            if self._stall is not None:
+                self._stall.reset(done)
             fresh = self.features({k: v[done] for k, v in new_obs.items()}, done)
             features[done] = fresh
         return features, reward.astype(np.float32), done, infos

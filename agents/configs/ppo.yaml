@@ -19,6 +19,8 @@ default:
     train_tracks: [lakeside, oval, technical, sweeper, kidney, circle]
     procedural: 8               # "random:<seed>" tracks in the rolling pool
     refresh_every: 40           # steps between replacing one procedural track (0: fixed pool)
+    stall_time: null            # s: a car gaining < 1 m along the track in this long ends its episode with the
+                                # off-track penalty (batched VecEnv only; null: no stall rule)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
