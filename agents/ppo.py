@@ -261,19 +261,30 @@ def _check_layout(policy: Any, stats: ObservationStats, config: Mapping[str, Any
         raise ValueError(f"{where}: observation statistics have shape {stats.mean.shape}, the policy expects ({expected},)")
 
 
-def _load_legacy(folder: Path, config: Mapping[str, Any]) -> tuple[Any, ObservationStats]:
-    """The SB3 policy and statistics of a training run's ``model.zip`` + ``vecnormalize.pkl``.
+def checkpoint_files(folder: Path, steps: int | None = None) -> tuple[Path, Path]:
+    """(model, statistics) files of a training run: its best (``model.zip``, ``vecnormalize.pkl``), or
+    with ``steps`` the checkpoint saved at that step count (``checkpoints/model_<steps>.zip`` and
+    ``checkpoints/vecnormalize_<steps>.pkl``)."""
+    if steps is None:
+        return folder / MODEL_FILE, folder / NORM_FILE
+    return folder / "checkpoints" / f"model_{int(steps)}.zip", folder / "checkpoints" / f"vecnormalize_{int(steps)}.pkl"
+
+
+def _load_legacy(folder: Path, config: Mapping[str, Any], steps: int | None = None) -> tuple[Any, ObservationStats]:
+    """The SB3 policy and statistics of a training run's ``model.zip`` + ``vecnormalize.pkl`` (or of
+    its checkpoint at ``steps``, :func:`checkpoint_files`).
 
     Both are unpickled, which runs any code the files name: only for folders you trust.
     """
     from stable_baselines3 import PPO
 
-    for name in (MODEL_FILE, NORM_FILE):
-        if not (folder / name).is_file():
-            raise FileNotFoundError(f"training run {folder} lacks {name} (expected {MODEL_FILE}, {NORM_FILE}, "
-                                    f"{CONFIG_FILE})")
-    model = PPO.load(folder / MODEL_FILE, device="cpu")
-    with open(folder / NORM_FILE, "rb") as fh:
+    model_file, norm_file = checkpoint_files(folder, steps)
+    for path in (model_file, norm_file):
+        if not path.is_file():
+            raise FileNotFoundError(f"training run {folder} lacks {path.relative_to(folder)} (expected "
+                                    f"{model_file.relative_to(folder)}, {norm_file.relative_to(folder)}, {CONFIG_FILE})")
+    model = PPO.load(model_file, device="cpu")
+    with open(norm_file, "rb") as fh:
         vecnorm = pickle.load(fh)  # noqa: S301 - the caller opted in (allow_pickle / export of its own run)
     stats = ObservationStats.from_vecnormalize(vecnorm)
     _check_layout(model.policy, stats, config, folder)
@@ -334,13 +345,14 @@ class PPOAgent:
     # Loading ----------------------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | Path = DEFAULT_POLICY, env: Any = None, batch: int = 1,
-             allow_pickle: bool = False) -> "PPOAgent":
+             allow_pickle: bool = False, checkpoint: int | None = None) -> "PPOAgent":
         """Load a policy folder (``policy.pt``, ``obs_stats.npz``, ``config.yaml``); check it against ``env`` if given.
 
         No code from the folder runs: the weights go through ``torch.load(weights_only=True)``, the
         statistics through ``np.load(allow_pickle=False)``, the config through ``yaml.safe_load``.
         A training run folder (SB3's ``model.zip`` + ``vecnormalize.pkl``, pickles) loads only with
-        ``allow_pickle=True``, with a warning: unpickling runs any code the files name.
+        ``allow_pickle=True``, with a warning: unpickling runs any code the files name; so does one of
+        its checkpoints (``checkpoint``: the env steps of ``checkpoints/model_<steps>.zip``).
 
         Raises FileNotFoundError naming the missing file, ValueError when a file is not what it should
         be or the policy does not match its config or ``env`` (waypoints, delay, plant, action shape).
@@ -351,7 +363,11 @@ class PPOAgent:
         folder = _folder_of(path)
         config = _read_config(folder)
         safe = [name for name in (POLICY_FILE, STATS_FILE) if (folder / name).is_file()]
-        if safe or not (folder / MODEL_FILE).is_file():
+        if checkpoint is not None and not allow_pickle:
+            raise ValueError(f"checkpoint {checkpoint} of {folder} is a pickled SB3 model: loading it can run "
+                             f"arbitrary code; pass allow_pickle=True for your own runs, or export it with "
+                             f"`python -m agents.ppo export {folder} DEST --checkpoint {checkpoint}`")
+        if checkpoint is None and (safe or not (folder / MODEL_FILE).is_file()):
             for name in (POLICY_FILE, STATS_FILE):
                 if name not in safe:
                     raise FileNotFoundError(f"policy folder {folder} lacks {name} (expected {POLICY_FILE}, "
@@ -370,7 +386,7 @@ class PPOAgent:
                           f"unpickling can execute arbitrary code from those files; load only folders you trust "
                           f"and convert them with `python -m agents.ppo export {folder} DEST`",
                           UserWarning, stacklevel=2)
-            policy, stats = _load_legacy(folder, config)
+            policy, stats = _load_legacy(folder, config, checkpoint)
         agent = cls(policy, stats, config, clip_obs=stats.clip_obs, epsilon=stats.epsilon, batch=batch)
         if env is not None:
             agent.check_env(env)
@@ -546,8 +562,9 @@ def _is_batched(observation: Mapping[str, Any]) -> bool:
     return False
 
 
-def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
-    """Write a training run's best model as a shippable, data-only policy folder ``dest``.
+def export_policy(run_dir: str | Path, dest: str | Path, steps: int | None = None) -> Path:
+    """Write a training run's best model (or its checkpoint at ``steps`` env steps, e.g. the one
+    `agents.ppo_select` chose) as a shippable, data-only policy folder ``dest``.
 
     Reads the run's SB3 ``model.zip`` and ``vecnormalize.pkl``: those are pickles and unpickling
     them runs any code they name, which is fine for your own training output (this is the one
@@ -563,7 +580,7 @@ def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
 
     run_dir, dest = Path(run_dir), Path(dest)
     config = _read_config(run_dir)
-    policy, stats = _load_legacy(run_dir, config)
+    policy, stats = _load_legacy(run_dir, config, steps)
     dest.mkdir(parents=True, exist_ok=True)
     torch.save({k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}, dest / POLICY_FILE)
     stats.save(dest / STATS_FILE)
@@ -576,7 +593,7 @@ def export_policy(run_dir: str | Path, dest: str | Path) -> Path:
     before, _ = policy.predict(probe, deterministic=True)
     after, _ = exported.predict(probe, deterministic=True)
     if not np.array_equal(before, after):
-        raise ValueError(f"the policy exported to {dest} acts differently from {run_dir / MODEL_FILE} "
+        raise ValueError(f"the policy exported to {dest} acts differently from {checkpoint_files(run_dir, steps)[0]} "
                          f"(max difference {float(np.max(np.abs(before - after)))}); do not ship it")
     return dest
 
@@ -599,9 +616,12 @@ def export_main(argv: Sequence[str]) -> Path:
                                             "policy folder (policy.pt, obs_stats.npz, config.yaml).")
     p.add_argument("run", help="training run folder (python -m agents.train_ppo --out RUN)")
     p.add_argument("dest", help="policy folder to write (created; may be RUN itself)")
+    p.add_argument("--checkpoint", type=int, default=None, metavar="STEPS",
+                   help="export RUN/checkpoints/model_STEPS.zip instead of the run's best (see agents.ppo_select)")
     args = p.parse_args(list(argv))
-    dest = export_policy(args.run, args.dest)
-    print(f"exported {args.run} -> {dest} ({POLICY_FILE}, {STATS_FILE}, {CONFIG_FILE})")
+    dest = export_policy(args.run, args.dest, args.checkpoint)
+    what = f" checkpoint {args.checkpoint}" if args.checkpoint is not None else ""
+    print(f"exported {args.run}{what} -> {dest} ({POLICY_FILE}, {STATS_FILE}, {CONFIG_FILE})")
     return dest
 
 

@@ -194,7 +194,7 @@ def make_model(cfg: dict[str, Any], venv: Any, tensorboard: str | None = None):
                device="cpu", verbose=0, tensorboard_log=tensorboard, **ppo)
 
 
-def _reference_times(tracks: Sequence[str]) -> dict[str, float]:
+def reference_times(tracks: Sequence[str]) -> dict[str, float]:
     from mpc_gym.reference import reference_lap_time
     from mpc_gym.track_library import make_track
 
@@ -219,7 +219,7 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
 
     run = cfg["run"]
     tracks = list(run["eval_tracks"])
-    ref = _reference_times(tracks)
+    ref = reference_times(tracks)
 
     class TrainCallback(BaseCallback):
         """tqdm progress bar + periodic deterministic laps on the eval tracks, keeping the best."""

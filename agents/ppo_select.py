@@ -1,0 +1,114 @@
+"""Choose a training run's checkpoint on the training tracks: ``python -m agents.ppo_select RUN [RUN ...]``.
+
+Training keeps the checkpoint with the best in-training score over a few evaluation tracks and 2
+laps (``run.eval_tracks``). This is the wider rule the policy card uses: every checkpoint of the
+run (``RUN/checkpoints/model_<steps>.zip``, saved at each evaluation) drives every *training* track
+(by default the built-ins, the lake track and the training circuits of :mod:`agents.tracksets`;
+never the held-out ones) for 3 laps at the training delay, on the batched simulation, and the
+checkpoint with the most tracks driven cleanly (every lap completed) wins, ties broken by the
+training score (:func:`agents.train_ppo.eval_score`) and then by the earlier step. Writes
+``RUN/selection.csv`` (one row per checkpoint) and prints the choice and the command that exports it.
+
+The checkpoints are SB3 pickles of your own run: they are loaded with ``allow_pickle`` (see
+:meth:`agents.ppo.PPOAgent.load`); select only runs you trust.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+DEFAULT_GROUPS = ("builtin", "lake", "train_circuits")
+"""Track groups of :mod:`agents.tracksets` a checkpoint is chosen on: the training tracks."""
+
+
+def run_checkpoints(run_dir: Path) -> list[int]:
+    """The step counts of a run's saved checkpoints, ascending (ValueError when it has none)."""
+    found = sorted(int(m.group(1)) for p in (run_dir / "checkpoints").glob("model_*.zip")
+                   if (m := re.fullmatch(r"model_(\d+)\.zip", p.name)))
+    if not found:
+        raise ValueError(f"{run_dir} has no checkpoints/model_<steps>.zip: is it a training run folder "
+                         f"(python -m agents.train_ppo --out RUN)?")
+    return found
+
+
+def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: int,
+                        delay: float | None = None) -> dict[str, Any]:
+    """Drive checkpoint ``steps`` of ``run_dir`` on ``tracks``; its selection row (clean tracks, score, ...)."""
+    from agents.evaluation import evaluate_batched
+    from agents.ppo import PPOAgent
+    from agents.train_ppo import reference_times, eval_score
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the allow_pickle warning: our own run, said above
+        agent = PPOAgent.load(run_dir, batch=len(tracks), allow_pickle=True, checkpoint=steps)
+    run = agent.config["run"]
+    delay = float(run["delay"] if delay is None else delay)
+    agent.set_delay(delay)
+    results = evaluate_batched(agent.act_batch, agent.reset, list(tracks), plant=run["plant"], delay=delay, laps=laps)
+    clean = [r["track"] for r in results if r["laps_completed"] >= laps]
+    return {
+        "steps": int(steps),
+        "clean_tracks": len(clean),
+        "tracks": len(results),
+        "off_track": sum(bool(r["off_track"]) for r in results),
+        "stalled": sum(bool(r["stalled"]) for r in results),
+        "score": round(eval_score(results, reference_times(list(tracks))), 4),
+        "failed": " ".join(r["track"] for r in results if r["laps_completed"] < laps),
+    }
+
+
+def best_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The chosen row: most clean tracks, then the highest score, then the earliest step."""
+    return max(rows, key=lambda r: (r["clean_tracks"], r["score"], -r["steps"]))
+
+
+def select(run_dir: str | Path, tracks: Sequence[str], laps: int = 3, delay: float | None = None,
+           progress: bool = True) -> dict[str, Any]:
+    """Evaluate every checkpoint of ``run_dir``, write ``selection.csv`` there, return the chosen row."""
+    run_dir = Path(run_dir)
+    rows = []
+    for steps in run_checkpoints(run_dir):
+        rows.append(evaluate_checkpoint(run_dir, steps, tracks, laps, delay))
+        if progress:
+            r = rows[-1]
+            print(f"  {run_dir.name} {steps:>10,}: {r['clean_tracks']}/{r['tracks']} clean, score {r['score']:.3f}"
+                  f"{'  failed: ' + r['failed'] if r['failed'] else ''}", flush=True)
+    with open(run_dir / "selection.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return best_row(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    from agents.tracksets import track_group
+
+    p = argparse.ArgumentParser(prog="python -m agents.ppo_select", description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+", type=Path, help="training run folders")
+    p.add_argument("--groups", nargs="+", default=list(DEFAULT_GROUPS),
+                   help="track groups of agents.tracksets to choose on (default: the training tracks)")
+    p.add_argument("--laps", type=int, default=3)
+    p.add_argument("--delay", type=float, default=None, help="s (default: the run's training delay)")
+    args = p.parse_args(argv)
+    if args.laps < 1:
+        p.error(f"--laps must be >= 1, got {args.laps}")
+    if "heldout" in args.groups:
+        p.error("choosing on the held-out circuits would make them training data; use the training groups")
+    tracks = [t for g in args.groups for t in track_group(g)]
+    chosen = []
+    for run in args.runs:
+        best = select(run, tracks, args.laps, args.delay)
+        chosen.append(dict(best, run=str(run)))
+        print(f"{run}: checkpoint {best['steps']} ({best['clean_tracks']}/{best['tracks']} training tracks clean, "
+              f"score {best['score']:.3f}); export: python -m agents.ppo export {run} DEST --checkpoint {best['steps']}",
+              flush=True)
+    return chosen
+
+
+if __name__ == "__main__":
+    main()
