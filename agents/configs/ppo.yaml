@@ -87,9 +87,11 @@ scratch:
     delay_choices: [0.0, 0.05, 0.1, 0.1, 0.15, 0.2, 0.25, 0.3]   # 0.1 s listed twice: twice the weight
     max_pending: 6
     balance_tracks: true        # every track keeps its share of the cars, however early its episodes end
-    # off_track 50 = 500 m of progress: with the tracking term (driving never pays less than standing)
-    # a large crash penalty no longer teaches the policy to crawl, and it makes survival pay
-    reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 50.0}
+    stall_time: 5.0             # standing still ends the episode with the crash penalty: no refuge from risk
+    # off_track 400 = 4 km of progress, several laps: 3 clean laps need a crash rate far below one per
+    # discount horizon (25 s); with the tracking term (driving never pays less than standing) and the
+    # stall rule, a large crash penalty does not teach the policy to crawl or to stop
+    reward_weights: {progress: 0.1, tracking: 0.08, tracking_scale: 0.5, cte: 0.0, action_rate: 0.01, off_track: 400.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Catalunya]   # training tracks only
     eval_freq: 1_000_000
     pretrain: {enabled: false}
