@@ -42,6 +42,7 @@ __all__ = [
     "evaluate_batched",
     "start_options",
     "solve_summary",
+    "stop_reason",
 ]
 
 STALL_TIME = 30.0
@@ -139,6 +140,19 @@ def solve_summary(agent: Any) -> tuple[dict[str, float | None] | None, int, dict
     fallbacks = int(raw.get("fallbacks", 0)) + int(raw.get("brakes", 0))
     failures = max(fallbacks, int(raw.get("failures", 0)))
     return solve_ms, failures, _plain(raw)
+
+
+def stop_reason(agent: Any) -> str | None:
+    """Why ``agent`` can no longer act, or None while it can.
+
+    An optional agent capability, like ``solve_stats``: an agent that drives something outside
+    this process (an external controller over the Udacity simulator's protocol,
+    :class:`mpc_gym.udacity.RemoteController`) sets ``stop_reason`` when that something is gone
+    (disconnected, garbage, timeout). :func:`run_episode` ends the episode at that step; the
+    record keeps what was driven.
+    """
+    reason = getattr(agent, "stop_reason", None)
+    return None if reason is None else str(reason)
 
 
 def _plain(value: Any) -> Any:
@@ -311,7 +325,8 @@ def run_episode(
     ``agent.reset()`` and ``agent.reset_stats()`` when it has them, then
     ``env.reset(seed=seed, options=options or start_options(seed))``, then ``agent.predict``
     (``episode_start`` true on the first step) until the episode terminates, truncates or stalls
-    (see :class:`EpisodeBook`; ``stall_time`` s, None for no stall check). ``on_step(env, agent,
+    (see :class:`EpisodeBook`; ``stall_time`` s, None for no stall check), or the agent can no
+    longer act (:func:`stop_reason`). ``on_step(env, agent,
     obs, info)`` is called after every step (rendering, overlays). The trace has
     :data:`TRACE_FIELDS`, one row per step plus the state at reset.
     """
@@ -337,7 +352,7 @@ def run_episode(
 
     def step(actions: np.ndarray) -> tuple[Any, bool, bool, dict]:
         o, _, terminated, truncated, inf = env.step(np.asarray(actions[0], dtype=np.float32))
-        return o, terminated, truncated, inf
+        return o, terminated, truncated or stop_reason(agent) is not None, inf
 
     def after_step(o: Any, inf: Mapping[str, Any]) -> None:
         record_row(o, inf)

@@ -115,28 +115,32 @@ def failed_record(spec: RunSpec, error: str, **extra: Any) -> dict[str, Any]:
 
 
 def run_one(spec: RunSpec, out_dir: str | Path | None = None,
-            make_agent: Callable[[str, Any], Any] | None = None) -> dict[str, Any]:
+            make_agent: Callable[[str, Any], Any] | None = None,
+            env_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run one episode of ``spec``; return its record (never raises; errors are recorded).
 
     The record is :func:`agents.evaluation.run_episode`'s :class:`~agents.evaluation.EpisodeRecord`
     mapped to :data:`RUN_FIELDS`: the run's identity (agent, track label, plant, delay, seed,
     laps, kind, track spec), the track length and reference lap time, and ``best_lap_ratio``.
     With ``out_dir``, the per-step trace goes to ``out_dir/traces/<run_id>.npz`` and the record
-    names it in ``trace_file`` (relative to ``out_dir``).
+    names it in ``trace_file`` (relative to ``out_dir``). ``env_options`` go to ``gymnasium.make``
+    besides the spec's (e.g. ``control_dt``, ``render_mode``). An agent that stopped before the
+    episode ended (:func:`agents.evaluation.stop_reason`: an external controller that went away)
+    keeps its partial record, with ``error`` saying why; an agent with ``close()`` is closed.
     """
     import gymnasium as gym
 
     import mpc_gym  # noqa: F401  (registers the environment)
-    from agents.evaluation import run_episode
+    from agents.evaluation import run_episode, stop_reason
     from agents.registry import make_agent as default_make_agent
 
     factory = make_agent or default_make_agent
     t0 = time.perf_counter()
-    env = None
+    env = agent = None
     known: dict[str, Any] = {}
     try:
         env = gym.make("mpc_gym/TrackFollow-v0", track=spec.track, plant=spec.plant, delay=spec.delay,
-                       laps=spec.laps)
+                       laps=spec.laps, **(env_options or {}))
         vehicle = env.unwrapped.task.vehicle
         vehicle_key = tuple((f.name, getattr(vehicle, f.name)) for f in fields(vehicle))
         ref, length = reference_time(spec.track, vehicle_key)
@@ -148,14 +152,18 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
         return failed_record(spec, f"{type(exc).__name__}: {exc}", traceback=tb,
                              wall_time=time.perf_counter() - t0, **known)
     finally:
+        if callable(getattr(agent, "close", None)):
+            agent.close()
         if env is not None:
             env.close()
+    stopped = stop_reason(agent)
     rec: dict[str, Any] = {name: None for name in RUN_FIELDS}
     rec.update(record)
     best = record["best_lap_time"]
     rec.update(agent=spec.agent, track=spec.label, plant=spec.plant, delay=spec.delay, seed=spec.seed,
                laps=spec.laps, kind=spec.kind, track_spec=spec.track, track_length=length,
-               reference_lap_time=ref, best_lap_ratio=(best / ref if best is not None else None), error=None)
+               reference_lap_time=ref, best_lap_ratio=(best / ref if best is not None else None),
+               error=None if stopped is None else f"AgentStopped: {stopped}")
     if out_dir is not None:
         folder = Path(out_dir) / "traces"
         folder.mkdir(parents=True, exist_ok=True)
