@@ -9,6 +9,9 @@ name               agent
 ``ppo``            the shipped PPO policy, learned from scratch, :meth:`agents.ppo.PPOAgent.load`
 ``ppo_bc``         the warm-started PPO policy (behaviour cloning of pure pursuit, then PPO)
 ``pure_pursuit``   :class:`agents.pure_pursuit.PurePursuitAgent`, the geometric baseline
+``external=URL``   a controller written for the Udacity simulator, listening at ``URL``
+                   (``ws://host:port``), driven over its protocol
+                   (:class:`mpc_gym.udacity.RemoteController`); one run at a time
 =================  =====================================================================
 
 Modules are imported when an agent is built, so a missing or broken agent module fails only
@@ -22,7 +25,25 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["AGENTS", "make_agent", "agent_names", "default_ppo_policy"]
+__all__ = ["AGENTS", "make_agent", "agent_names", "default_ppo_policy", "EXTERNAL_PREFIX", "is_external",
+           "external_url"]
+
+EXTERNAL_PREFIX = "external="
+"""Agent names ``external=<URL>`` name a controller outside this process (see the table above)."""
+
+
+def is_external(name: str) -> bool:
+    """True for an ``external=<URL>`` agent name."""
+    return str(name).startswith(EXTERNAL_PREFIX)
+
+
+def external_url(name: str) -> str:
+    """The controller URL of an ``external=<URL>`` name, checked (ValueError naming the form)."""
+    from mpc_gym.udacity import controller_url
+
+    if not is_external(name):
+        raise ValueError(f"{name!r} is not an external agent; write {EXTERNAL_PREFIX}ws://HOST:PORT")
+    return controller_url(str(name)[len(EXTERNAL_PREFIX):])
 
 
 def _mpc(env: Any) -> Any:
@@ -99,9 +120,17 @@ def agent_names() -> list[str]:
 
 
 def make_agent(name: str, env: Any) -> Any:
-    """Build the agent ``name`` for ``env``; ``ValueError`` naming the choices if unknown."""
+    """Build the agent ``name`` for ``env``; ``ValueError`` naming the choices if unknown.
+
+    ``external=<URL>`` connects to that controller (``mpc_gym.udacity.ControllerUnavailable``
+    when nothing listens there).
+    """
+    if is_external(name):
+        from mpc_gym.udacity import RemoteController
+
+        return RemoteController.for_env(env, external_url(name))
     try:
         factory = AGENTS[name]
     except KeyError:
-        raise ValueError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)}") from None
+        raise ValueError(f"unknown agent {name!r}; choose from {', '.join(AGENTS)} or {EXTERNAL_PREFIX}ws://HOST:PORT") from None
     return factory(env)

@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Race every agent on every task under actuation delay; write results.json/.csv, "
                     "report.md and plots.")
     p.add_argument("--agents", type=_names, default=None,
-                   help=f"comma-separated subset of {','.join(ALL_AGENTS)} (default: all)")
+                   help=f"comma-separated subset of {','.join(ALL_AGENTS)} (default: all), and external=ws://HOST:PORT "
+                        "for a controller written for the Udacity simulator (run one at a time)")
     p.add_argument("--tracks", type=_names, default=None,
                    help="comma-separated track names (built-ins and shipped circuits, e.g. lakeside,Spielberg,lake; "
                         "see mpc_gym.list_tracks()), random:<seed> or CSV paths (a CSV's name is its stem)")
@@ -90,10 +91,19 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
 
     A :class:`SuiteError` for an unknown agent or anything :class:`Suite` rejects.
     """
+    from agents.registry import external_url, is_external
+
     agents = ALL_AGENTS if args.agents is None else args.agents
-    unknown = [a for a in agents if a not in ALL_AGENTS]
+    unknown = [a for a in agents if a not in ALL_AGENTS and not is_external(a)]
     if unknown:
-        raise SuiteError(f"unknown agent(s) {', '.join(unknown)}; choose from {', '.join(ALL_AGENTS)}")
+        raise SuiteError(f"unknown agent(s) {', '.join(unknown)}; choose from {', '.join(ALL_AGENTS)} "
+                         "or external=ws://HOST:PORT")
+    for a in agents:
+        if is_external(a):
+            try:
+                external_url(a)
+            except ValueError as exc:
+                raise SuiteError(f"--agents {a}: {exc}") from None
     if not agents:
         raise SuiteError("--agents: at least one agent is needed")
     if args.tracks is not None and not args.tracks:

@@ -53,9 +53,11 @@ HIGHWAY_AGENTS = ("mpc", "pure_pursuit")
 
 def suite_tasks(suite: Suite) -> list[Task]:
     """Every task of ``suite``: its runs, the highway-env check per agent, the GIF."""
+    from agents.registry import is_external
+
     tasks = [Task("run", run=r) for r in suite.runs()]
     if suite.highway_check:
-        agents = [a for a in HIGHWAY_AGENTS if a in suite.agents] or [suite.agents[0]]
+        agents = [a for a in HIGHWAY_AGENTS if a in suite.agents] or [a for a in suite.agents if not is_external(a)][:1]
         tasks += [Task("highway", agent=a, seconds=suite.highway_seconds, delay=DEFAULT_DELAY) for a in agents]
     if suite.gif and "mpc" in suite.agents:
         tasks.append(Task("gif", agent="mpc", track="lakeside", plant=suite.plant, delay=DEFAULT_DELAY))
@@ -171,8 +173,16 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_interrupted) if main_thread else None
     stopped: int | None = None
+    from agents.registry import is_external
+
+    # A controller outside this process holds one connection (the lake-track programs drive one car):
+    # its runs go one at a time, in this process, after the others.
+    external = [t for t in todo if t.kind == "run" and t.run is not None and is_external(t.run.agent)]
+    pooled = [t for t in todo if t not in external]
     try:
-        run_tasks(todo, jobs, out, progress=progress, on_result=record, done=resumed)
+        run_tasks(pooled, jobs, out, progress=progress, on_result=record, done=resumed)
+        if external:
+            run_tasks(external, 1, out, progress=progress, on_result=record, done=resumed + len(pooled))
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM through _raise_interrupted
         stopped = getattr(exc, "signum", signal.SIGINT)
     finally:

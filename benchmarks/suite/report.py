@@ -13,7 +13,7 @@ import statistics
 from collections import defaultdict
 from typing import Any, Iterable
 
-__all__ = ["aggregate", "render_report", "summary_paragraph", "markdown_table", "main_table"]
+__all__ = ["aggregate", "render_report", "summary_paragraph", "markdown_table", "main_table", "external_paragraph"]
 
 
 def _fmt(value: float | None, digits: int = 2, suffix: str = "") -> str:
@@ -337,6 +337,25 @@ def highway_table(checks: list[dict[str, Any]]) -> str:
                            "full lap (s)", "mean speed (m/s)", "left the road", "time (s)"], rows)
 
 
+def external_paragraph(runs: list[dict[str, Any]]) -> str:
+    """A line per external controller (agent ``external=<URL>``, or a run marked ``external``):
+    its runs and its wall-clock reply latency, median of the runs' medians and worst p99, ms
+    (its "solve ms" in the tables: the controller's time, its own sleep and the round trip)."""
+    groups: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for r in runs:
+        if str(r.get("agent", "")).startswith("external=") or r.get("external"):
+            groups[r["agent"]].append(r)
+    lines = []
+    for agent, rs in groups.items():
+        lat = [r.get("solve_ms") or {} for r in rs]
+        med, p99 = _median([x.get("median") for x in lat]), _max([x.get("p99") for x in lat])
+        failed = sum(1 for r in rs if r.get("error"))
+        lines.append(f"- `{agent}`: external controller driven over the Udacity simulator's protocol, {len(rs)} run(s)"
+                     + (f" ({failed} stopped by an error)" if failed else "")
+                     + f"; reply latency (wall clock) median {_fmt(med, 2)} ms, p99 {_fmt(p99, 2)} ms.")
+    return "\n".join(lines)
+
+
 def render_report(document: dict[str, Any], plots: list[str] | None = None) -> str:
     """The whole ``report.md`` for a results document; ``plots`` are PNG names beside it."""
     runs = document.get("runs", [])
@@ -400,6 +419,9 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                  "when processes outnumber cores, p99 and max include preemption by the scheduler; the "
                  "MPC's own speed benchmark (`benchmarks/mpc_speed.py`) gives the figures on a quiet core.",
                   "", solver]
+    external = external_paragraph(runs)
+    if external:
+        lines += ["", "## External controllers", "", external]
     checks = document.get("highway_check") or []
     lines += ["", "## External check: highway-env racetrack-v0", ""]
     if checks:

@@ -9,6 +9,7 @@ Units: seconds (delays), laps as counts.
 from __future__ import annotations
 
 import os
+import re
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,7 +120,8 @@ class RunSpec:
     def run_id(self) -> str:
         """A file-name-safe unique id of the run."""
         safe = self.label.replace(":", "-").replace("/", "-")
-        return f"{self.agent}__{safe}__{self.plant}__d{int(round(self.delay * 1000)):03d}ms__s{self.seed}__{self.kind}"
+        agent = re.sub(r"[^A-Za-z0-9_.-]+", "-", self.agent)  # external=ws://host:port names too
+        return f"{agent}__{safe}__{self.plant}__d{int(round(self.delay * 1000)):03d}ms__s{self.seed}__{self.kind}"
 
 
 @dataclass(frozen=True)

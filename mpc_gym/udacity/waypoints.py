@@ -59,7 +59,7 @@ class SimulatorWaypoints:
                 points = _lake_points()
             else:
                 k = max(SIM_POINTS, int(round(track.length / SIM_WAYPOINT_SPACING)))
-                points = np.column_stack(track.position(np.arange(k) * track.length / k, 0.0))
+                points = track.position(np.arange(k) * track.length / k)
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         if len(pts) < SIM_POINTS or not np.all(np.isfinite(pts)):
             raise ValueError(f"the simulator's waypoint list needs at least {SIM_POINTS} finite points, got {len(pts)}")
