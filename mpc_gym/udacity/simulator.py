@@ -22,6 +22,7 @@ from then on returns the braking command; the episode loop
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from typing import Any, Mapping
@@ -99,8 +100,10 @@ class RemoteController:
         self._s: float | None = None
         self._action = np.zeros(2, dtype=np.float32)
         self.reset_stats()
-        try:
-            self._ws = connect(self.url, open_timeout=open_timeout, proxy=None, compression=None, max_size=2**20)
+        self._closing = contextlib.ExitStack()
+        try:  # as a context manager: the form every websockets version supports alike
+            self._ws = self._closing.enter_context(
+                connect(self.url, open_timeout=open_timeout, proxy=None, compression=None, max_size=2**20))
         except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
             raise ControllerUnavailable(
                 f"no controller answers at {self.url} ({type(exc).__name__}: {exc}); start it first (e.g. the "
@@ -178,7 +181,7 @@ class RemoteController:
     def close(self) -> None:
         """Close the connection (the controller sees the simulator leave)."""
         try:
-            self._ws.close()
+            self._closing.close()
         except Exception:  # noqa: BLE001 - closing a broken socket
             pass
 
