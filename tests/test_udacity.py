@@ -215,3 +215,21 @@ def test_session_units_and_signs():
     session.driven_by_hand()
     session.answer(t)
     assert spy.seen[2][1]  # the history no longer holds after manual driving
+
+
+def test_known_waypoints_give_the_first_lap_the_full_view():
+    """The lake file remembered in advance: the first observation (six waypoints sent) matches the
+    environment's own to within centimetres over the whole 95 m; without it the six points (none
+    behind the car at the start) give a curve that is off by decimetres."""
+    env = TrackFollowEnv(track="lake", control_dt=0.1)
+    obs, _ = env.reset(seed=0)
+    sw = SimulatorWaypoints(env.track)
+    pts = sw.around(0.0)
+    t = Telemetry(ptsx=tuple(pts[:, 0]), ptsy=tuple(pts[:, 1]), x=float(obs["pose"][0]), y=float(obs["pose"][1]),
+                  psi=float(obs["pose"][2]) % (2 * math.pi), psi_unity=0.0, speed=0.0, steering_angle=0.0, throttle=0.0)
+    blind = ControllerSession(Spy(), env.task).observation(t)["waypoints"]
+    primed = ControllerSession(Spy(), env.task, known_waypoints=sw.points)
+    primed.reset()
+    seen = primed.observation(t)["waypoints"]
+    assert np.max(np.hypot(*(seen - obs["waypoints"]).T)) < 0.05
+    assert np.max(np.hypot(*(blind - obs["waypoints"]).T)) > 0.2

@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ppo-policy", type=Path, default=None, help="policy folder for --agent ppo (default: the shipped one)")
     s.add_argument("--no-memory", action="store_true",
                    help="resample each observation from its own six waypoints only (no remembered waypoints)")
+    s.add_argument("--known-track", default=None,
+                   help="a track whose waypoints the simulator sends (e.g. lake): remembered before the first lap")
     s.add_argument("--idle-timeout", type=float, default=None, help="close a connection silent this long, s")
     s.add_argument("--max-connections", type=int, default=None, help="stop after this many connections")
     s.add_argument("--quiet", action="store_true", help="log warnings only")
@@ -93,7 +95,13 @@ def serve_command(args: argparse.Namespace) -> int:
     try:
         carrier = TrackFollowEnv(plant=args.plant, delay=args.delay, control_dt=args.control_dt)
         agent = make_agent(args.agent, carrier)  # built from carrier.task; the carrier is never stepped
-        session = ControllerSession(agent, carrier.task, memory=not args.no_memory)
+        known = None
+        if args.known_track is not None:
+            from ..track_library import make_track
+            from .waypoints import SimulatorWaypoints
+
+            known = SimulatorWaypoints(make_track(args.known_track)).points
+        session = ControllerSession(agent, carrier.task, memory=not args.no_memory, known_waypoints=known)
         server = ControllerServer(session, args.host, args.port, sleep=args.sleep, idle_timeout=args.idle_timeout,
                                   max_connections=args.max_connections)
     except (ValueError, FileNotFoundError) as exc:

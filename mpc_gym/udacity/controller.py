@@ -44,16 +44,22 @@ class ControllerSession:
     drives one car on ``task`` (its control period, delays and waypoint layout). ``memory``
     (default on) remembers the waypoints sent and chains them (:class:`WaypointMemory`);
     without it each observation is resampled from the six waypoints of its own telemetry.
+    ``known_waypoints`` (K, 2) m, a closed loop in the direction of travel (e.g. the lake track's
+    file, :class:`~mpc_gym.udacity.waypoints.SimulatorWaypoints`), are remembered before the first
+    telemetry, so the first lap sees as far ahead as the others wherever the simulator's waypoints
+    coincide with them (to the cm); where they do not, nothing changes.
     """
 
-    def __init__(self, agent: Any, task: TaskSpec, memory: bool = True) -> None:
+    def __init__(self, agent: Any, task: TaskSpec, memory: bool = True,
+                 known_waypoints: np.ndarray | None = None) -> None:
         if not isinstance(task, TaskSpec):
             raise ValueError(f"task must be a mpc_gym.task.TaskSpec, got {type(task).__name__}")
         if not callable(getattr(agent, "predict", None)):
             raise ValueError(f"agent must have stable-baselines3's predict(), got {type(agent).__name__}")
         self.agent = agent
         self.task = task
-        self.memory = WaypointMemory() if memory else None
+        self.memory = WaypointMemory() if memory or known_waypoints is not None else None
+        self.known_waypoints = None if known_waypoints is None else np.asarray(known_waypoints, dtype=float).reshape(-1, 2)
         self.steps = 0
         """Telemetries answered with a command since :meth:`reset`."""
         self.manual = 0
@@ -70,6 +76,8 @@ class ControllerSession:
         self.compute_ms = []
         if self.memory is not None:
             self.memory.clear()
+            if self.known_waypoints is not None and len(self.known_waypoints):
+                self.memory.remember(np.vstack((self.known_waypoints, self.known_waypoints[:1])))
 
     def driven_by_hand(self) -> None:
         """The simulator reported manual driving: the agent's command history no longer holds."""
