@@ -18,6 +18,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn
 
+from agents.registry import external_url, is_external
+
 from .spec import ALL_AGENTS, Suite, SuiteError, default_suite, quick_suite
 
 __all__ = ["build_parser", "suite_from_args", "main", "SUITE_OPTIONS"]
@@ -91,8 +93,6 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
 
     A :class:`SuiteError` for an unknown agent or anything :class:`Suite` rejects.
     """
-    from agents.registry import external_url, is_external
-
     agents = ALL_AGENTS if args.agents is None else args.agents
     unknown = [a for a in agents if a not in ALL_AGENTS and not is_external(a)]
     if unknown:

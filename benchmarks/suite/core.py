@@ -23,6 +23,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
+from agents.registry import is_external
 from mpc_gym.task import DEFAULT_DELAY
 
 from .results import (RUN_LOG, SUITE_FILE, RunLog, machine, validate_results, versions, write_csv, write_json,
@@ -52,9 +53,8 @@ HIGHWAY_AGENTS = ("mpc", "pure_pursuit")
 
 
 def suite_tasks(suite: Suite) -> list[Task]:
-    """Every task of ``suite``: its runs, the highway-env check per agent, the GIF."""
-    from agents.registry import is_external
-
+    """Every task of ``suite``: its runs, the highway-env check per agent, the GIF (the check and
+    the GIF never drive an external controller)."""
     tasks = [Task("run", run=r) for r in suite.runs()]
     if suite.highway_check:
         agents = [a for a in HIGHWAY_AGENTS if a in suite.agents] or [a for a in suite.agents if not is_external(a)][:1]
@@ -173,8 +173,6 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_interrupted) if main_thread else None
     stopped: int | None = None
-    from agents.registry import is_external
-
     # A controller outside this process holds one connection (the lake-track programs drive one car):
     # its runs go one at a time, in this process, after the others.
     external = [t for t in todo if t.kind == "run" and t.run is not None and is_external(t.run.agent)]
