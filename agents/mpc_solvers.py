@@ -16,7 +16,7 @@ Variants (``MPCConfig.solver``):
     cached in a private folder (``$MPC_GYM_CACHE``, else ``$XDG_CACHE_HOME/mpc_gym`` or
     ``~/.cache/mpc_gym``, mode 0700; see :func:`cache_dir`), one entry per hash of the generated C,
     flags and toolchain, with the SHA-256 of source and library checked before every load (a
-    damaged or foreign library is rebuilt). Loaded through ctypes. Without a compiler it warns
+    damaged or foreign library is rebuilt; `mpc_gym.native`). Loaded through ctypes. Without a compiler it warns
     once and uses ``"sqp"``.
 
 Gauss-Newton converges to a KKT point of the true problem (the gradient ``J'r`` is exact; only
@@ -26,17 +26,6 @@ the Hessian is approximated), so every variant agrees with IPOPT at convergence.
 from __future__ import annotations
 
 import ctypes
-import functools
-import hashlib
-import json
-import os
-import platform
-import shutil
-import stat
-import subprocess
-import tempfile
-import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,72 +33,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mpc_gym.native import cache_dir, cache_location, compile_library, compiler, load_library
+
 from .mpc_model import NU, Problem
 
 __all__ = ["SolveResult", "IpoptSolver", "SQPSolver", "make_solver", "cache_dir", "cache_location", "compiler"]
-
-_WARNED: set[str] = set()
-
-
-def _warn_once(key: str, message: str) -> None:
-    if key not in _WARNED:
-        _WARNED.add(key)
-        warnings.warn(message, RuntimeWarning, stacklevel=3)
-
-
-CACHE_ENV = "MPC_GYM_CACHE"
-"""Environment variable naming the folder for compiled solvers."""
-
-
-def cache_location() -> Path:
-    """Where compiled solvers are cached: ``$MPC_GYM_CACHE``, else ``$XDG_CACHE_HOME/mpc_gym``, else
-    ``~/.cache/mpc_gym`` (not created or checked here; see :func:`cache_dir`)."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "mpc_gym"
-
-
-def _unsafe(path: Path) -> str | None:
-    """Why the folder ``path`` must not hold libraries we load, or None when it is private."""
-    st = path.stat()
-    if not stat.S_ISDIR(st.st_mode):
-        return "it is not a directory"
-    if st.st_uid != os.getuid():
-        return f"it is owned by uid {st.st_uid}, not by you (uid {os.getuid()})"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-        return f"it is writable by other users (mode {stat.S_IMODE(st.st_mode):o})"
-    return None
-
-
-def cache_dir() -> Path | None:
-    """The private folder for compiled solvers (:func:`cache_location`, created with mode 0700).
-
-    None, with a warning, when it cannot be created or is not private (not owned by you, or
-    writable by group or others): solvers are then built in a private temporary folder that is
-    deleted afterwards. A shared temporary directory is never used as the cache.
-    """
-    base = cache_location()
-    try:
-        base.mkdir(mode=0o700, parents=True, exist_ok=True)
-        why = _unsafe(base)
-    except OSError as exc:
-        why = f"it cannot be created ({exc.strerror or exc})"
-    if why is None:
-        return base
-    _warn_once(f"cache:{base}", f"agents.mpc: not caching compiled solvers in {base}: {why}. Building in a private "
-                                f"temporary folder instead (deleted afterwards; slower start). Point {CACHE_ENV} at a "
-                                "folder you own with mode 0700 to cache them.")
-    return None
-
-
-def compiler() -> str | None:
-    """The system C compiler (``$CC``, gcc, cc or clang), or None."""
-    for name in (os.environ.get("CC"), "gcc", "cc", "clang"):
-        if name and shutil.which(name):
-            return name
-    return None
 
 
 @dataclass
@@ -238,31 +166,6 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
                        ["u0", "p"], ["u", "states", "iterations", "step_norm"])
 
 
-LIBRARY = "mpc_sqp.so"
-MANIFEST = "manifest.json"
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-@functools.lru_cache(maxsize=None)
-def _toolchain(cc: str) -> str:
-    """What else decides the library's bytes: compiler (resolved path and version), CasADi, and the
-    machine (``-march=native``: architecture, CPU model and flags)."""
-    try:
-        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
-    except (OSError, subprocess.SubprocessError):
-        version = ""
-    cpu = ""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = "\n".join(sorted({ln for ln in lines if ln.startswith(("model name", "flags"))}))
-    except OSError:
-        pass
-    return "\n".join([str(shutil.which(cc)), version, ca.__version__, platform.machine(), cpu])
-
-
 def _compile_flags(qp_solver: str) -> tuple[list[str], list[str]]:
     """C compiler flags and libraries for the generated SQP."""
     casadi_dir = Path(ca.__file__).parent
@@ -274,116 +177,15 @@ def _compile_flags(qp_solver: str) -> tuple[list[str], list[str]]:
     return flags, libs
 
 
-def _verified_library(entry: Path, source_sha: str) -> bytes | None:
-    """The cached library's bytes if ``entry`` holds the one built from this source (both hashes
-    recorded at build time match), else None with a warning saying what was wrong."""
-    if not entry.exists():
-        return None
-    try:
-        manifest = json.loads((entry / MANIFEST).read_text())
-        lib = (entry / LIBRARY).read_bytes()
-    except (OSError, ValueError) as exc:
-        why = f"unreadable ({exc})"
-    else:
-        if not isinstance(manifest, dict) or manifest.get("source_sha256") != source_sha:
-            why = "it was built from other code"
-        elif manifest.get("library_sha256") != _sha256(lib):
-            why = "the library is damaged or was replaced"
-        else:
-            return lib
-    warnings.warn(f"agents.mpc: the cached solver {entry} failed its check ({why}); rebuilding it", RuntimeWarning,
-                  stacklevel=4)
-    return None
-
-
-def _build_library(qp_solver: str, cc: str, work: Path) -> bytes | None:
-    """Compile ``work/mpc_sqp.c`` in the folder ``work``; the library's bytes, or None if the compiler fails."""
-    flags, libs = _compile_flags(qp_solver)
-    out = work / LIBRARY
-    proc = subprocess.run([cc, *flags, str(work / "mpc_sqp.c"), "-o", str(out), *libs], capture_output=True, text=True)
-    if proc.returncode != 0:
-        _warn_once("cc-fail", f"agents.mpc: compiling the SQP failed ({proc.stderr[-300:]}); using the uncompiled SQP")
-        return None
-    return out.read_bytes()
-
-
-def _install(work: Path, entry: Path, source_sha: str, lib: bytes) -> None:
-    """Move the build folder ``work`` into the cache as ``entry``, atomically (rename), with a manifest
-    of both hashes; a damaged entry it replaces is moved aside and deleted first."""
-    (work / "mpc_sqp.c").unlink()
-    manifest = {"source_sha256": source_sha, "library_sha256": _sha256(lib), "casadi": ca.__version__}
-    (work / MANIFEST).write_text(json.dumps(manifest, indent=1))
-    if entry.exists():
-        trash = Path(tempfile.mkdtemp(prefix=".trash-", dir=entry.parent))
-        os.replace(entry, trash / "old")
-        shutil.rmtree(trash, ignore_errors=True)
-    try:
-        os.rename(work, entry)
-    except OSError:
-        pass  # another process installed it meanwhile: ours is loaded from memory anyway
-
-
-def _sweep(base: Path, age: float = 3600.0) -> None:
-    """Delete build, trash and load leftovers older than ``age`` s in the cache ``base`` (a process
-    killed by SIGKILL/SIGTERM cannot clean up after itself; any other exit does)."""
-    now = time.time()
-    for path in base.glob(".*-*"):
-        try:
-            if path.name.startswith((".build-", ".trash-", ".load-")) and now - path.lstat().st_mtime > age:
-                shutil.rmtree(path) if path.is_dir() else path.unlink()
-        except OSError:
-            pass
-
-
 def _compile(fun: ca.Function, qp_solver: str) -> bytes | None:
-    """The compiled library of ``fun``, from the cache when it verifies, else built (and cached).
+    """The compiled library of ``fun`` (`mpc_gym.native.compile_library`: cached, verified), or None
+    without a C compiler or when it fails."""
+    cg = ca.CodeGenerator("mpc_sqp.c", {"with_header": False})
+    cg.add(fun)
+    flags, libs = _compile_flags(qp_solver)
+    return compile_library(cg.dump(), "mpc_sqp", flags, libs, label="agents.mpc", what="the SQP",
+                           fallback="the uncompiled SQP")
 
-    The cache entry's name hashes the generated C, the flags and the toolchain (:func:`_toolchain`);
-    its manifest records the SHA-256 of the source and of the library, both checked before use.
-    Code generation and compilation happen in a temporary folder (inside the private cache, or a
-    private temporary folder when there is none) removed on any exit, interruptions included.
-    None without a C compiler or when it fails.
-    """
-    cc = compiler()
-    if cc is None:
-        _warn_once("no-cc", "agents.mpc: no C compiler found; using the uncompiled SQP (slower)")
-        return None
-    base = cache_dir()
-    if base is not None:
-        _sweep(base)
-    with tempfile.TemporaryDirectory(prefix=".build-", dir=base) as tmp:
-        work = Path(tmp) / "entry"
-        work.mkdir(mode=0o700)
-        cg = ca.CodeGenerator("mpc_sqp.c", {"with_header": False})
-        cg.add(fun)
-        cg.generate(str(work) + os.sep)
-        source = (work / "mpc_sqp.c").read_bytes()
-        flags, libs = _compile_flags(qp_solver)
-        source_sha = _sha256(source)
-        key = _sha256("\0".join([source_sha, *flags, *libs, _toolchain(cc)]).encode())[:32]
-        entry = base / key if base is not None else None
-        lib = _verified_library(entry, source_sha) if entry is not None else None
-        if lib is not None:
-            return lib
-        lib = _build_library(qp_solver, cc, work)
-        if lib is not None and entry is not None:
-            _install(work, entry, source_sha, lib)
-        return lib
-
-
-def _load(lib: bytes) -> ctypes.CDLL:
-    """Load the library ``lib`` (verified bytes) from a private file of its own, deleted once loaded.
-
-    A file of its own: later changes to the cache (a rebuild, damage) never touch the mapped copy
-    (no SIGBUS), and ``dlopen`` cannot hand back an older library loaded under the same name.
-    """
-    fd, name = tempfile.mkstemp(suffix=".so", prefix=".load-", dir=cache_dir())
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(lib)
-        return ctypes.CDLL(name)
-    finally:
-        os.unlink(name)
 
 
 class _CtypesCall:
@@ -446,7 +248,7 @@ class SQPSolver:
             if lib is not None:
                 n_in = [problem.u.numel(), problem.p.numel()]
                 n_out = [problem.u.numel(), self._nx * (self._n + 1), 1, 1]
-                self._c = _CtypesCall(_load(lib), "mpc_sqp", n_in, n_out)
+                self._c = _CtypesCall(load_library(lib), "mpc_sqp", n_in, n_out)
                 self.compiled = True
         self.name = ("sqp_c" if self.compiled else "sqp") + f"/{qp_solver}"
 
