@@ -1,41 +1,106 @@
-"""Steps per second of the environment, side by side in one run.
+"""Steps per second of the environment and of the batched simulation, before and after, in one run.
 
-    python benchmarks/env_speed.py [--seconds 3]
+    python benchmarks/env_speed.py [--seconds 2] [--repeats 7] [--before c4f8ce1 | --before none]
 
-Prints, for the single env (through gymnasium.make, kinematic and dynamic plants), the batched
-simulation at 256 envs (env-steps/s), and highway-env's racetrack-v0 (Kinematics observation,
-no other vehicles) as the reference. Each figure is the median of several timed repeats.
+Prints, for the batched simulation (dynamic plant, random starts, cars reset as their episodes
+end, as in training): 256 cars on one track, 256 cars over a pool of 16 tracks, and 1024 cars
+over every shipped track (27, the shape of the PPO task ``scratch``), each with this checkout's
+code ("now") and with the code of the commit ``--before`` (its ``mpc_gym`` loaded from git under
+another name, default the commit before the compiled kernel and the stacked track tables).
+The variants are timed in turns (round robin, ``--repeats`` windows of ``--seconds`` each) and
+every figure is the median of its windows, so background load hits all of them alike; the
+ratios are the figures to quote. Then the single env (through gymnasium.make, both plants) and
+highway-env's racetrack-v0 (Kinematics observation, no other vehicles) as the reference.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
+import importlib
+import io
+import shutil
 import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+import types
 import warnings
+from pathlib import Path
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 
-import mpc_gym  # noqa: F401
-from mpc_gym.vector import BatchedTrackSim
+import mpc_gym
+from mpc_gym import vector
+
+BEFORE = "c4f8ce1"
+"""The last commit whose batched simulation looped over physics substeps and track groups in NumPy."""
+TARGET_ONE_TRACK = 500_000
+"""Env-steps/s the batched simulation must reach at 256 dynamic cars on one track (issue 15)."""
+TARGET_POOL_SHARE = 0.8
+"""A 16-track pool must run at least this share of the one-track rate (issue 15)."""
 
 
-def _rate(run_chunk, steps_per_chunk: int, seconds: float, repeats: int = 5) -> float:
-    """Median steps/s over ``repeats`` timed windows of about ``seconds / repeats`` each."""
-    run_chunk()  # warm-up
-    rates = []
+def load_before(rev: str) -> types.ModuleType | None:
+    """`mpc_gym.vector` as of commit ``rev``, imported as ``mpc_gym_before.vector`` (None if git cannot give it).
+
+    The package's ``__init__`` is not run (it would register the Gymnasium ids a second time); its
+    modules import each other relatively, so the old code runs against itself.
+    """
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(["git", "-C", str(root), "archive", rev, "mpc_gym"], capture_output=True)
+    if proc.returncode != 0:
+        print(f"(no 'before' figures: git archive {rev} failed: {proc.stderr.decode().strip()[:200]})")
+        return None
+    tmp = Path(tempfile.mkdtemp(prefix="env_speed-"))
+    atexit.register(shutil.rmtree, tmp, True)
+    with tarfile.open(fileobj=io.BytesIO(proc.stdout)) as tar:
+        tar.extractall(tmp, filter="data")
+    name = "mpc_gym_before"
+    pkg = types.ModuleType(name)
+    pkg.__path__ = [str(tmp / "mpc_gym")]
+    sys.modules[name] = pkg
+    return importlib.import_module(f"{name}.vector")
+
+
+def batched_chunk(module: types.ModuleType, num_envs: int, tracks: Any, steps: int = 10) -> Callable[[], None]:
+    """``steps`` steps of a `BatchedTrackSim` of ``module`` (random starts; ended cars reset), as a callable."""
+    sim = module.BatchedTrackSim(num_envs, tracks, plant="dynamic", seed=0, resample_tracks=not isinstance(tracks, str))
+    sim.reset()
+    rng = np.random.default_rng(0)
+    actions = np.column_stack([rng.uniform(-0.05, 0.05, num_envs), rng.uniform(0.2, 0.4, num_envs)])
+
+    def chunk() -> None:
+        for _ in range(steps):
+            _, _, term, trunc, _ = sim.step(actions)
+            done = term | trunc
+            if done.any():
+                sim.reset(done)
+
+    return chunk
+
+
+def round_robin(chunks: dict[str, tuple[Callable[[], None], int]], seconds: float, repeats: int) -> dict[str, float]:
+    """Median steps/s of each ``name: (chunk, steps per chunk)``, timed in turns over ``repeats`` windows."""
+    rates: dict[str, list[float]] = {name: [] for name in chunks}
+    for chunk, _ in chunks.values():
+        chunk()  # warm-up (compiles nothing new: kernels are built at construction)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        n = 0
-        while time.perf_counter() - t0 < seconds / repeats:
-            run_chunk()
-            n += steps_per_chunk
-        rates.append(n / (time.perf_counter() - t0))
-    return statistics.median(rates)
+        for name, (chunk, steps) in chunks.items():
+            t0 = time.perf_counter()
+            n = 0
+            while time.perf_counter() - t0 < seconds:
+                chunk()
+                n += steps
+            rates[name].append(n / (time.perf_counter() - t0))
+    return {name: statistics.median(r) for name, r in rates.items()}
 
 
-def single_env_rate(plant: str, seconds: float) -> float:
+def single_env_chunk(plant: str) -> Callable[[], None]:
     env = gym.make("mpc_gym/TrackFollow-v0", track="lakeside", plant=plant)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -50,26 +115,10 @@ def single_env_rate(plant: str, seconds: float) -> float:
             if term or trunc:
                 env.reset()
 
-    return _rate(chunk, 100, seconds)
+    return chunk
 
 
-def batched_rate(plant: str, num_envs: int, seconds: float) -> float:
-    sim = BatchedTrackSim(num_envs, "lakeside", plant=plant, seed=0)
-    sim.reset()
-    rng = np.random.default_rng(0)
-    actions = np.column_stack([rng.uniform(-0.05, 0.05, num_envs), rng.uniform(0.2, 0.4, num_envs)])
-
-    def chunk() -> None:
-        for _ in range(10):
-            _, _, term, trunc, _ = sim.step(actions)
-            done = term | trunc
-            if done.any():
-                sim.reset(done)
-
-    return _rate(chunk, 10 * num_envs, seconds)
-
-
-def highway_racetrack_rate(seconds: float) -> float:
+def highway_chunk() -> Callable[[], None]:
     import highway_env  # noqa: F401
 
     with warnings.catch_warnings():
@@ -83,27 +132,60 @@ def highway_racetrack_rate(seconds: float) -> float:
             if term or trunc:
                 env.reset()
 
-    return _rate(chunk, 10, seconds)
+    return chunk
 
 
-def main(argv: list[str] | None = None) -> None:
+def batched_figures(seconds: float, repeats: int, before: str | None) -> dict[str, float]:
+    """Median env-steps/s of the batched workloads, now and (when ``before``) at that commit."""
+    names = mpc_gym.list_tracks()
+    workloads = {"256 cars, 1 track": (256, "lakeside"), "256 cars, 16 tracks": (256, names[:16]),
+                 f"1024 cars, {len(names)} tracks": (1024, names)}
+    modules = {"now": vector}
+    old = load_before(before) if before else None
+    if old is not None:
+        modules["before"] = old
+    chunks = {}
+    for work, (cars, tracks) in workloads.items():
+        for label, module in modules.items():
+            chunks[f"{work} [{label}]"] = (batched_chunk(module, cars, tracks), 10 * cars)
+    return round_robin(chunks, seconds, repeats)
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per figure")
-    parser.add_argument("--num-envs", type=int, default=256)
+    parser.add_argument("--seconds", type=float, default=2.0, help="seconds per timed window")
+    parser.add_argument("--repeats", type=int, default=7, help="timed windows per figure (the median is shown)")
+    parser.add_argument("--before", default=BEFORE, help="commit to compare with ('none': skip), default %(default)s")
+    parser.add_argument("--no-single", action="store_true", help="skip the single env and highway-env rows")
     args = parser.parse_args(argv)
-    rows = [
-        ("single env, kinematic", single_env_rate("kinematic", args.seconds), 20_000),
-        ("single env, dynamic", single_env_rate("dynamic", args.seconds), 10_000),
-        (f"batched {args.num_envs} envs, kinematic", batched_rate("kinematic", args.num_envs, args.seconds), None),
-        (f"batched {args.num_envs} envs, dynamic", batched_rate("dynamic", args.num_envs, args.seconds), 500_000),
-        (f"batched {4 * args.num_envs} envs, dynamic", batched_rate("dynamic", 4 * args.num_envs, args.seconds), None),
-        ("highway-env racetrack-v0", highway_racetrack_rate(args.seconds), None),
-    ]
-    reference = rows[-1][1]
-    print(f"{'what':34s} {'steps/s':>12s} {'target':>10s} {'x highway-env':>14s}")
-    for name, rate, target in rows:
-        tgt = f"{target:,}" if target else "-"
-        print(f"{name:34s} {rate:12,.0f} {tgt:>10s} {rate / reference:14.0f}")
+    before = None if args.before.lower() == "none" else args.before
+    sim = vector.BatchedTrackSim(1, "lakeside")
+    print(f"physics kernel: {sim.physics.mode}; {args.repeats} windows of {args.seconds:g} s per figure, in turns")
+    rates = batched_figures(args.seconds, args.repeats, before)
+    print(f"\n{'batched simulation, dynamic':32s} {'now':>12s} {'before':>12s} {'now/before':>11s}")
+    works = sorted({k.rsplit(' [', 1)[0] for k in rates}, key=lambda w: list(rates).index(f"{w} [now]"))
+    for work in works:
+        now, old = rates[f"{work} [now]"], rates.get(f"{work} [before]")
+        tail = f"{old:12,.0f} {now / old:10.2f}x" if old else f"{'-':>12s} {'-':>11s}"
+        print(f"{work:32s} {now:12,.0f} {tail}")
+    one, pool = rates["256 cars, 1 track [now]"], rates["256 cars, 16 tracks [now]"]
+    print(f"\n256 cars, 1 track: {one:,.0f} env-steps/s (target {TARGET_ONE_TRACK:,}: "
+          f"{'met' if one >= TARGET_ONE_TRACK else 'not met'})")
+    print(f"16-track pool / one track: {pool / one:.2f} (target {TARGET_POOL_SHARE:.2f}: "
+          f"{'met' if pool >= TARGET_POOL_SHARE * one else 'not met'})")
+    if "256 cars, 1 track [before]" in rates:
+        old_one, old_pool = rates["256 cars, 1 track [before]"], rates["256 cars, 16 tracks [before]"]
+        print(f"before: 16-track pool / one track: {old_pool / old_one:.2f}")
+    if not args.no_single:
+        single = round_robin({"single env, kinematic": (single_env_chunk("kinematic"), 100),
+                              "single env, dynamic": (single_env_chunk("dynamic"), 100),
+                              "highway-env racetrack-v0": (highway_chunk(), 10)}, args.seconds, max(3, args.repeats // 2))
+        reference = single["highway-env racetrack-v0"]
+        print(f"\n{'one environment':32s} {'steps/s':>12s} {'x highway-env':>14s}")
+        for name, rate in single.items():
+            print(f"{name:32s} {rate:12,.0f} {rate / reference:14.0f}")
+        rates.update(single)
+    return rates
 
 
 if __name__ == "__main__":

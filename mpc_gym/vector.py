@@ -31,12 +31,14 @@ from .checks import real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .env import (START_OPTIONS, check_episode_args, check_start_on_track, default_max_time, episode_truncated,
                   is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
+from .kernels import PhysicsKernel
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
+from .track.pool import TrackPool
 from .track_library import make_track
-from .vehicle import NUMPY_OPS, PLANTS, VehicleParams
+from .vehicle import STATE_NAMES, VehicleParams
 
 __all__ = ["BatchedTrackSim"]
 
@@ -48,7 +50,9 @@ class BatchedTrackSim:
     car starts on ``tracks[i % len(tracks)]``), ``randomize_start`` draws start states as the
     single env's ``reset(options={"randomize": True})`` does. Arguments are checked as the single
     env's are (numbers are numbers, the control period and every delay, per-car and
-    ``delay_choices`` included, fit in the shortest car's episode).
+    ``delay_choices`` included, fit in the shortest car's episode). ``compiled=False`` runs the
+    physics in NumPy instead of the compiled kernel (`mpc_gym.kernels.PhysicsKernel`; the same
+    model, equal to rounding); without a working C compiler that is what runs.
     """
 
     def __init__(
@@ -71,6 +75,7 @@ class BatchedTrackSim:
         resample_tracks: bool = False,
         seed: int | None = None,
         delay_choices: Sequence[float] | None = None,
+        compiled: bool = True,
     ) -> None:
         self.num_envs = whole_number(num_envs, "num_envs", 1)
         args = check_episode_args(plant, laps, max_time, waypoint_count, waypoint_spacing, vehicle, reward_weights)
@@ -80,7 +85,9 @@ class BatchedTrackSim:
         specs = [tracks] if isinstance(tracks, (str, Track)) else list(tracks)
         if not specs:
             raise ValueError("tracks must name at least one track")
-        self.tracks: list[Track] = [make_track(t) for t in specs]
+        self._pool = TrackPool([make_track(t) for t in specs], compiled=compiled)
+        self.tracks: list[Track] = self._pool.tracks
+        """The pool's tracks (slot k: `replace_track`); their tables are stacked in one `TrackPool`."""
         self.plant = plant
         self._max_time_arg = max_time
         self.physics_dt = PHYSICS_DT
@@ -124,7 +131,8 @@ class BatchedTrackSim:
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
         """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
-        self._step_fn = PLANTS[plant]
+        self.physics = PhysicsKernel(plant, self.vehicle, PHYSICS_DT, compiled=compiled)
+        """The physics of every car over a control period (`mpc_gym.kernels`, generated from the vehicle model)."""
         # With per-car delays the contract carries the largest one; `delays` holds each car's.
         self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
                              steer_delay=self.steer_delay, throttle_delay=self.throttle_delay,
@@ -132,7 +140,7 @@ class BatchedTrackSim:
                              physics_dt=self.physics_dt)
         n = self.num_envs
         self.track_index = np.arange(n) % len(self.tracks)
-        self.state: tuple[np.ndarray, ...] = tuple(np.zeros(n) for _ in range(4 if plant == "kinematic" else 6))
+        self._set_state(np.zeros((len(STATE_NAMES[plant]), n)))
         self.s = np.zeros(n)
         self.cte = np.zeros(n)
         self.track_heading = np.zeros(n)
@@ -155,7 +163,7 @@ class BatchedTrackSim:
             raise ValueError(f"track slot must be in [0, {len(self.tracks) - 1}], got {k}")
         new = make_track(track)
         self._check_episode_timing(self.control_dt, {"delay": self.delay}, [new])
-        self.tracks[k] = new
+        self._pool.replace(k, new)
         self._refresh_track_arrays()
 
     def _check_episode_timing(self, control_dt: float, delays: dict[str, float], tracks: Sequence[Track]) -> None:
@@ -166,15 +174,28 @@ class BatchedTrackSim:
             shortest = float(default_max_time(self.laps, min(t.length for t in tracks)))
         check_episode_timing(control_dt, delays, shortest)
 
-    def _refresh_track_arrays(self) -> None:
-        lengths = np.array([t.length for t in self.tracks])
-        self.track_length = lengths[self.track_index]
-        if self._max_time_arg is not None:
-            self.max_time = np.full(self.num_envs, float(self._max_time_arg))
-        else:
-            self.max_time = default_max_time(self.laps, self.track_length)
-        self._groups = [(k, np.flatnonzero(self.track_index == k)) for k in range(len(self.tracks))]
-        self._groups = [(k, idx) for k, idx in self._groups if idx.size]
+    def _refresh_track_arrays(self, rows: np.ndarray | None = None) -> None:
+        """The per-car track constants (tables, length, time limit) after ``track_index`` changed for ``rows``."""
+        if rows is None:
+            self._cars = self._pool.cars(self.track_index)
+            self.track_length = self._cars.length.copy()
+            if self._max_time_arg is not None:
+                self.max_time = np.full(self.num_envs, float(self._max_time_arg))
+            else:
+                self.max_time = default_max_time(self.laps, self.track_length)
+            return
+        fresh = self._pool.cars(self.track_index[rows])
+        for mine, new in zip(self._cars, fresh):
+            mine[rows] = new
+        self.track_length[rows] = fresh.length
+        if self._max_time_arg is None:
+            self.max_time[rows] = default_max_time(self.laps, fresh.length)
+
+    def _set_state(self, state: np.ndarray) -> None:
+        """Adopt ``state`` (d, num_envs) as every car's state; `state` is the tuple of its rows."""
+        self._state = state
+        self.state: tuple[np.ndarray, ...] = tuple(state)
+        """Every car's vehicle state, one array per component (`mpc_gym.vehicle.STATE_NAMES`), SI units."""
 
     # API ---------------------------------------------------------------------------------------
     def reset(self, mask: np.ndarray | None = None, options: dict[str, Any] | None = None, *,
@@ -205,10 +226,11 @@ class BatchedTrackSim:
             rng_state, track_index = self.rng.bit_generator.state, self.track_index.copy()
         if self.resample_tracks and len(self.tracks) > 1:
             self.track_index[idx] = self.rng.integers(0, len(self.tracks), size=idx.size)
-            self._refresh_track_arrays()
-        length = self.track_length[idx]
+            self._refresh_track_arrays(idx)
+        cars = self._cars.subset(idx)
+        length = cars.length
         if self.randomize_start if randomize is None else randomize:
-            drawn = random_starts(self.rng, length, lambda s: self._half_width(idx, s))
+            drawn = random_starts(self.rng, length, lambda s: self._pool.half_width(cars, s))
         else:
             drawn = (np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k))
         s0, n0, h0, v0 = (overrides.get(key, default) for key, default in zip(START_OPTIONS, drawn))
@@ -226,22 +248,15 @@ class BatchedTrackSim:
             self._delay_steps[idx] = lags
             self._steer_line.set_steps(lags, idx)
             self._throttle_line.set_steps(lags, idx)
-        x0, y0, heading0 = np.empty(k), np.empty(k), np.empty(k)
-        for track, sel in self._split(idx):
-            pos = track.position(s0[sel], n0[sel])
-            x0[sel], y0[sel] = pos[:, 0], pos[:, 1]
-            heading0[sel] = track.heading(s0[sel])
-        # Every step makes new state arrays (observations hold copies), so writing in place is safe.
-        state = self.state
-        state[0][idx], state[1][idx], state[2][idx], state[3][idx] = x0, y0, wrap_angle(heading0 + h0), v0
-        for c in state[4:]:
-            c[idx] = 0.0
+        x0, y0, heading0 = self._pool.position(cars, s0, n0)
+        # Every step makes a new state array (observations hold copies), so writing in place is safe.
+        state = self._state
+        state[0, idx], state[1, idx], state[2, idx], state[3, idx] = x0, y0, wrap_angle(heading0 + h0), v0
+        state[4:, idx] = 0.0
         # The start is on the line's normal at s0: its projection is known exactly.
         self.s[idx], self.cte[idx], self.track_heading[idx] = s0, n0, heading0
-        reset_mask = np.zeros(n, dtype=bool)
-        reset_mask[idx] = True
-        self._steer_line.reset(reset_mask)
-        self._throttle_line.reset(reset_mask)
+        self._steer_line.reset(idx)
+        self._throttle_line.reset(idx)
         self.command[idx] = 0.0
         self.applied[idx] = 0.0
         self.time[idx] = 0.0
@@ -266,18 +281,16 @@ class BatchedTrackSim:
         self.command = a
         steers = self._steer_line.feed(a[:, 0], self.substeps)
         throttles = self._throttle_line.feed(a[:, 1], self.substeps)
-        step_fn, p, dt, max_steer = self._step_fn, self.vehicle, self.physics_dt, self.vehicle.max_steer
+        self._set_state(self.physics(self._state, steers, throttles))
         state = self.state
-        for k in range(self.substeps):
-            state = step_fn(state, steers[k] * max_steer, throttles[k], dt, p, NUMPY_OPS)
-        self.state = state
         self.applied = np.stack([steers[-1], throttles[-1]], axis=1)
 
         t_prev = self.time
         self.time = t_prev + self.control_dt
         s_prev = self.s
         # Guess where the car went along the line: Newton then converges in one or two steps.
-        self._project(s_guess=s_prev + state[3] * self.control_dt)
+        self.s, self.cte, self.track_heading = self._pool.project(self._cars, state[0], state[1],
+                                                                  s_prev + state[3] * self.control_dt)
         ds = arc_step(s_prev, self.s, self.track_length)
         self.lap_timer.advance(ds, t_prev, self.time)
 
@@ -316,15 +329,12 @@ class BatchedTrackSim:
         taken from the last observation: a reset of a few cars then costs a few cars' work.
         """
         st = self.state
+        count, spacing = self.waypoint_count, self.waypoint_spacing
         if rows is None or self._last_waypoints is None:
-            waypoints = np.empty((self.num_envs, self.waypoint_count, 2))
-            for k, idx in self._groups:
-                waypoints[idx] = self.tracks[k].waypoints_ahead_many(self.s[idx], self.waypoint_count, self.waypoint_spacing)
+            waypoints = self._pool.waypoints_ahead(self._cars, self.s, count, spacing)
         else:
             waypoints = self._last_waypoints.copy()
-            for track, sel in self._split(rows):
-                cars = rows[sel]
-                waypoints[cars] = track.waypoints_ahead_many(self.s[cars], self.waypoint_count, self.waypoint_spacing)
+            waypoints[rows] = self._pool.waypoints_ahead(self._cars.subset(rows), self.s[rows], count, spacing)
         self._last_waypoints = waypoints
         return {
             "waypoints": waypoints,
@@ -372,25 +382,5 @@ class BatchedTrackSim:
         on = self.track_index[rows]
         return [(self.tracks[t], on == t) for t in np.unique(on)]
 
-    def _project(self, s_guess: np.ndarray) -> None:
-        x, y = self.state[0], self.state[1]
-        s_new = np.empty(self.num_envs)
-        n_new = np.empty(self.num_envs)
-        h_new = np.empty(self.num_envs)
-        for k, idx in self._groups:
-            xy = np.stack([x[idx], y[idx]], axis=1)
-            s_new[idx], n_new[idx], h_new[idx] = self.tracks[k].project_many(xy, s_guess[idx])
-        self.s, self.cte, self.track_heading = s_new, n_new, h_new
-
     def _off_track(self) -> np.ndarray:
-        off = np.zeros(self.num_envs, dtype=bool)
-        for k, idx in self._groups:
-            off[idx] = is_off_track(self.tracks[k], self.s[idx], self.cte[idx])
-        return off
-
-    def _half_width(self, rows: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """The narrower half width (m) of the cars ``rows``' tracks at their arc lengths ``s`` (m)."""
-        half = np.empty(rows.size)
-        for track, sel in self._split(rows):
-            half[sel] = np.minimum(track.width_left(s[sel]), track.width_right(s[sel]))
-        return half
+        return is_off_track(self._pool.view(self._cars), self.s, self.cte)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline, splev, splprep
@@ -352,36 +352,8 @@ class Track:
 
     def _newton_many(self, x: np.ndarray, y: np.ndarray, s: np.ndarray,
                      max_iter: int) -> tuple[np.ndarray, ...]:
-        """Batched Newton iterations: (s, n, heading, |last step|), all shape (K,).
-
-        Stops once every step is below 1e-5 m: Newton converges quadratically, so ``s`` is
-        then good to ~1e-10 m; ``n`` and ``heading`` come from the last evaluation (errors of
-        second order in that step, ~1e-10 m and ~1e-7 rad), which saves one evaluation.
-        """
-        c = self._coef_t
-        inv_ds, ds, m = self._inv_ds, self._ds, self._m
-        for _ in range(max_iter):
-            q = np.floor(s * inv_ds)
-            t = s - q * ds
-            i = q.astype(np.intp)
-            i %= m
-            x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5, x6, y6 = c.take(i, axis=1)
-            ex = ((x3 * t + x2) * t + x1) * t + x0 - x
-            ey = ((y3 * t + y2) * t + y1) * t + y0 - y
-            dx = (x5 * t + x4) * t + x1
-            dy = (y5 * t + y4) * t + y1
-            tt = dx * dx + dy * dy
-            h = tt + ex * (x6 * t + x4) + ey * (y6 * t + y4)
-            # Newton, falling back to a Gauss-Newton-like step where the distance is not convex.
-            step = (ex * dx + ey * dy) / np.maximum(h, 0.5 * tt)
-            s = s - step
-            step = np.abs(step)
-            if step.max() < 1e-5:
-                break
-        n = (ex * dy - ey * dx) / np.sqrt(tt)
-        s = np.mod(s, self.length)
-        s[s >= self.length] = 0.0  # -1e-17 mod length rounds to length
-        return s, n, np.arctan2(dy, dx), step
+        """Batched Newton iterations on this track: (s, n, heading, |last step|), all shape (K,)."""
+        return newton_many(self._coef_t, x, y, s, self._inv_ds, self._ds, self._m, 0, self.length, max_iter)
 
     def project_many(
         self, xy: np.ndarray, s_guess: np.ndarray | None = None
@@ -416,17 +388,8 @@ class Track:
 
     # Sampling ------------------------------------------------------------------------------
     def _points(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Centre-line x and y (m) at the flat arc lengths ``s`` (any real values).
-
-        The hot path of the observations: one gather of the cubic coefficients and Horner's
-        rule, no broadcasting of (K, 2) temporaries.
-        """
-        q = np.floor(s * self._inv_ds)
-        t = s - q * self._ds
-        i = q.astype(np.intp)
-        i %= self._m
-        x0, x1, x2, x3, y0, y1, y2, y3 = self._coef_t[:8].take(i, axis=1)
-        return ((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0
+        """Centre-line x and y (m) at the flat arc lengths ``s`` (any real values): `cubic_points`."""
+        return cubic_points(self._coef_t, s, self._inv_ds, self._ds, self._m)
 
     def waypoints_ahead(self, s: float, count: int, spacing: float) -> np.ndarray:
         """``(count, 2)`` centre-line points at ``s + k * spacing``, k = 0..count-1 (m)."""
@@ -552,6 +515,102 @@ class Track:
                 "(smoothing=6, radius_floor=10), or pass min_radius=0 to accept it"
             )
         return track
+
+
+# Batched evaluation on segment tables ---------------------------------------------------------
+# Shared by `Track` (one table: scalar parameters, offset 0) and `mpc_gym.track.pool.TrackPool`
+# (every track's table stacked: per-point parameters and offsets). ``coef_t`` is (14, segments):
+# x0, x1, x2, x3, y0, y1, y2, y3 (value, d/ds, ... on each segment, local offset in m), then 2 x2,
+# 2 y2, 3 x3, 3 y3, 6 x3, 6 y3; ``inv_ds``/``ds`` the knot spacing (1/m, m), ``m`` the segment count
+# and ``offset`` the first column of the point's table: numbers or arrays broadcasting with ``s``.
+def segments(s: np.ndarray, inv_ds: float | np.ndarray, ds: float | np.ndarray, m: int | np.ndarray,
+             offset: int | np.ndarray = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Column into ``coef_t`` and local offset (m) of the arc lengths ``s`` (any real values)."""
+    q = np.floor(s * inv_ds)
+    t = s - q * ds
+    i = q.astype(np.intp)
+    i %= m
+    if not (isinstance(offset, int) and offset == 0):
+        i += offset
+    return i, t
+
+
+def cubic_points(coef_t: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray, ds: float | np.ndarray,
+                 m: int | np.ndarray, offset: int | np.ndarray = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Centre-line x and y (m) at the arc lengths ``s``.
+
+    The hot path of the observations: one gather of the cubic coefficients and Horner's rule, no
+    broadcasting of (K, 2) temporaries.
+    """
+    i, t = segments(s, inv_ds, ds, m, offset)
+    return cubic_xy(coef_t[:8].take(i, axis=1), t)
+
+
+def cubic_frames(coef_t: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray, ds: float | np.ndarray,
+                 m: int | np.ndarray, offset: int | np.ndarray = 0) -> tuple[np.ndarray, ...]:
+    """Centre-line point and derivative d/ds at ``s``: (x, y, dx, dy), m and dimensionless."""
+    i, t = segments(s, inv_ds, ds, m, offset)
+    x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5 = coef_t[:12].take(i, axis=1)
+    return (((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0,
+            (x5 * t + x4) * t + x1, (y5 * t + y4) * t + y1)
+
+
+def cubic_xy(c: Sequence[Any], t: Any) -> tuple[Any, Any]:
+    """Point (m) of the segment cubics ``c`` (x0, x1, x2, x3, y0, y1, y2, y3, ...) at local offset ``t`` (m).
+
+    Plain arithmetic: arrays (the NumPy path) or CasADi symbols (`mpc_gym.track.kernel`'s C).
+    """
+    x0, x1, x2, x3, y0, y1, y2, y3 = c[:8]
+    return ((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0
+
+
+def newton_update(c: Sequence[Any], t: Any, x: Any, y: Any, fmax: Callable[[Any, Any], Any]) -> tuple:
+    """One Newton step for the foot point of ``(x, y)`` on the segment cubics ``c`` (all 14 columns) at ``t``.
+
+    Returns (step to subtract from s (m), ex, ey (curve point minus the point, m), dx, dy (tangent,
+    d/ds), tt = dx^2 + dy^2). Full Newton where the squared distance is convex, a Gauss-Newton-like
+    step where it is not (points beyond the centre of curvature). ``fmax`` is the namespace's maximum.
+    """
+    x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5, x6, y6 = c
+    ex = ((x3 * t + x2) * t + x1) * t + x0 - x
+    ey = ((y3 * t + y2) * t + y1) * t + y0 - y
+    dx = (x5 * t + x4) * t + x1
+    dy = (y5 * t + y4) * t + y1
+    tt = dx * dx + dy * dy
+    h = tt + ex * (x6 * t + x4) + ey * (y6 * t + y4)
+    step = (ex * dx + ey * dy) / fmax(h, 0.5 * tt)
+    return step, ex, ey, dx, dy, tt
+
+
+def lateral_offset(ex: Any, ey: Any, dx: Any, dy: Any, tt: Any, sqrt: Callable[[Any], Any]) -> Any:
+    """Signed distance (m, positive left of the tangent) of the point from its foot point, from `newton_update`'s terms."""
+    return (ex * dy - ey * dx) / sqrt(tt)
+
+
+NEWTON_STOP = 1e-5
+"""The batched Newton iterations stop once every step is below this, m."""
+
+
+def newton_many(coef_t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray,
+                ds: float | np.ndarray, m: int | np.ndarray, offset: int | np.ndarray,
+                length: float | np.ndarray, max_iter: int) -> tuple[np.ndarray, ...]:
+    """Batched Newton iterations for the foot points of ``(x, y)`` (m) from ``s``: (s, n, heading, |last step|).
+
+    Stops once every step is below 1e-5 m: Newton converges quadratically, so ``s`` is then good to
+    ~1e-10 m; ``n`` and ``heading`` come from the last evaluation (errors of second order in that
+    step, ~1e-10 m and ~1e-7 rad), which saves one evaluation. ``s`` comes back in [0, length).
+    """
+    for _ in range(max_iter):
+        i, t = segments(s, inv_ds, ds, m, offset)
+        step, ex, ey, dx, dy, tt = newton_update(coef_t.take(i, axis=1), t, x, y, np.maximum)
+        s = s - step
+        step = np.abs(step)
+        if step.max() < NEWTON_STOP:
+            break
+    n = lateral_offset(ex, ey, dx, dy, tt, np.sqrt)
+    s = np.mod(s, length)
+    s[s >= length] = 0.0  # -1e-17 mod length rounds to length
+    return s, n, np.arctan2(dy, dx), step
 
 
 Track.__module__ = "mpc_gym.track"  # its public home (pickles and docs name mpc_gym.track.Track)
