@@ -84,20 +84,28 @@ def batched_chunk(module: types.ModuleType, num_envs: int, tracks: Any, steps: i
     return chunk
 
 
-def round_robin(chunks: dict[str, tuple[Callable[[], None], int]], seconds: float, repeats: int) -> dict[str, float]:
-    """Median steps/s of each ``name: (chunk, steps per chunk)``, timed in turns over ``repeats`` windows."""
-    rates: dict[str, list[float]] = {name: [] for name in chunks}
+def round_robin(chunks: dict[str, tuple[Callable[[], None], int]], seconds: float,
+                repeats: int) -> dict[str, tuple[float, float]]:
+    """Median steps/s of each ``name: (chunk, steps per chunk)``, timed in turns over ``repeats`` windows:
+    (per wall-clock second, per second of this process's CPU time).
+
+    On a loaded machine the wall-clock rate is the share of a core the process got; the CPU-time
+    rate is close to what an idle core gives (less the cache and memory bandwidth others take).
+    """
+    wall: dict[str, list[float]] = {name: [] for name in chunks}
+    cpu: dict[str, list[float]] = {name: [] for name in chunks}
     for chunk, _ in chunks.values():
         chunk()  # warm-up (compiles nothing new: kernels are built at construction)
     for _ in range(repeats):
         for name, (chunk, steps) in chunks.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             n = 0
             while time.perf_counter() - t0 < seconds:
                 chunk()
                 n += steps
-            rates[name].append(n / (time.perf_counter() - t0))
-    return {name: statistics.median(r) for name, r in rates.items()}
+            wall[name].append(n / (time.perf_counter() - t0))
+            cpu[name].append(n / max(time.process_time() - c0, 1e-9))
+    return {name: (statistics.median(wall[name]), statistics.median(cpu[name])) for name in chunks}
 
 
 def single_env_chunk(plant: str) -> Callable[[], None]:
@@ -135,8 +143,8 @@ def highway_chunk() -> Callable[[], None]:
     return chunk
 
 
-def batched_figures(seconds: float, repeats: int, before: str | None) -> dict[str, float]:
-    """Median env-steps/s of the batched workloads, now and (when ``before``) at that commit."""
+def batched_figures(seconds: float, repeats: int, before: str | None) -> dict[str, tuple[float, float]]:
+    """Median env-steps/s (wall clock, CPU time) of the batched workloads, now and (when ``before``) at that commit."""
     names = mpc_gym.list_tracks()
     workloads = {"256 cars, 1 track": (256, "lakeside"), "256 cars, 16 tracks": (256, names[:16]),
                  f"1024 cars, {len(names)} tracks": (1024, names)}
@@ -151,7 +159,7 @@ def batched_figures(seconds: float, repeats: int, before: str | None) -> dict[st
     return round_robin(chunks, seconds, repeats)
 
 
-def main(argv: list[str] | None = None) -> dict[str, float]:
+def main(argv: list[str] | None = None) -> dict[str, tuple[float, float]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="seconds per timed window")
     parser.add_argument("--repeats", type=int, default=7, help="timed windows per figure (the median is shown)")
@@ -162,28 +170,29 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     sim = vector.BatchedTrackSim(1, "lakeside")
     print(f"physics kernel: {sim.physics.mode}; {args.repeats} windows of {args.seconds:g} s per figure, in turns")
     rates = batched_figures(args.seconds, args.repeats, before)
-    print(f"\n{'batched simulation, dynamic':32s} {'now':>12s} {'before':>12s} {'now/before':>11s}")
-    works = sorted({k.rsplit(' [', 1)[0] for k in rates}, key=lambda w: list(rates).index(f"{w} [now]"))
-    for work in works:
-        now, old = rates[f"{work} [now]"], rates.get(f"{work} [before]")
-        tail = f"{old:12,.0f} {now / old:10.2f}x" if old else f"{'-':>12s} {'-':>11s}"
-        print(f"{work:32s} {now:12,.0f} {tail}")
-    one, pool = rates["256 cars, 1 track [now]"], rates["256 cars, 16 tracks [now]"]
-    print(f"\n256 cars, 1 track: {one:,.0f} env-steps/s (target {TARGET_ONE_TRACK:,}: "
-          f"{'met' if one >= TARGET_ONE_TRACK else 'not met'})")
-    print(f"16-track pool / one track: {pool / one:.2f} (target {TARGET_POOL_SHARE:.2f}: "
-          f"{'met' if pool >= TARGET_POOL_SHARE * one else 'not met'})")
-    if "256 cars, 1 track [before]" in rates:
-        old_one, old_pool = rates["256 cars, 1 track [before]"], rates["256 cars, 16 tracks [before]"]
-        print(f"before: 16-track pool / one track: {old_pool / old_one:.2f}")
+    for clock, col in (("wall clock", 0), ("CPU time", 1)):
+        print(f"\n{'batched, dynamic (per ' + clock + ')':36s} {'now':>11s} {'before':>11s} {'now/before':>11s}")
+        works = [k[:-len(" [now]")] for k in rates if k.endswith(" [now]")]
+        for work in works:
+            now, old = rates[f"{work} [now]"][col], rates.get(f"{work} [before]", (None, None))[col]
+            tail = f"{old:11,.0f} {now / old:10.2f}x" if old else f"{'-':>11s} {'-':>11s}"
+            print(f"{work:36s} {now:11,.0f} {tail}")
+        one, pool = rates["256 cars, 1 track [now]"][col], rates["256 cars, 16 tracks [now]"][col]
+        print(f"  256 cars, 1 track: {one:,.0f} env-steps/s (target {TARGET_ONE_TRACK:,}: "
+              f"{'met' if one >= TARGET_ONE_TRACK else 'not met'}); 16-track pool / one track: {pool / one:.2f} "
+              f"(target {TARGET_POOL_SHARE:.2f}: {'met' if pool >= TARGET_POOL_SHARE * one else 'not met'})", end="")
+        if "256 cars, 1 track [before]" in rates:
+            print(f", before {rates['256 cars, 16 tracks [before]'][col] / rates['256 cars, 1 track [before]'][col]:.2f}")
+        else:
+            print()
     if not args.no_single:
         single = round_robin({"single env, kinematic": (single_env_chunk("kinematic"), 100),
                               "single env, dynamic": (single_env_chunk("dynamic"), 100),
                               "highway-env racetrack-v0": (highway_chunk(), 10)}, args.seconds, max(3, args.repeats // 2))
-        reference = single["highway-env racetrack-v0"]
-        print(f"\n{'one environment':32s} {'steps/s':>12s} {'x highway-env':>14s}")
-        for name, rate in single.items():
-            print(f"{name:32s} {rate:12,.0f} {rate / reference:14.0f}")
+        reference = single["highway-env racetrack-v0"][1]
+        print(f"\n{'one environment':32s} {'steps/s (wall)':>15s} {'(CPU time)':>11s} {'x highway-env':>14s}")
+        for name, (wall, cpu) in single.items():
+            print(f"{name:32s} {wall:15,.0f} {cpu:11,.0f} {cpu / reference:14.0f}")
         rates.update(single)
     return rates
 

@@ -19,7 +19,9 @@ from .native import compile_library, load_library, warn_once
 
 __all__ = ["c_statements", "vector_math_declarations", "build"]
 
-_BINARY = {"OP_ADD": "+", "OP_SUB": "-", "OP_MUL": "*", "OP_DIV": "/"}
+_BINARY = {"OP_ADD": "+", "OP_SUB": "-", "OP_MUL": "*", "OP_DIV": "/", "OP_LT": "<", "OP_LE": "<=", "OP_EQ": "==",
+           "OP_NE": "!=", "OP_AND": "&&", "OP_OR": "||"}
+"""CasADi operations printed as C operators (comparisons and logic give 0.0 or 1.0)."""
 _CALLS = {"OP_SIN": "sin", "OP_COS": "cos", "OP_TAN": "tan", "OP_ATAN": "atan", "OP_TANH": "tanh",
           "OP_EXP": "exp", "OP_LOG": "log", "OP_SQRT": "sqrt", "OP_FABS": "fabs", "OP_ATAN2": "atan2"}
 _VECTOR_MATH = ("sin", "cos", "tan", "atan", "tanh", "exp", "log")
@@ -54,6 +56,8 @@ def c_statements(fun: Any, inputs: Sequence[Sequence[str]], outputs: Sequence[st
             lines.append(f"w{o[0]} = {value!r};")
         elif op in _BINARY:
             lines.append(f"w{o[0]} = w{i[0]} {_BINARY[op]} w{i[1]};")
+        elif op == "OP_NOT":
+            lines.append(f"w{o[0]} = !w{i[0]};")
         elif op == "OP_NEG":
             lines.append(f"w{o[0]} = -w{i[0]};")
         elif op == "OP_SQ":

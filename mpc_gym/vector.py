@@ -185,8 +185,7 @@ class BatchedTrackSim:
                 self.max_time = default_max_time(self.laps, self.track_length)
             return
         fresh = self._pool.cars(self.track_index[rows])
-        for mine, new in zip(self._cars, fresh):
-            mine[rows] = new
+        self._cars.table[rows] = fresh.table
         self.track_length[rows] = fresh.length
         if self._max_time_arg is None:
             self.max_time[rows] = default_max_time(self.laps, fresh.length)
@@ -289,7 +288,7 @@ class BatchedTrackSim:
         self.time = t_prev + self.control_dt
         s_prev = self.s
         # Guess where the car went along the line: Newton then converges in one or two steps.
-        self.s, self.cte, self.track_heading = self._pool.project(self._cars, state[0], state[1],
+        self.s, self.cte, self.track_heading = self._pool.project(self._cars, self._state[:2],
                                                                   s_prev + state[3] * self.control_dt)
         ds = arc_step(s_prev, self.s, self.track_length)
         self.lap_timer.advance(ds, t_prev, self.time)

@@ -14,43 +14,61 @@ operation, except that periodic width interpolation runs on the concatenated bre
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from .kernel import TrackKernel
-from .spline import Track, cubic_frames, cubic_points, newton_many
+from .kernel import CAR_COLUMNS, ROW, TrackKernel
+from .spline import Track, cubic_frames, cubic_points, needs_global_search, newton_many
 
-__all__ = ["TrackPool", "CarTables", "CarsOnPool"]
+__all__ = ["TrackPool", "CarTables", "CarsOnPool", "CAR_COLUMNS"]
 
 
-class CarTables(NamedTuple):
-    """Per-car constants of the cars' tracks in a `TrackPool` (arrays of the cars' count)."""
+class CarTables:
+    """Per-car constants of the cars' tracks in a `TrackPool`: one row per car of `table`.
 
-    track: np.ndarray
-    """Index of each car's track in the pool."""
-    offset: np.ndarray
-    """First column of the car's track in the stacked segment table."""
-    m: np.ndarray
-    """Segments of the car's track."""
-    ds: np.ndarray
-    """Knot spacing, m."""
-    inv_ds: np.ndarray
-    """1 / knot spacing, 1/m."""
-    length: np.ndarray
-    """Track length, m."""
-    clearance: np.ndarray
-    """`Track.clearance`, m."""
-    max_move: np.ndarray
-    """Farthest a warm-started projection may move from its guess before a global search, m."""
-    width_left: np.ndarray
-    """Constant left width, m (NaN where the track's widths vary along it)."""
-    width_right: np.ndarray
-    """Constant right width, m (NaN where they vary)."""
+    Columns (`CAR_COLUMNS`): the track's index in the pool, its first row in the stacked segment
+    table and its segment count (integers, held exactly as doubles), knot spacing ``ds`` (m) and
+    ``inv_ds`` (1/m), ``length`` (m), ``clearance`` (m, `Track.clearance`), ``max_move`` (m: the
+    farthest a warm-started projection may move from its guess before a global search), and the
+    constant ``width_left``/``width_right`` (m; NaN where the track's widths vary along it). One
+    array: a subset of cars is one gather, and the compiled loops take one pointer.
+    """
+
+    __slots__ = ("table",)
+
+    def __init__(self, table: np.ndarray) -> None:
+        self.table = table
 
     def subset(self, rows: np.ndarray) -> "CarTables":
         """The tables of the cars ``rows`` (indices or a bool mask)."""
-        return CarTables(*(a[rows] for a in self))
+        return CarTables(self.table[rows])
+
+    def __len__(self) -> int:
+        return self.table.shape[0]
+
+    @property
+    def track(self) -> np.ndarray:
+        """Index of each car's track in the pool."""
+        return self.table[:, 0].astype(np.intp)
+
+    @property
+    def offset(self) -> np.ndarray:
+        """First row of each car's track in the stacked segment table."""
+        return self.table[:, 1].astype(np.intp)
+
+    @property
+    def m(self) -> np.ndarray:
+        """Segments of each car's track."""
+        return self.table[:, 2].astype(np.intp)
+
+    ds = property(lambda self: self.table[:, 3], doc="Knot spacing, m.")
+    inv_ds = property(lambda self: self.table[:, 4], doc="1 / knot spacing, 1/m.")
+    length = property(lambda self: self.table[:, 5], doc="Track length, m.")
+    clearance = property(lambda self: self.table[:, 6], doc="`Track.clearance`, m.")
+    max_move = property(lambda self: self.table[:, 7], doc="Farthest a warm-started projection may move, m.")
+    width_left = property(lambda self: self.table[:, 8], doc="Constant left width, m (NaN where it varies).")
+    width_right = property(lambda self: self.table[:, 9], doc="Constant right width, m (NaN where it varies).")
 
 
 class TrackPool:
@@ -72,17 +90,20 @@ class TrackPool:
 
     def _stack(self) -> None:
         tr = self.tracks
-        m = np.array([t._m for t in tr], dtype=np.int64)
+        m = np.array([t._m for t in tr])
         self.coef_t = np.ascontiguousarray(np.concatenate([t._coef_t for t in tr], axis=1))
-        self.coef = np.ascontiguousarray(self.coef_t.T)
-        """The stacked table segment-major (segments, 14), for the compiled loops."""
-        self._per_track = CarTables(
-            track=np.arange(len(tr)), offset=np.concatenate([[0], np.cumsum(m)[:-1]]).astype(np.int64), m=m,
-            ds=np.array([t._ds for t in tr]), inv_ds=np.array([t._inv_ds for t in tr]),
-            length=np.array([t.length for t in tr]), clearance=np.array([t.clearance for t in tr]),
-            max_move=np.array([t._max_move for t in tr]),
-            width_left=np.array([t._wl_pts[0] if t._const_widths else np.nan for t in tr]),
-            width_right=np.array([t._wr_pts[0] if t._const_widths else np.nan for t in tr]))
+        self.coef = _aligned((self.coef_t.shape[1], ROW))
+        """The stacked table segment-major (segments, 16: the 14 coefficients, padded), 64-byte aligned:
+        the compiled loops read a segment from two cache lines (its point from one)."""
+        self.coef[:, :self.coef_t.shape[0]] = self.coef_t.T
+        offset = np.concatenate([[0], np.cumsum(m)[:-1]])
+        columns = {
+            "track": np.arange(len(tr)), "offset": offset, "m": m, "ds": [t._ds for t in tr],
+            "inv_ds": [t._inv_ds for t in tr], "length": [t.length for t in tr],
+            "clearance": [t.clearance for t in tr], "max_move": [t._max_move for t in tr],
+            "width_left": [t._wl_pts[0] if t._const_widths else np.nan for t in tr],
+            "width_right": [t._wr_pts[0] if t._const_widths else np.nan for t in tr]}
+        self._per_track = CarTables(np.column_stack([np.asarray(columns[c], dtype=float) for c in CAR_COLUMNS]))
         self.constant_widths = all(t._const_widths for t in tr)
         # Width breakpoints as np.interp(period=length) pads them, every track's block shifted by
         # the lengths before it (plus 1 m) so that one sorted array serves all (searchsorted).
@@ -106,7 +127,7 @@ class TrackPool:
 
     def cars(self, track_index: np.ndarray) -> CarTables:
         """`CarTables` of cars driving the tracks ``track_index`` (indices into the pool)."""
-        return self._per_track.subset(np.asarray(track_index, dtype=np.int64))
+        return self._per_track.subset(np.asarray(track_index, dtype=np.intp))
 
     # Queries ----------------------------------------------------------------------------------
     def points(self, cars: CarTables, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,7 +140,7 @@ class TrackPool:
     def waypoints_ahead(self, cars: CarTables, s: np.ndarray, count: int, spacing: float) -> np.ndarray:
         """``(K, count, 2)`` centre-line points at ``s + j * spacing`` (m), j = 0..count-1, per car."""
         if self._kernel is not None:
-            return self._kernel.waypoints(self.coef, s, cars.inv_ds, cars.ds, cars.m, cars.offset, count, spacing)
+            return self._kernel.waypoints(self.coef, cars.table, s, count, spacing)
         x, y = self.points(cars, s[:, None] + spacing * np.arange(count)[None, :])
         out = np.empty((s.shape[0], count, 2))
         out[..., 0] = x
@@ -132,24 +153,26 @@ class TrackPool:
         k = n / np.hypot(dx, dy)
         return px - k * dy, py + k * dx, np.arctan2(dy, dx)
 
-    def project(self, cars: CarTables, x: np.ndarray, y: np.ndarray,
+    def project(self, cars: CarTables, xy: np.ndarray,
                 s_guess: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`Track.project_many` of each car's point ``(x, y)`` on its own track from ``s_guess``: (s, n, heading)."""
-        if not (np.isfinite(x).all() and np.isfinite(y).all()):
-            raise ValueError("cannot project non-finite points onto the track")
-        s0 = np.mod(s_guess, cars.length)
+        """`Track.project_many` of each car's point ``xy`` ((2, K): x and y, m) on its own track from
+        ``s_guess`` (m): (s, n, heading)."""
         if self._kernel is None:
-            newton, table = newton_many, self.coef_t
+            if not np.isfinite(xy).all():
+                raise ValueError("cannot project non-finite points onto the track")
+            length = cars.length
+            s0 = np.mod(s_guess, length)
+            s, n, head, step = newton_many(self.coef_t, xy[0], xy[1], s0, cars.inv_ds, cars.ds, cars.m, cars.offset,
+                                           length, 4)
+            bad = needs_global_search(step, n, np.abs(s - s0), length, cars.clearance, cars.max_move)
         else:
-            newton, table = self._kernel.newton, self.coef
-        s, n, head, step = newton(table, x, y, s0, cars.inv_ds, cars.ds, cars.m, cars.offset, cars.length, 4)
-        moved = np.abs(s - s0)
-        bad = (step > 1e-5) | (np.abs(n) >= cars.clearance) | (np.minimum(moved, cars.length - moved) > cars.max_move)
+            s, n, head, bad = self._kernel.project(self.coef, cars.table, xy, s_guess, 4)
         if bad.any():
             k = np.flatnonzero(bad)
-            for t in np.unique(cars.track[k]):
-                sel = k[cars.track[k] == t]
-                s[sel], n[sel], head[sel] = self.tracks[t]._project_many_global(x[sel], y[sel])
+            on = cars.track[k]
+            for t in np.unique(on):
+                sel = k[on == t]
+                s[sel], n[sel], head[sel] = self.tracks[t]._project_many_global(xy[0, sel], xy[1, sel])
         return s, n, head
 
     def widths(self, cars: CarTables, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,3 +223,11 @@ class CarsOnPool:
     def width_right(self, s: np.ndarray) -> np.ndarray:
         """Distance from the centre line to the right edge at ``s`` (m), per car."""
         return self._at(s)[1]
+
+
+def _aligned(shape: tuple[int, int], align: int = 64) -> np.ndarray:
+    """A zeroed float64 array of ``shape`` whose data starts on an ``align``-byte boundary."""
+    size = shape[0] * shape[1]
+    buf = np.zeros(size + align // 8)
+    start = (-buf.ctypes.data % align) // 8
+    return buf[start:start + size].reshape(shape)

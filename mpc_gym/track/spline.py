@@ -8,10 +8,13 @@ parsing is in :mod:`.formats`. Conventions and input rules: see :mod:`mpc_gym.tr
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 import os
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from types import SimpleNamespace
+from typing import Any, Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline, splev, splprep
@@ -372,8 +375,7 @@ class Track:
             return self._project_many_global(x, y)
         s0 = np.mod(np.asarray(s_guess, dtype=float).reshape(-1), self.length)
         s, n, head, step = self._newton_many(x, y, s0, 4)
-        moved = np.abs(s - s0)
-        bad = (step > 1e-5) | (np.abs(n) >= self.clearance) | (np.minimum(moved, self.length - moved) > self._max_move)
+        bad = needs_global_search(step, n, np.abs(s - s0), self.length, self.clearance, self._max_move)
         if bad.any():
             k = np.flatnonzero(bad)
             s[k], n[k], head[k] = self._project_many_global(x[k], y[k])
@@ -564,13 +566,15 @@ def cubic_xy(c: Sequence[Any], t: Any) -> tuple[Any, Any]:
     return ((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0
 
 
-def newton_update(c: Sequence[Any], t: Any, x: Any, y: Any, fmax: Callable[[Any, Any], Any]) -> tuple:
+def newton_update(c: Sequence[Any], t: Any, x: Any, y: Any, ops: Any = None) -> tuple:
     """One Newton step for the foot point of ``(x, y)`` on the segment cubics ``c`` (all 14 columns) at ``t``.
 
     Returns (step to subtract from s (m), ex, ey (curve point minus the point, m), dx, dy (tangent,
     d/ds), tt = dx^2 + dy^2). Full Newton where the squared distance is convex, a Gauss-Newton-like
-    step where it is not (points beyond the centre of curvature). ``fmax`` is the namespace's maximum.
+    step where it is not (points beyond the centre of curvature). ``ops``: the math namespace
+    (`NUMPY_MATH` by default; `mpc_gym.track.kernel` passes CasADi's).
     """
+    ops = NUMPY_MATH if ops is None else ops
     x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5, x6, y6 = c
     ex = ((x3 * t + x2) * t + x1) * t + x0 - x
     ey = ((y3 * t + y2) * t + y1) * t + y0 - y
@@ -578,17 +582,33 @@ def newton_update(c: Sequence[Any], t: Any, x: Any, y: Any, fmax: Callable[[Any,
     dy = (y5 * t + y4) * t + y1
     tt = dx * dx + dy * dy
     h = tt + ex * (x6 * t + x4) + ey * (y6 * t + y4)
-    step = (ex * dx + ey * dy) / fmax(h, 0.5 * tt)
+    step = (ex * dx + ey * dy) / ops.fmax(h, 0.5 * tt)
     return step, ex, ey, dx, dy, tt
 
 
-def lateral_offset(ex: Any, ey: Any, dx: Any, dy: Any, tt: Any, sqrt: Callable[[Any], Any]) -> Any:
+def lateral_offset(ex: Any, ey: Any, dx: Any, dy: Any, tt: Any, ops: Any = None) -> Any:
     """Signed distance (m, positive left of the tangent) of the point from its foot point, from `newton_update`'s terms."""
-    return (ex * dy - ey * dx) / sqrt(tt)
+    return (ex * dy - ey * dx) / (NUMPY_MATH if ops is None else ops).sqrt(tt)
+
+
+def needs_global_search(step: Any, n: Any, moved: Any, length: Any, clearance: Any, max_move: Any,
+                        ops: Any = None) -> Any:
+    """Where a warm-started projection is not trusted (then it is redone from the nearest table point).
+
+    Newton has not converged (last ``step`` above `NEWTON_STOP`, m), the foot point is not unique
+    (``|n|`` beyond the track's ``clearance``, m), or it moved farther than ``max_move`` (m) from the
+    guess along the loop (``moved`` = |s - guess| in [0, length), m).
+    """
+    ops = NUMPY_MATH if ops is None else ops
+    return ops.any_of(step > NEWTON_STOP, ops.fabs(n) >= clearance, ops.fmin(moved, length - moved) > max_move)
 
 
 NEWTON_STOP = 1e-5
 """The batched Newton iterations stop once every step is below this, m."""
+
+NUMPY_MATH = SimpleNamespace(fmax=np.maximum, fmin=np.minimum, fabs=np.abs, sqrt=np.sqrt,
+                             any_of=lambda *masks: functools.reduce(operator.or_, masks))
+"""The math the batched spline functions use, for NumPy arrays (`mpc_gym.track.kernel` has CasADi's)."""
 
 
 def newton_many(coef_t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray,
@@ -602,12 +622,12 @@ def newton_many(coef_t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
     """
     for _ in range(max_iter):
         i, t = segments(s, inv_ds, ds, m, offset)
-        step, ex, ey, dx, dy, tt = newton_update(coef_t.take(i, axis=1), t, x, y, np.maximum)
+        step, ex, ey, dx, dy, tt = newton_update(coef_t.take(i, axis=1), t, x, y)
         s = s - step
         step = np.abs(step)
         if step.max() < NEWTON_STOP:
             break
-    n = lateral_offset(ex, ey, dx, dy, tt, np.sqrt)
+    n = lateral_offset(ex, ey, dx, dy, tt)
     s = np.mod(s, length)
     s[s >= length] = 0.0  # -1e-17 mod length rounds to length
     return s, n, np.arctan2(dy, dx), step
