@@ -37,9 +37,10 @@ def substep(plant: str, state: Sequence[Any], steer: Any, throttle: Any, dt: flo
 
 
 def _physics_source(plant: str, p: VehicleParams, dt: float) -> str:
-    """C of ``physics(n, substeps, state, steer, throttle)``: ``substeps`` of `substep` for ``n`` cars.
+    """C of ``physics(n, substeps, state, steer, ...)``: ``substeps`` of `substep` for ``n`` cars.
 
-    ``state`` is (d, n) component-major, updated in place; ``steer``/``throttle`` (substeps, n)."""
+    ``state`` is (d, n) component-major, updated in place; ``steer``/``throttle`` (substeps, n) given
+    by pointer and strides."""
     import casadi as ca
 
     d = len(STATE_NAMES[plant])
@@ -58,22 +59,24 @@ def _physics_source(plant: str, p: VehicleParams, dt: float) -> str:
 #include <math.h>
 {vector_math_declarations(used)}
 
-__attribute__((noinline)) static void substep_all(long n, {comps}, const double* restrict steer,
-                                                  const double* restrict throttle) {{
+__attribute__((noinline)) static void substep_all(long n, {comps}, const double* restrict steer, long steer_i,
+                                                  const double* restrict throttle, long throttle_i) {{
     #pragma omp simd
     for (long i = 0; i < n; ++i) {{
         double {work};
         double {ys};
         {load}
-        const double u0 = steer[i], u1 = throttle[i];
+        const double u0 = steer[i * steer_i], u1 = throttle[i * throttle_i];
         {inner}
         {store}
     }}
 }}
 
-void physics(long n, long substeps, double* state, const double* steer, const double* throttle) {{
+/* steer/throttle: element (k, i) at [k * _k + i * _i] (strides in doubles: views need no copy). */
+void physics(long n, long substeps, double* state, const double* steer, long steer_k, long steer_i,
+             const double* throttle, long throttle_k, long throttle_i) {{
     for (long k = 0; k < substeps; ++k)
-        substep_all(n, {args}, steer + k * n, throttle + k * n);
+        substep_all(n, {args}, steer + k * steer_k, steer_i, throttle + k * throttle_k, throttle_i);
 }}
 """
 
@@ -104,11 +107,23 @@ class PhysicsKernel:
                 s = substep(self.plant, s, steer[k], throttle[k], self.dt, self.vehicle, NUMPY_OPS)
             return np.stack(s)
         out = np.array(state, dtype=np.float64, order="C")
-        steer = np.ascontiguousarray(steer, dtype=np.float64)
-        throttle = np.ascontiguousarray(throttle, dtype=np.float64)
-        n = out.shape[1]
-        self._fn(n, steer.shape[0], out.ctypes.data, steer.ctypes.data, throttle.ctypes.data)
+        steer, throttle = _doubles(steer), _doubles(throttle)
+        (sk, si), (tk, ti) = (_strides(steer), _strides(throttle))
+        self._fn(out.shape[1], steer.shape[0], out.ctypes.data, steer.ctypes.data, sk, si, throttle.ctypes.data, tk, ti)
         return out
+
+
+def _doubles(a: np.ndarray) -> np.ndarray:
+    """``a`` as float64 with strides that are whole doubles (a view when it already is one)."""
+    a = np.asarray(a)
+    if a.dtype != np.float64 or any(st % 8 for st in a.strides):
+        a = np.ascontiguousarray(a, dtype=np.float64)
+    return a
+
+
+def _strides(a: np.ndarray) -> tuple[int, int]:
+    """The strides of the 2-d float64 array ``a`` in doubles."""
+    return a.strides[0] // 8, a.strides[1] // 8
 
 
 _compiled_cache: dict[tuple[str, VehicleParams, float], tuple[Callable[..., None] | None, str]] = {}
@@ -123,7 +138,8 @@ def _compiled(plant: str, vehicle: VehicleParams, dt: float) -> tuple[Callable[.
         fn = None
         if lib is not None:
             fn = lib.physics
-            fn.argtypes = [ctypes.c_long, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+            long, ptr = ctypes.c_long, ctypes.c_void_p
+            fn.argtypes = [long, long, ptr, ptr, long, long, ptr, long, long]
             fn.restype = None
         _compiled_cache[key] = (fn, mode)
     return _compiled_cache[key]

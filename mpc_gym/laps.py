@@ -61,6 +61,10 @@ class LapTimer:
 
     def _per_car(self, value: float | np.ndarray, name: str, rows: np.ndarray | None = None) -> np.ndarray:
         size = self.num_cars if rows is None else rows.size
+        if type(value) is np.ndarray and value.shape == (size,):  # the batched sim's resets: one copy
+            return value.astype(float)
+        if type(value) is float:
+            return np.full(size, value)
         try:
             return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
         except ValueError:

@@ -48,6 +48,27 @@ def test_batched_matches_single_env_over_a_long_rollout(plant):
     assert alive.all(), "the test drives should stay on the track for the whole rollout"
 
 
+def test_a_mixed_pool_matches_single_envs_on_each_track():
+    """Cars on three tracks at once (one whose widths vary along it): each is its track's single env (1e-9)."""
+    tracks, cars, steps = ["lakeside", "Austin", "random:3"], 3, 200
+    sim = BatchedTrackSim(cars, tracks, plant="dynamic", delay=0.1, randomize_start=False)
+    obs_b = sim.reset(options=STARTS)
+    singles = [TrackFollowEnv(t, plant="dynamic", delay=0.1) for t in tracks]
+    obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
+    for k in range(steps):
+        for i in range(cars):
+            for key in obs_s[i]:
+                np.testing.assert_allclose(obs_b[key][i], obs_s[i][key], rtol=0, atol=1e-9, err_msg=f"{key} step {k}")
+        actions = follow(obs_b, k)
+        obs_b, rew_b, term_b, trunc_b, info_b = sim.step(actions)
+        for i in range(cars):
+            obs_s[i], rew, term, trunc, info = singles[i].step(actions[i])
+            assert rew_b[i] == pytest.approx(rew, abs=1e-9)
+            assert term_b[i] == term and trunc_b[i] == trunc
+            assert info_b["lap"][i] == info["lap"]
+        assert not (term_b | trunc_b).any(), "the test drives should stay on their tracks"
+
+
 def test_partial_reset_only_touches_masked_cars():
     sim = BatchedTrackSim(4, "circle", plant="dynamic", seed=0)
     sim.reset()
