@@ -275,14 +275,16 @@ class BatchedTrackSim:
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError("actions must be finite (no NaN/inf)")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip for finite values, without its wrapper
         delta_cmd = a - self.command
         self.command = a
         steers = self._steer_line.feed(a[:, 0], self.substeps)
         throttles = self._throttle_line.feed(a[:, 1], self.substeps)
         self._set_state(self.physics(self._state, steers, throttles))
         state = self.state
-        self.applied = np.stack([steers[-1], throttles[-1]], axis=1)
+        applied = np.empty((self.num_envs, 2))
+        applied[:, 0], applied[:, 1] = steers[-1], throttles[-1]
+        self.applied = applied
 
         t_prev = self.time
         self.time = t_prev + self.control_dt
@@ -337,7 +339,7 @@ class BatchedTrackSim:
         self._last_waypoints = waypoints
         return {
             "waypoints": waypoints,
-            "pose": np.stack([st[0], st[1], st[2]], axis=1),
+            "pose": self._state[:3].T.copy(),
             "speed": st[3][:, None].copy(),
             "steering": self.applied[:, :1].copy(),
             "throttle": self.applied[:, 1:].copy(),

@@ -128,6 +128,8 @@ def test_compiled_track_queries_are_the_numpy_ones(pool_and_cars):
     assert pool._kernel is not None and reference._kernel is None
     np.testing.assert_allclose(pool.waypoints_ahead(cars, s, 20, 5.0), reference.waypoints_ahead(cars, s, 20, 5.0),
                                rtol=0, atol=1e-12)
+    for a, b in zip(pool.widths(cars, s - 1e4), reference.widths(cars, s - 1e4)):  # (any s: wrapped)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
     x, y, _ = pool.position(cars, s, rng.uniform(-2, 2, s.size))
     xy = np.stack([x, y]) + rng.normal(0, 0.3, (2, s.size))
     guess = s + rng.normal(0, 1.0, s.size)

@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from .kernel import CAR_COLUMNS, ROW, TrackKernel
-from .spline import Track, cubic_frames, cubic_points, needs_global_search, newton_many
+from .spline import Track, cubic_frames, cubic_points, interp_linear, needs_global_search, newton_many
 
 __all__ = ["TrackPool", "CarTables", "CarsOnPool", "CAR_COLUMNS"]
 
@@ -102,7 +102,9 @@ class TrackPool:
             "inv_ds": [t._inv_ds for t in tr], "length": [t.length for t in tr],
             "clearance": [t.clearance for t in tr], "max_move": [t._max_move for t in tr],
             "width_left": [t._wl_pts[0] if t._const_widths else np.nan for t in tr],
-            "width_right": [t._wr_pts[0] if t._const_widths else np.nan for t in tr]}
+            "width_right": [t._wr_pts[0] if t._const_widths else np.nan for t in tr],
+            "w_offset": np.concatenate([[0], np.cumsum([len(t._w_s) + 2 for t in tr])[:-1]]),
+            "w_count": [len(t._w_s) + 2 for t in tr]}
         self._per_track = CarTables(np.column_stack([np.asarray(columns[c], dtype=float) for c in CAR_COLUMNS]))
         self.constant_widths = all(t._const_widths for t in tr)
         # Width breakpoints as np.interp(period=length) pads them, every track's block shifted by
@@ -124,6 +126,10 @@ class TrackPool:
         with np.errstate(divide="ignore", invalid="ignore"):
             self._slope_left = np.append(np.diff(self._w_left) / dx, 0.0)
             self._slope_right = np.append(np.diff(self._w_right) / dx, 0.0)
+        self.width_table = np.ascontiguousarray(np.column_stack([self._w_x, self._w_left, self._w_right,
+                                                                 self._slope_left, self._slope_right]))
+        """Every track's width breakpoints (rows of x (m, local), left, right (m), their slopes), padded as
+        ``np.interp(period=length)`` pads them; car rows name their block (``w_offset``, ``w_count``)."""
 
     def cars(self, track_index: np.ndarray) -> CarTables:
         """`CarTables` of cars driving the tracks ``track_index`` (indices into the pool)."""
@@ -179,11 +185,12 @@ class TrackPool:
         """Left and right widths (m) at arc lengths ``s`` (m) of the cars' tracks."""
         if self.constant_widths:
             return cars.width_left, cars.width_right
+        if self._kernel is not None:
+            return self._kernel.widths(self.width_table, cars.table, s)
         x = np.mod(s, cars.length)
         j = np.searchsorted(self._w_key, x + self._w_shift[cars.track], side="right") - 1
-        d = x - self._w_x[j]
-        left = self._slope_left[j] * d + self._w_left[j]
-        right = self._slope_right[j] * d + self._w_right[j]
+        left = interp_linear(x, self._w_x[j], self._w_left[j], self._slope_left[j])
+        right = interp_linear(x, self._w_x[j], self._w_right[j], self._slope_right[j])
         const = ~np.isnan(cars.width_left)
         if const.any():
             left = np.where(const, cars.width_left, left)

@@ -611,6 +611,11 @@ NUMPY_MATH = SimpleNamespace(fmax=np.maximum, fmin=np.minimum, fabs=np.abs, sqrt
 """The math the batched spline functions use, for NumPy arrays (`mpc_gym.track.kernel` has CasADi's)."""
 
 
+def interp_linear(x: Any, x0: Any, f0: Any, slope: Any) -> Any:
+    """The line through ``(x0, f0)`` with ``slope`` at ``x``: ``np.interp``'s formula between two breakpoints."""
+    return slope * (x - x0) + f0
+
+
 def newton_many(coef_t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray,
                 ds: float | np.ndarray, m: int | np.ndarray, offset: int | np.ndarray,
                 length: float | np.ndarray, max_iter: int) -> tuple[np.ndarray, ...]:
