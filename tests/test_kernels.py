@@ -177,3 +177,22 @@ def test_without_a_compiler_everything_runs_in_numpy(monkeypatch):
     np.testing.assert_array_equal(obs_a["waypoints"], obs_b["waypoints"])
     _, reward, *_ = sim.step(np.tile([0.1, 0.5], (4, 1)))
     assert reward.shape == (4,) and np.isfinite(reward).all()
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_replacing_tracks_keeps_every_slot_answering_as_its_track(compiled):
+    """`replace` writes the new track at the table's free end and compacts the table when it is full."""
+    tracks = [make_track(t) for t in ["lakeside", "Austin", "random:3"]]
+    pool = TrackPool(tracks, compiled=compiled)
+    capacity = pool.coef.shape[0]
+    s = np.array([10.0, 50.0, 70.0, 5.0])
+    for seed in range(12):
+        new = make_track(f"random:{100 + seed}")
+        pool.replace(1, new)
+        cars = pool.cars(np.array([0, 1, 2, 1]))
+        wp = pool.waypoints_ahead(cars, s, 5, 5.0)
+        np.testing.assert_allclose(wp[1], new.waypoints_ahead(50.0, 5, 5.0), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(wp[2], tracks[2].waypoints_ahead(70.0, 5, 5.0), rtol=0, atol=1e-9)
+        x, y, _ = pool.position(cars, s, np.zeros(4))
+        np.testing.assert_allclose([x[3], y[3]], new.position(5.0), rtol=0, atol=1e-9)
+    assert pool._used <= pool.coef.shape[0] and pool.coef.shape[0] != capacity  # compacted at least once

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .kernel import CAR_COLUMNS, ROW, TrackKernel
+from .kernel import CAR_COLUMNS, COLUMNS, ROW, TrackKernel
 from .spline import Track, cubic_frames, cubic_points, interp_linear, needs_global_search, newton_many
 
 __all__ = ["TrackPool", "CarTables", "CarsOnPool", "CAR_COLUMNS"]
@@ -84,19 +84,42 @@ class TrackPool:
         self._stack()
 
     def replace(self, k: int, track: Track) -> None:
-        """Put ``track`` in slot ``k`` (cars' `CarTables` must be rebuilt with `cars`)."""
+        """Put ``track`` in slot ``k`` (cars' `CarTables` must be rebuilt with `cars`).
+
+        The new track's segments go to the free end of the table (the old block is left unused), so
+        a replacement costs the new track's rows, not the pool's; the table is compacted when full.
+        """
         self.tracks[k] = track
-        self._stack()
+        if self._used + track._m > self.coef.shape[0]:
+            self._stack()
+        else:
+            self._offsets[k] = self._append(track)
+            self._constants()
 
     def _stack(self) -> None:
+        total = sum(t._m for t in self.tracks)
+        self.coef = _aligned((total + total // 2, ROW))
+        """The stacked segment table, segment-major (rows: segments, 16 columns: the 14 coefficients of
+        `Track`'s ``_coef``, padded), 64-byte aligned: the compiled loops read a segment from two cache
+        lines (its point from one). Half as many rows again are free for `replace`."""
+        self.coef_t = self.coef[:, :COLUMNS].T
+        """The same table column-major (a view): the NumPy functions' layout."""
+        self._used = 0
+        self._offsets = [self._append(t) for t in self.tracks]
+        self._constants()
+
+    def _append(self, track: Track) -> int:
+        """Copy ``track``'s segments to the free end of the table; return their first row."""
+        start = self._used
+        self.coef[start:start + track._m, :COLUMNS] = track._coef
+        self._used = start + track._m
+        return start
+
+    def _constants(self) -> None:
+        """The per-track rows of `CarTables` and the width breakpoints, from the tracks and their offsets."""
         tr = self.tracks
         m = np.array([t._m for t in tr])
-        self.coef_t = np.ascontiguousarray(np.concatenate([t._coef_t for t in tr], axis=1))
-        self.coef = _aligned((self.coef_t.shape[1], ROW))
-        """The stacked table segment-major (segments, 16: the 14 coefficients, padded), 64-byte aligned:
-        the compiled loops read a segment from two cache lines (its point from one)."""
-        self.coef[:, :self.coef_t.shape[0]] = self.coef_t.T
-        offset = np.concatenate([[0], np.cumsum(m)[:-1]])
+        offset = np.array(self._offsets)
         columns = {
             "track": np.arange(len(tr)), "offset": offset, "m": m, "ds": [t._ds for t in tr],
             "inv_ds": [t._inv_ds for t in tr], "length": [t.length for t in tr],
