@@ -3,17 +3,19 @@
 `PhysicsKernel` advances ``n`` cars by ``substeps`` physics steps in one call. Its C is not
 written by hand: the plant's step function (`mpc_gym.vehicle.PLANTS`, the very function the
 single env runs in floats and the MPC differentiates) is evaluated once on CasADi symbols, and
-the resulting expression graph is printed as straight-line C (:func:`c_statements`) inside a
-loop over the cars that the compiler vectorises (``#pragma omp simd``; glibc's vector math,
+the resulting expression graph is printed as straight-line C (`mpc_gym.codegen.c_statements`)
+inside a loop over the cars that the compiler vectorises (``#pragma omp simd``; glibc's vector math,
 libmvec, evaluates sin/cos/atan four or eight cars at a time). The library is built once and
 cached by `mpc_gym.native` (verified before every load). Where no compiler works the kernel
 runs the same step function in NumPy (`NUMPY_OPS`), the reference the compiled form is tested
 against (1e-9; in practice they differ by a few ulp).
 
 Why this and not numba: the model is already written once against a math namespace and CasADi
-is already a dependency; the generated loop needs no new package, no JIT warm-up per process
-and no pickled cache. A NumPy step costs ~50 array operations per physics step (10 per control
-step): the kernel replaces ~500 calls by one.
+is already a dependency, so the C is derived from the one model with no new package; numba would
+need the model rewritten in a form it compiles (no namespace objects, no dataclass of parameters),
+a JIT warm-up in every process (tests, subprocess envs) or its pickled cache (code loaded from a
+data file), and it trails NumPy releases. A NumPy control period of the dynamic plant is ~500
+array operations (10 physics steps of ~50); the kernel is one call, vectorised across cars.
 """
 
 from __future__ import annotations

@@ -1,10 +1,18 @@
 """The batched simulation: many cars in NumPy, the same physics as the single environment.
 
 `BatchedTrackSim` steps ``num_envs`` independent cars at once with the very functions of
-`mpc_gym.vehicle` (evaluated with `NUMPY_OPS` instead of `SCALAR_OPS`), the same delay line
-semantics, projection, rewards and episode ends as `TrackFollowEnv`. Observations are the single
-environment's dictionary with a leading batch axis. Cars may drive different tracks (a pool);
-a car draws a new track from the pool at each reset when ``resample_tracks`` is on.
+`mpc_gym.vehicle`, the same delay line semantics, projection, rewards and episode ends as
+`TrackFollowEnv`. Observations are the single environment's dictionary with a leading batch axis.
+Cars may drive different tracks (a pool); a car draws a new track from the pool at each reset
+when ``resample_tracks`` is on.
+
+Where the time goes, and why it does not grow with the pool: a control period's physics steps
+run as one compiled loop generated from the vehicle model (`mpc_gym.kernels.PhysicsKernel`), and
+every track's spline tables are stacked in one `mpc_gym.track.pool.TrackPool` (one row of track
+constants per car, `CarTables`), whose waypoint, projection and width queries are compiled loops
+generated from `mpc_gym.track.spline`'s functions. A step is then a few dozen array operations
+whatever the number of tracks; a reset of a few cars costs a few cars' work. ``compiled=False``
+(or no C compiler) runs the same functions in NumPy, equal to rounding.
 
 The actuation delay is one value for every car or per car: ``delay`` may be a sequence of
 ``num_envs`` values, and with ``delay_choices`` each car draws its delay from those values (from

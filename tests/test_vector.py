@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import pytest
 
@@ -23,18 +25,20 @@ def follow(obs: dict[str, np.ndarray], k: int) -> np.ndarray:
     return np.stack([steer, throttle], axis=1).astype(np.float32)  # the action space is float32
 
 
-@pytest.mark.parametrize("plant", ["kinematic", "dynamic"])
-def test_batched_matches_single_env_over_a_long_rollout(plant):
-    cars, steps = 3, 400
-    sim = BatchedTrackSim(cars, "lakeside", plant=plant, delay=0.1, randomize_start=False)
+def drive_side_by_side(sim: BatchedTrackSim, singles: list[TrackFollowEnv], steps: int,
+                       check: Callable[[int, int], None] | None = None) -> np.ndarray:
+    """Drive car i of ``sim`` and ``singles[i]`` with the same actions from `STARTS`, comparing observations,
+    rewards, episode ends, cte and laps at 1e-9 while each lives (``check(step, car)`` adds checks);
+    returns which cars are still alive."""
     obs_b = sim.reset(options=STARTS)
-    singles = [TrackFollowEnv("lakeside", plant=plant, delay=0.1) for _ in range(cars)]
     obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
-    alive = np.ones(cars, dtype=bool)
+    alive = np.ones(len(singles), dtype=bool)
     for k in range(steps):
         for i in np.flatnonzero(alive):
             for key in obs_s[i]:
                 np.testing.assert_allclose(obs_b[key][i], obs_s[i][key], rtol=0, atol=1e-9, err_msg=f"{key} step {k}")
+            if check is not None:
+                check(k, i)
         actions = follow(obs_b, k)
         obs_b, rew_b, term_b, trunc_b, info_b = sim.step(actions)
         for i in np.flatnonzero(alive):
@@ -45,28 +49,22 @@ def test_batched_matches_single_env_over_a_long_rollout(plant):
             assert info_b["lap"][i] == info["lap"]
             if term or trunc:
                 alive[i] = False
-    assert alive.all(), "the test drives should stay on the track for the whole rollout"
+    return alive
+
+
+@pytest.mark.parametrize("plant", ["kinematic", "dynamic"])
+def test_batched_matches_single_env_over_a_long_rollout(plant):
+    sim = BatchedTrackSim(3, "lakeside", plant=plant, delay=0.1, randomize_start=False)
+    singles = [TrackFollowEnv("lakeside", plant=plant, delay=0.1) for _ in range(3)]
+    assert drive_side_by_side(sim, singles, 400).all(), "the test drives should stay on the track for the whole rollout"
 
 
 def test_a_mixed_pool_matches_single_envs_on_each_track():
     """Cars on three tracks at once (one whose widths vary along it): each is its track's single env (1e-9)."""
-    tracks, cars, steps = ["lakeside", "Austin", "random:3"], 3, 200
-    sim = BatchedTrackSim(cars, tracks, plant="dynamic", delay=0.1, randomize_start=False)
-    obs_b = sim.reset(options=STARTS)
+    tracks = ["lakeside", "Austin", "random:3"]
+    sim = BatchedTrackSim(3, tracks, plant="dynamic", delay=0.1, randomize_start=False)
     singles = [TrackFollowEnv(t, plant="dynamic", delay=0.1) for t in tracks]
-    obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
-    for k in range(steps):
-        for i in range(cars):
-            for key in obs_s[i]:
-                np.testing.assert_allclose(obs_b[key][i], obs_s[i][key], rtol=0, atol=1e-9, err_msg=f"{key} step {k}")
-        actions = follow(obs_b, k)
-        obs_b, rew_b, term_b, trunc_b, info_b = sim.step(actions)
-        for i in range(cars):
-            obs_s[i], rew, term, trunc, info = singles[i].step(actions[i])
-            assert rew_b[i] == pytest.approx(rew, abs=1e-9)
-            assert term_b[i] == term and trunc_b[i] == trunc
-            assert info_b["lap"][i] == info["lap"]
-        assert not (term_b | trunc_b).any(), "the test drives should stay on their tracks"
+    assert drive_side_by_side(sim, singles, 200).all(), "the test drives should stay on their tracks"
 
 
 def test_partial_reset_only_touches_masked_cars():
@@ -106,28 +104,19 @@ def test_bad_batched_actions():
 
 def test_per_car_delays_match_single_envs_with_those_delays():
     delays = [0.0, 0.1, 0.25]
-    cars, steps = 3, 150
-    sim = BatchedTrackSim(cars, "lakeside", plant="dynamic", delay=delays, randomize_start=False)
+    sim = BatchedTrackSim(3, "lakeside", plant="dynamic", delay=delays, randomize_start=False)
     np.testing.assert_allclose(sim.delays, delays)
     assert sim.delay == pytest.approx(0.25)
-    obs_b = sim.reset(options=STARTS)
     singles = [TrackFollowEnv("lakeside", plant="dynamic", delay=d) for d in delays]
-    obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
-    for k in range(steps):
-        for i in range(cars):
-            for key in obs_s[i]:
-                np.testing.assert_allclose(obs_b[key][i], obs_s[i][key], rtol=0, atol=1e-9, err_msg=f"{key} step {k}")
-            lag = round(delays[i] / sim.physics_dt)
-            pend = sim.pending_commands[i]
-            assert np.all(pend[: pend.shape[0] - lag] == 0.0)
-            single = np.stack([singles[i]._steer_line.pending, singles[i]._throttle_line.pending], axis=1).reshape(lag, 2)
-            np.testing.assert_array_equal(pend[pend.shape[0] - lag:], single)
-        actions = follow(obs_b, k)
-        obs_b, rew_b, term_b, trunc_b, info_b = sim.step(actions)
-        for i in range(cars):
-            obs_s[i], rew, term, trunc, info = singles[i].step(actions[i])
-            assert rew_b[i] == pytest.approx(rew, abs=1e-9)
-            assert term_b[i] == term and trunc_b[i] == trunc
+
+    def same_pending(k: int, i: int) -> None:
+        lag = round(delays[i] / sim.physics_dt)
+        pend = sim.pending_commands[i]
+        assert np.all(pend[: pend.shape[0] - lag] == 0.0)
+        single = np.stack([singles[i]._steer_line.pending, singles[i]._throttle_line.pending], axis=1).reshape(lag, 2)
+        np.testing.assert_array_equal(pend[pend.shape[0] - lag:], single)
+
+    assert drive_side_by_side(sim, singles, 150, same_pending).all()
 
 
 def test_delay_choices_are_drawn_per_car_at_reset():

@@ -2,11 +2,13 @@
 
 The batched simulation drives cars on several tracks at once. Looping over the tracks costs a
 few dozen array operations per track and step; instead `TrackPool` concatenates the tracks'
-spline segment tables (`Track`'s ``_coef_t`` columns, one block per track) and their width
+spline segment tables (`Track`'s ``_coef`` rows, one block per track) and their width
 breakpoints, and `CarTables` holds, per car, where its track's block starts and its track's
 constants (knot spacing, segment count, length, clearance, ...). A query on ``K`` cars is then
 the one-track computation (`mpc_gym.track.spline.cubic_points`, `newton_many`, ...) with per-car
-parameters: its cost does not depend on how many tracks the cars drive.
+parameters: its cost does not depend on how many tracks the cars drive (beyond the cache misses of
+a larger table). With a C compiler the queries run as the compiled loops of
+`mpc_gym.track.kernel` (generated from the same spline functions), else in NumPy.
 
 Results agree with the cars' own `Track` queries to rounding (the same arithmetic, operation for
 operation, except that periodic width interpolation runs on the concatenated breakpoints).
