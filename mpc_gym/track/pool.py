@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from .kernel import CAR_COLUMNS, COLUMNS, ROW, TrackKernel
-from .spline import Track, cubic_frames, cubic_points, interp_linear, needs_global_search, newton_many
+from .spline import SegmentRows, Track, cubic_frames, cubic_points, interp_linear, needs_global_search, newton_many
 
 __all__ = ["TrackPool", "CarTables", "CarsOnPool", "CAR_COLUMNS"]
 
@@ -104,8 +104,8 @@ class TrackPool:
         """The stacked segment table, segment-major (rows: segments, 16 columns: the 14 coefficients of
         `Track`'s ``_coef``, padded), 64-byte aligned: the compiled loops read a segment from two cache
         lines (its point from one). Half as many rows again are free for `replace`."""
-        self.coef_t = self.coef[:, :COLUMNS].T
-        """The same table column-major (a view): the NumPy functions' layout."""
+        self.coef_t = SegmentRows(self.coef)
+        """The same table for the NumPy functions (`mpc_gym.track.spline.gather` takes whole rows)."""
         self._used = 0
         self._offsets = [self._append(t) for t in self.tracks]
         self._constants()

@@ -14,7 +14,7 @@ import operator
 import os
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline, splev, splprep
@@ -537,6 +537,23 @@ def segments(s: np.ndarray, inv_ds: float | np.ndarray, ds: float | np.ndarray, 
     return i, t
 
 
+def gather(coef_t: np.ndarray | SegmentRows, i: np.ndarray, count: int) -> np.ndarray:
+    """The first ``count`` coefficients of the segments ``i``: (count, *i.shape).
+
+    ``coef_t`` is a column-major table (14, segments), or a segment-major one wrapped in `SegmentRows`
+    (a track pool's: rows of segments; gathering whole rows is then the fast way).
+    """
+    if isinstance(coef_t, SegmentRows):
+        return np.moveaxis(coef_t.table.take(i, axis=0), -1, 0)[:count]
+    return coef_t[:count].take(i, axis=1)
+
+
+class SegmentRows(NamedTuple):
+    """A segment-major coefficient table (segments, >= 14) for `gather`."""
+
+    table: np.ndarray
+
+
 def cubic_points(coef_t: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray, ds: float | np.ndarray,
                  m: int | np.ndarray, offset: int | np.ndarray = 0) -> tuple[np.ndarray, np.ndarray]:
     """Centre-line x and y (m) at the arc lengths ``s``.
@@ -545,14 +562,14 @@ def cubic_points(coef_t: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray, 
     broadcasting of (K, 2) temporaries.
     """
     i, t = segments(s, inv_ds, ds, m, offset)
-    return cubic_xy(coef_t[:8].take(i, axis=1), t)
+    return cubic_xy(gather(coef_t, i, 8), t)
 
 
 def cubic_frames(coef_t: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray, ds: float | np.ndarray,
                  m: int | np.ndarray, offset: int | np.ndarray = 0) -> tuple[np.ndarray, ...]:
     """Centre-line point and derivative d/ds at ``s``: (x, y, dx, dy), m and dimensionless."""
     i, t = segments(s, inv_ds, ds, m, offset)
-    x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5 = coef_t[:12].take(i, axis=1)
+    x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5 = gather(coef_t, i, 12)
     return (((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0,
             (x5 * t + x4) * t + x1, (y5 * t + y4) * t + y1)
 
@@ -627,7 +644,7 @@ def newton_many(coef_t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
     """
     for _ in range(max_iter):
         i, t = segments(s, inv_ds, ds, m, offset)
-        step, ex, ey, dx, dy, tt = newton_update(coef_t.take(i, axis=1), t, x, y)
+        step, ex, ey, dx, dy, tt = newton_update(gather(coef_t, i, 14), t, x, y)
         s = s - step
         step = np.abs(step)
         if step.max() < NEWTON_STOP:
