@@ -80,6 +80,12 @@ class EpisodeRecord(TypedDict):
     """Largest absolute cross-track error, m."""
     off_track: bool
     """The episode terminated: the car left the track."""
+    track_limit_time: float | None
+    """Time with part of the car body over a track edge (``info["edge_margin"] < 0``), s: control
+    steps so counted times the control period (None when the env's ``info`` has no ``edge_margin``)."""
+    min_edge_margin: float | None
+    """Smallest ``info["edge_margin"]`` of the episode, m: from the car body to the nearer edge,
+    negative when over it (None without ``edge_margin`` in ``info``)."""
     stalled: bool
     """The episode ended because the car gained < 1 m along the track in the stall window."""
     completion: float
@@ -180,6 +186,8 @@ class EpisodeBook:
         if stall_time is not None and stall_time < 0:
             raise ValueError(f"stall_time must be >= 0 s or None (no stall check), got {stall_time!r}")
         self.laps = int(laps)
+        self.control_dt = float(control_dt)
+        self._unmeasured = math.nan if self.n == 1 else np.full(self.n, math.nan)  # info without edge_margin
         self.stall_steps = int(round(stall_time / control_dt)) if stall_time else 0
         self.alive = np.ones(self.n, dtype=bool)
         """Cars whose episode is still running."""
@@ -190,7 +198,7 @@ class EpisodeBook:
         self._half = 0.5 * self.length
         self._s = s0.copy()
         self._distances = [self.distance]  # after each step (index 0: the start)
-        self._steps: list[tuple[Any, ...]] = []  # per step: (live, cte, speed, lap, last lap time, time)
+        self._steps: list[tuple[Any, ...]] = []  # per step: (live, cte, speed, lap, last lap time, time, edge margin)
 
     def update(self, info: Mapping[str, Any], terminated: Any, truncated: Any) -> np.ndarray:
         """Book one step for the cars still driving; return the mask of cars still driving after it.
@@ -210,7 +218,8 @@ class EpisodeBook:
             last = info["last_lap_time"]
         else:  # the single env's info: the list of lap times so far
             last = info["lap_times"][-1] if info["lap_times"] else math.nan
-        self._steps.append((live, info["cte"], info["speed"], info["lap"], last, info["time"]))
+        self._steps.append((live, info["cte"], info["speed"], info["lap"], last, info["time"],
+                            info.get("edge_margin", self._unmeasured)))
         terminated, truncated = np.asarray(terminated, dtype=bool), np.asarray(truncated, dtype=bool)
         self.off_track = self.off_track | (live & terminated)
         k = len(self._steps)
@@ -228,9 +237,9 @@ class EpisodeBook:
             raise ValueError(f"records needs one track label per car ({self.n}), got {len(tracks)}")
         solve_ms, failures, raw = solver
         k, n = len(self._steps), self.n
-        cols = list(zip(*self._steps)) if k else [()] * 6
-        live, cte, speed, lap, last, now = (np.array(c, dtype=t).reshape(k, n) for c, t in
-                                            zip(cols, (bool, float, float, np.int64, float, float)))
+        cols = list(zip(*self._steps)) if k else [()] * 7
+        live, cte, speed, lap, last, now, margin = (np.array(c, dtype=t).reshape(k, n) for c, t in
+                                                    zip(cols, (bool, float, float, np.int64, float, float, float)))
         out: list[EpisodeRecord] = []
         for i in range(n):
             rows = live[:, i]
@@ -239,6 +248,8 @@ class EpisodeBook:
                 c, v = np.full(1, math.nan), np.full(1, math.nan)
             laps_done = np.concatenate(([0], lap[rows, i]))
             laps = [float(t) for t in last[rows, i][np.diff(laps_done) > 0]]
+            m = margin[rows, i]
+            measured = m.size > 0 and bool(np.all(np.isfinite(m)))
             out.append(EpisodeRecord(
                 track=str(tracks[i]),
                 laps_completed=int(laps_done[-1]),
@@ -249,6 +260,8 @@ class EpisodeBook:
                 rms_cte=float(np.sqrt(np.mean(c**2))),
                 max_abs_cte=float(np.max(c)),
                 off_track=bool(self.off_track[i]),
+                track_limit_time=float(np.count_nonzero(m < 0.0) * self.control_dt) if measured else None,
+                min_edge_margin=float(np.min(m)) if measured else None,
                 stalled=bool(self.stalled[i]),
                 completion=float(min(max(self.distance[i] / (self.laps * self.length[i]), 0.0), 1.0)),
                 distance=float(self.distance[i]),

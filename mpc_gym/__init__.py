@@ -13,6 +13,7 @@ in the package, e.g. ``"Spielberg"`` or ``"lake"``), ``"random:<seed>"``, a CSV 
 
 from gymnasium.envs.registration import register
 
+from .raceline import racing_line
 from .reference import reference_lap_time, speed_profile
 from .rewards import RewardWeights
 from .task import TaskSpec
@@ -31,6 +32,7 @@ __all__ = [
     "TaskSpec",
     "RewardWeights",
     "reference_lap_time",
+    "racing_line",
     "speed_profile",
     "__version__",
 ]

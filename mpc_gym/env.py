@@ -19,7 +19,7 @@ from .track import Track
 from .track_library import make_track
 from .vehicle import PLANTS, SCALAR_OPS, VehicleParams
 
-__all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle", "is_off_track", "random_starts", "default_max_time",
+__all__ = ["TrackFollowEnv", "PHYSICS_DT", "wrap_angle", "is_off_track", "edge_margin", "random_starts", "default_max_time",
            "episode_truncated", "observation_space", "action_space", "speed_bound", "START_OPTIONS",
            "reset_overrides", "check_start_on_track", "EpisodeArgs", "check_episode_args"]
 
@@ -34,6 +34,20 @@ def is_off_track(track: Track, s: float | np.ndarray, n: float | np.ndarray) -> 
     if type(n) is float:  # the single env: plain floats, fast
         return bool(n > track.width_left(s)) if n >= 0.0 else bool(-n > track.width_right(s))
     return np.where(n >= 0.0, n > track.width_left(s), -n > track.width_right(s))
+
+
+def edge_margin(track: Track, s: float | np.ndarray, n: float | np.ndarray,
+                half_width: float) -> float | np.ndarray:
+    """Distance from the car body to the nearer track edge, m: negative when part of the car is over it.
+
+    ``s`` (m) the car's station, ``n`` (m, positive left) its reference point's lateral offset,
+    ``half_width`` (m) half the body width (``VehicleParams.width / 2``): the body spans
+    ``n +- half_width`` across the road. Floats in, a float out; arrays in, an array out.
+    """
+    if type(n) is float:  # the single env: plain floats, fast
+        return min(track.width_left(s) - n, track.width_right(s) + n) - half_width
+    margin = np.minimum(track.width_left(s) - n, track.width_right(s) + n) - half_width
+    return float(margin) if np.ndim(margin) == 0 else margin
 
 
 def random_starts(rng: np.random.Generator, length: np.ndarray, half_width: Callable[[np.ndarray], np.ndarray],
@@ -263,7 +277,9 @@ class TrackFollowEnv(gym.Env):
     ## Info
     `s` (m), `cte` (m, positive left), `epsi` (rad), `speed` (m/s), `lap` (completed laps),
     `lap_times` (s, from the first start-line crossing, interpolated within the step),
-    `off_track` (bool), `time` (s), `rewards` (dict).
+    `off_track` (bool), `edge_margin` (m, from the car body, half its width either side of the
+    reference point, to the nearer track edge; negative when part of the car is over it: see
+    `edge_margin`), `time` (s), `rewards` (dict).
 
     ## Arguments
     `track` (built-in name, CSV path, "random:<seed>" or `Track`; default "lakeside"),
@@ -509,6 +525,7 @@ class TrackFollowEnv(gym.Env):
             "lap": int(self._lap_timer.laps[0]),
             "lap_times": list(self._lap_timer.lap_times[0]),
             "off_track": off_track,
+            "edge_margin": edge_margin(self.track, self._s, self._n, 0.5 * self.vehicle.width),
             "time": self._time,
             "rewards": rewards,
         }

@@ -13,8 +13,9 @@ The yardstick every lap time in the project is compared with. For a car with par
 
 Lap time is ``integral ds / v`` with constant acceleration within each step (``2 ds / (v_i + v_j)``).
 
-It follows the centre line, so it is not a strict bound (a racing line cuts corners and is
-faster) but a figure of what the car can do there. Simplifications: the ellipse bounds the net
+By default it follows the centre line, so it is not a strict bound (a racing line cuts corners
+and is faster) but a figure of what the car can do there; ``reference_lap_time(..., line="racing")``
+times the same profile along the car's racing line (:mod:`mpc_gym.raceline`). Simplifications: the ellipse bounds the net
 acceleration (as the dynamic plant's friction ellipse does), so at the cornering limit the drive
 that balances drag is taken as free (a car on a circle at ``sqrt(mu g R)`` keeps its speed) and
 hard braking at high speed, where drag adds to the brakes, is capped at ``mu g``; load transfer
@@ -30,7 +31,7 @@ import numpy as np
 from .track import Track
 from .vehicle import VehicleParams
 
-__all__ = ["speed_profile", "reference_lap_time"]
+__all__ = ["speed_profile", "reference_lap_time", "LINES"]
 
 
 def _accel_step(w: float, kappa: float, h: float, a_max: float, drag: float, resist: float,
@@ -92,8 +93,25 @@ def speed_profile(track: Track, vehicle: VehicleParams | None = None,
     return s, np.sqrt(np.asarray(w))
 
 
-def reference_lap_time(track: Track, vehicle: VehicleParams | None = None, ds: float = 1.0) -> float:
-    """Lap time (s) of :func:`speed_profile` on ``track`` for ``vehicle`` (default car)."""
+LINES = ("centre", "racing")
+"""The lines :func:`reference_lap_time` can time: the track's centre line, or its racing line
+(:func:`mpc_gym.raceline.racing_line` for the same car, default margin)."""
+
+
+def reference_lap_time(track: Track, vehicle: VehicleParams | None = None, ds: float = 1.0,
+                       line: str = "centre") -> float:
+    """Lap time (s) of :func:`speed_profile` on ``track`` for ``vehicle`` (default car).
+
+    ``line="centre"`` times the centre line (the project's yardstick); ``"racing"`` the
+    minimum-curvature racing line of the same car inside the edges
+    (:func:`mpc_gym.raceline.racing_line`, computed once per track and cached).
+    """
+    if line not in LINES:
+        raise ValueError(f"line must be one of {LINES}, got {line!r}")
+    if line == "racing":
+        from .raceline import racing_line
+
+        track = racing_line(track, vehicle)
     _, v = speed_profile(track, vehicle, ds)
     h = track.length / len(v)
     v_next = np.roll(v, -1)

@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import mpc_gym  # noqa: F401  (registers the environment)
 from mpc_gym import Track, VehicleParams
-from mpc_gym.env import TrackFollowEnv
+from mpc_gym.env import TrackFollowEnv, edge_margin
 
 
 def circle_track(radius: float = 50.0, width: float = 10.0) -> Track:
@@ -216,3 +216,17 @@ def test_csv_path_and_track_object_accepted(tmp_path):
     assert env.unwrapped.track.name == "my_loop"
     env = make(track=track)
     assert env.unwrapped.track is track
+
+
+def test_edge_margin_is_the_body_to_the_nearer_edge():
+    """info["edge_margin"]: the half width of the road at s less |n| less half the car's width, m."""
+    env = TrackFollowEnv(track="circle", plant="kinematic")  # 5 m either side
+    half = 0.5 * env.vehicle.width
+    _, info = env.reset(options={"n": 1.5})
+    assert info["edge_margin"] == pytest.approx(5.0 - 1.5 - half)
+    _, info = env.reset(options={"n": -4.5})  # on the road, but the body hangs over the right edge
+    assert info["edge_margin"] == pytest.approx(0.5 - half) and info["edge_margin"] < 0
+    assert not info["off_track"]
+    track = env.track
+    np.testing.assert_allclose(edge_margin(track, np.array([0.0, 10.0]), np.array([0.0, 4.0]), half),
+                               [5.0 - half, 1.0 - half])

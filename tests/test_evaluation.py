@@ -25,7 +25,8 @@ RECORD_TYPES = {
     "mean_speed": (float,), "mean_abs_cte": (float,), "rms_cte": (float,), "max_abs_cte": (float,),
     "off_track": (bool,), "stalled": (bool,), "completion": (float,), "distance": (float,),
     "sim_time": (float,), "steps": (int,), "wall_time": (float,), "solve_ms": (dict, type(None)),
-    "failures": (int,), "solver": (dict, type(None)),
+    "failures": (int,), "solver": (dict, type(None)), "track_limit_time": (float, type(None)),
+    "min_edge_margin": (float, type(None)),
 }
 
 
@@ -146,3 +147,27 @@ def test_run_batch_labels_and_per_car_delays():
     assert [r["track"] for r in records] == ["circle", "circle"]
     assert all(r["laps_completed"] == 1 for r in records)
     assert records[0]["lap_times"] != records[1]["lap_times"]  # the delay matters
+
+
+def test_track_limits_from_the_edge_margin():
+    """Time with the body over an edge counts control steps with edge_margin < 0; its minimum is kept."""
+    book = EpisodeBook(np.zeros(1), 100.0, laps=1, control_dt=0.05, stall_time=None)
+    no = np.zeros(1, dtype=bool)
+    for k, margin in enumerate([1.0, -0.2, -0.4, 0.3, -0.1]):
+        book.update({**_info([k + 1.0], t=0.05 * (k + 1)), "edge_margin": np.array([margin])}, no, no)
+    (rec,) = book.records(["loop"], wall_time=0.0)
+    assert rec["track_limit_time"] == pytest.approx(0.15) and rec["min_edge_margin"] == pytest.approx(-0.4)
+    # Without edge_margin in info (an env that does not measure it) both are None, not zero.
+    book = EpisodeBook(np.zeros(1), 100.0, laps=1, control_dt=0.05, stall_time=None)
+    book.update(_info([1.0], t=0.05), no, no)
+    (rec,) = book.records(["loop"], wall_time=0.0)
+    assert rec["track_limit_time"] is None and rec["min_edge_margin"] is None
+
+
+def test_single_env_records_the_edge_margin():
+    env = gym.make("mpc_gym/TrackFollow-v0", track="circle", plant="kinematic", laps=1)
+    rec, _ = run_episode(_Proportional(), env, seed=0)
+    env.close()
+    half = 0.5 * env.unwrapped.vehicle.width
+    assert rec["track_limit_time"] == 0.0
+    assert 5.0 - half - rec["max_abs_cte"] - 1e-9 <= rec["min_edge_margin"] <= 5.0 - half

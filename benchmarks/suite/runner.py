@@ -32,7 +32,7 @@ from mpc_gym.task import DEFAULT_DELAY
 from .spec import RunSpec
 
 __all__ = ["Task", "execute", "run_one", "run_tasks", "failed_record", "RUN_FIELDS", "reference_time",
-           "WORKER_DIED"]
+           "racing_reference_time", "WORKER_DIED"]
 
 WORKER_DIED = "WorkerDied: worker process died"
 """Start of the ``error`` of a task whose worker process died while running it."""
@@ -40,7 +40,7 @@ WORKER_DIED = "WorkerDied: worker process died"
 RUN_FIELDS = (
     "agent", "track", "plant", "delay", "seed", "laps", "kind", "laps_completed", "lap_times",
     "best_lap_time", "reference_lap_time", "best_lap_ratio", "mean_speed", "mean_abs_cte", "rms_cte",
-    "max_abs_cte", "off_track", "stalled", "completion", "distance", "sim_time", "steps", "wall_time",
+    "max_abs_cte", "off_track", "racing_reference_lap_time", "track_limit_time", "min_edge_margin", "stalled", "completion", "distance", "sim_time", "steps", "wall_time",
     "solve_ms", "failures", "error", "track_spec", "track_length", "trace_file", "solver",
 )
 """Fields of a run record, in order (the first ones are those issue 5 names)."""
@@ -104,6 +104,20 @@ def reference_time(track: str, vehicle_key: tuple) -> tuple[float, float]:
     return reference_lap_time(tr, VehicleParams(**dict(vehicle_key))), float(tr.length)
 
 
+@functools.lru_cache(maxsize=64)
+def racing_reference_time(track: str, vehicle_key: tuple) -> float | None:
+    """The reference lap along the track's racing line (``reference_lap_time(..., line="racing")``),
+    s, or None when the track has no racing line for the car (too narrow)."""
+    from mpc_gym.reference import reference_lap_time
+    from mpc_gym.track_library import make_track
+    from mpc_gym.vehicle import VehicleParams
+
+    try:
+        return reference_lap_time(make_track(track), VehicleParams(**dict(vehicle_key)), line="racing")
+    except ValueError:
+        return None
+
+
 def failed_record(spec: RunSpec, error: str, **extra: Any) -> dict[str, Any]:
     """A run record with every metric empty and ``error`` set."""
     rec: dict[str, Any] = {name: None for name in RUN_FIELDS}
@@ -140,7 +154,8 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
         vehicle = env.unwrapped.task.vehicle
         vehicle_key = tuple((f.name, getattr(vehicle, f.name)) for f in fields(vehicle))
         ref, length = reference_time(spec.track, vehicle_key)
-        known = {"reference_lap_time": ref, "track_length": length}
+        known = {"reference_lap_time": ref, "track_length": length,
+                 "racing_reference_lap_time": racing_reference_time(spec.track, vehicle_key)}
         agent = factory(spec.agent, env)
         record, trace = run_episode(agent, env, seed=spec.seed)
     except Exception as exc:  # noqa: BLE001 - a failed run is a result, not a crash
@@ -155,7 +170,8 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
     best = record["best_lap_time"]
     rec.update(agent=spec.agent, track=spec.label, plant=spec.plant, delay=spec.delay, seed=spec.seed,
                laps=spec.laps, kind=spec.kind, track_spec=spec.track, track_length=length,
-               reference_lap_time=ref, best_lap_ratio=(best / ref if best is not None else None), error=None)
+               reference_lap_time=ref, best_lap_ratio=(best / ref if best is not None else None), error=None,
+               racing_reference_lap_time=known["racing_reference_lap_time"])
     if out_dir is not None:
         folder = Path(out_dir) / "traces"
         folder.mkdir(parents=True, exist_ok=True)
