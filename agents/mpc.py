@@ -261,14 +261,14 @@ class MPCConfig:
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
                       poly_fit_distance=1.0, min_waypoints=2)
 """Configuration fields that only change parameter values, not the compiled problem."""
-_BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}
+_BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}  # the config's class tells the builders apart
 
 
-def _build(cfg: MPCConfig, vehicle: VehicleParams) -> tuple[Any, IpoptSolver | SQPSolver]:
-    """Problem and solver for ``cfg`` (shared between agents with the same structure)."""
+def _build(cfg: MPCConfig, vehicle: VehicleParams, builder: Any = build_problem) -> tuple[Any, IpoptSolver | SQPSolver]:
+    """Problem (``builder(cfg, vehicle)``) and solver for ``cfg``, shared between agents with the same structure."""
     key = (replace(cfg, **_RUNTIME_FIELDS), vehicle)
     if key not in _BUILT:
-        problem = build_problem(cfg, vehicle)
+        problem = builder(cfg, vehicle)
         _BUILT[key] = (problem, make_solver(problem, cfg.solver, cfg.qp_solver, cfg.max_iter, cfg.tol,
                                             cfg.accept_tol))
     return _BUILT[key]
@@ -350,6 +350,9 @@ class MPCAgent:
     :attr:`last_result` is the last :class:`SolveResult`.
     """
 
+    problem_builder = staticmethod(build_problem)
+    """``(config, vehicle) -> Problem``: the optimal control problem this agent solves."""
+
     def __init__(self, config: MPCConfig | None = None, task: TaskSpec | None = None) -> None:
         self.config = config if config is not None else MPCConfig.default()
         if not isinstance(self.config, MPCConfig):
@@ -359,7 +362,7 @@ class MPCAgent:
             raise ValueError(f"task must be a mpc_gym.task.TaskSpec (env.unwrapped.task), got {type(self.task).__name__}")
         self.vehicle: VehicleParams = self.task.vehicle
         cfg = self.config
-        self.problem, self.solver = _build(cfg, self.vehicle)
+        self.problem, self.solver = _build(cfg, self.vehicle, type(self).problem_builder)
         self.layout = self.problem.layout
         self._p = np.zeros(self.layout.size)
         self._slip = slip_model(self.vehicle) if cfg.tyre_slip else None
@@ -572,11 +575,11 @@ class MPCAgent:
         """The previous plan shifted by the time elapsed (one control period), (2N,)."""
         cfg = self.config
         if self._plan is None:
-            return np.zeros(NU * cfg.N)
+            return np.zeros(self.problem.nu * cfg.N)
         shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
         grid = np.arange(cfg.N) + shift
         idx = np.arange(cfg.N)
-        u = np.column_stack([np.interp(grid, idx, self._plan[:, j]) for j in range(NU)])
+        u = np.column_stack([np.interp(grid, idx, self._plan[:, j]) for j in range(self._plan.shape[1])])
         return u.ravel()
 
     def _fallback(self, reason: str) -> np.ndarray:
@@ -594,7 +597,7 @@ class MPCAgent:
             if k <= cfg.N - 1:
                 self.fallbacks += 1
                 i = min(int(k), cfg.N - 1)
-                return self._plan[i].copy()
+                return self._plan[i, :NU].copy()
         self.brakes += 1
         last_steer = float(self.history.last[0, 0])
         return np.array([last_steer, cfg.brake_fallback])

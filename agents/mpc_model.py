@@ -103,7 +103,7 @@ class ProblemLayout:
 class Problem:
     """Symbolic pieces of the condensed problem (CasADi SX).
 
-    ``u`` (2N) decision variables, ``p`` parameters, ``residual`` r(u, p) with objective
+    ``u`` (``nu`` N) decision variables, ``p`` parameters, ``residual`` r(u, p) with objective
     ``0.5 |r|^2``, ``states`` the predicted trajectory (4, N+1), and the control bounds
     ``lbu``/``ubu`` (2N lists), the problem's only constraints; ``gauss_newton`` the residual and
     its Jacobian as a function ``(u, p) -> (residual, jacobian)`` (MX, linear in N, see
@@ -116,8 +116,11 @@ class Problem:
     lbu: list[float]
     ubu: list[float]
     states: ca.SX
-    layout: ProblemLayout
+    layout: Any
     gauss_newton: ca.Function
+    nu: int = NU
+    """Decision variables per stage (the MPC's steering and throttle; the contouring MPC adds its
+    progress speed)."""
 
 
 def _ops(small_angle: bool, smoothing: float = 0.0) -> Any:

@@ -44,7 +44,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .mpc_model import NU, Problem
+from .mpc_model import Problem
 
 __all__ = ["SolveResult", "IpoptSolver", "SQPSolver", "make_solver", "cache_dir", "cache_location", "compiler"]
 
@@ -114,7 +114,7 @@ def compiler() -> str | None:
 
 @dataclass
 class SolveResult:
-    """Outcome of one solve: controls ``u`` (N, 2) normalised, ``states`` (N+1, 4) car frame,
+    """Outcome of one solve: controls ``u`` (N, nu) normalised, ``states`` (N+1, nx) car frame,
     ``iterations``, ``status`` ("ok", "max_iter", "failed"), ``step_norm`` (inf-norm of the last
     SQP step) and ``success`` (usable solution)."""
 
@@ -163,7 +163,7 @@ class IpoptSolver:
         u = np.asarray(sol["x"]).ravel()
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(u)))
         states = np.asarray(self._states(u, p)).T
-        return SolveResult(u.reshape(-1, NU), states, int(stats.get("iter_count", 0)),
+        return SolveResult(u.reshape(-1, self.problem.nu), states, int(stats.get("iter_count", 0)),
                            "ok" if ok else str(stats.get("return_status", "failed")), 0.0, ok)
 
 
@@ -200,7 +200,7 @@ def build_sqp_function(problem: Problem, qp_solver: str, max_iter: int, tol: flo
     outs = [ca.densify(hess), ca.densify(grad), lbu - u, ubu - u]
     names = ["H", "g", "lbx", "ubx"]
     qp_data = ca.Function("qp_data", [u, p], outs, ["u", "p"], names)
-    if nu // NU <= EXPAND_MAX_N:
+    if nu // problem.nu <= EXPAND_MAX_N:
         qp_data = qp_data.expand()
 
     qp_struct = {"h": ca.Sparsity.dense(nu, nu), "a": ca.Sparsity.dense(0, nu)}  # box constraints only
@@ -436,7 +436,7 @@ class SQPSolver:
         self.accept_tol = accept_tol
         self.max_iter = max_iter
         self.tol = tol
-        self._n = problem.u.numel() // NU
+        self._n = problem.u.numel() // problem.nu
         self._nx = problem.states.size1()
         self._fun = build_sqp_function(problem, qp_solver, max_iter, tol)
         self.compiled = False
@@ -458,7 +458,7 @@ class SQPSolver:
             flag = self._c()
             u, states, it, dn = (o.copy() for o in self._c.outputs)
             if flag != 0:
-                return SolveResult(u.reshape(-1, NU), states.reshape(-1, self._nx), int(it[0]), "failed", np.inf, False)
+                return SolveResult(u.reshape(-1, self.problem.nu), states.reshape(-1, self._nx), int(it[0]), "failed", np.inf, False)
         else:
             out = self._fun(u_init, p)
             u = np.asarray(out[0]).ravel()
@@ -474,7 +474,7 @@ class SQPSolver:
             status = "max_iter"
         # Not converged within max_iter but the last step was small: usable (status "max_iter").
         success = finite and step_norm <= max(self.tol, self.accept_tol)
-        return SolveResult(u.reshape(-1, NU), states.reshape(-1, self._nx), int(it[0]), status, step_norm, success)
+        return SolveResult(u.reshape(-1, self.problem.nu), states.reshape(-1, self._nx), int(it[0]), status, step_norm, success)
 
 
 def make_solver(problem: Problem, name: str, qp_solver: str = "daqp", max_iter: int = 15,

@@ -6,6 +6,7 @@ name               agent
 ``mpc``            :class:`agents.mpc.MPCAgent`, default (grip-aware) configuration
 ``mpc_udacity``    the same agent with the Udacity lake-track preset ``MPCConfig.udacity()``
 ``mpc_nocomp``     the default MPC with latency compensation switched off
+``mpcc``           :class:`agents.mpcc.MPCCAgent`, the contouring MPC racing on the racing line
 ``ppo``            the shipped PPO policy, learned from scratch, :meth:`agents.ppo.PPOAgent.load`
 ``ppo_bc``         the warm-started PPO policy (behaviour cloning of pure pursuit, then PPO)
 ``pure_pursuit``   :class:`agents.pure_pursuit.PurePursuitAgent`, the geometric baseline
@@ -41,6 +42,12 @@ def _mpc_nocomp(env: Any) -> Any:
     from agents.mpc import MPCAgent, MPCConfig
 
     return MPCAgent.for_env(env, replace(MPCConfig.default(), latency_compensation=False))
+
+
+def _mpcc(env: Any) -> Any:
+    from agents.mpcc import MPCCAgent
+
+    return MPCCAgent.for_env(env)
 
 
 def default_ppo_policy() -> Path:
@@ -86,6 +93,7 @@ AGENTS: dict[str, Callable[[Any], Any]] = {
     "mpc": _mpc,
     "mpc_udacity": _mpc_udacity,
     "mpc_nocomp": _mpc_nocomp,
+    "mpcc": _mpcc,
     "ppo": _ppo,
     "ppo_bc": _ppo_bc,
     "pure_pursuit": _pure_pursuit,

@@ -2,6 +2,7 @@
 
     python benchmarks/mpc_speed.py             # N = 10 and N = 25, all variants
     python benchmarks/mpc_speed.py --N 10 --steps 600
+    python benchmarks/mpc_speed.py --agent mpcc --N 10   # the contouring MPC, against IPOPT in the same run
 
 The problems are the ones the agent solves while driving: the default configuration drives the
 dynamic plant around the lakeside track with the compiled solver, and every ``--record``-th
@@ -25,11 +26,21 @@ from agents.mpc import MPCAgent, MPCConfig
 from agents.mpc_solvers import IpoptSolver, SQPSolver
 
 
-def record_problems(N: int, steps: int, track: str = "lakeside") -> tuple[MPCAgent, list[tuple[np.ndarray, np.ndarray]]]:
-    """Drive ``steps`` control steps with the default agent at horizon ``N``; returns the agent and
-    the (parameters, warm start) pairs it solved."""
+def _agent(name: str, env: gym.Env, N: int) -> MPCAgent:
+    """The default ``mpc`` or ``mpcc`` agent at horizon ``N`` for ``env``."""
+    if name == "mpcc":
+        from agents.mpcc import MPCCAgent, MPCCConfig
+
+        return MPCCAgent.for_env(env, MPCCConfig(N=N))
+    return MPCAgent.for_env(env, MPCConfig.default(N=N))
+
+
+def record_problems(N: int, steps: int, track: str = "lakeside",
+                    agent_name: str = "mpc") -> tuple[MPCAgent, list[tuple[np.ndarray, np.ndarray]]]:
+    """Drive ``steps`` control steps with the default agent ``agent_name`` ("mpc" or "mpcc") at
+    horizon ``N``; returns the agent and the (parameters, warm start) pairs it solved."""
     env = gym.make("mpc_gym/TrackFollow-v0", track=track, plant="dynamic", delay=0.1, laps=3)
-    agent = MPCAgent.for_env(env, MPCConfig.default(N=N))
+    agent = _agent(agent_name, env, N)
     obs, _ = env.reset(seed=0)
     problems = []
     for _ in range(steps):
@@ -61,11 +72,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--N", type=int, nargs="*", default=[10, 25])
     ap.add_argument("--steps", type=int, default=1200, help="control steps driven to record problems")
     ap.add_argument("--ipopt-problems", type=int, default=300, help="problems solved by IPOPT (slow)")
+    ap.add_argument("--agent", choices=("mpc", "mpcc"), default="mpc",
+                    help="whose problems: the MPC's (all solver variants) or the contouring MPC's (its default "
+                         "compiled solver and the uncompiled one)")
     args = ap.parse_args(argv)
     print("| N | solver | median ms | p99 ms | max ms | mean iters | max |u0 - u0_ipopt| | speed-up vs IPOPT (median) |")
     print("|---|---|---|---|---|---|---|---|")
     for N in args.N:
-        agent, problems = record_problems(N, args.steps)
+        agent, problems = record_problems(N, args.steps, agent_name=args.agent)
         problem = agent.problem
         cfg = agent.config
         ipopt = IpoptSolver(problem, tol=1e-10)
@@ -74,12 +88,12 @@ def main(argv: list[str] | None = None) -> int:
         ref_u0 = [r.u[0] for r in r_ip]
         med_ip = float(np.median(t_ip))
         rows = [("ipopt (tol 1e-10)", t_ip, r_ip, sub)]
-        variants = [
-            ("sqp_c/daqp (default)", SQPSolver(problem, "daqp", cfg.max_iter, cfg.tol, compiled=True)),
-            ("sqp_c/qrqp", SQPSolver(problem, "qrqp", cfg.max_iter, cfg.tol, compiled=True)),
-            ("sqp/daqp (uncompiled)", SQPSolver(problem, "daqp", cfg.max_iter, cfg.tol, compiled=False)),
-        ]
-        for name, solver in variants:
+        variants = [("sqp_c/daqp (default)", "daqp", True), ("sqp_c/qrqp", "qrqp", True),
+                    ("sqp/daqp (uncompiled)", "daqp", False)]
+        if args.agent == "mpcc":  # one more compiled variant would be one more build of a larger problem
+            variants = [(f"mpcc {name}", qp, compiled) for name, qp, compiled in (variants[0], variants[2])]
+        for name, qp, compiled in variants:
+            solver = SQPSolver(problem, qp, cfg.max_iter, cfg.tol, compiled=compiled)
             t, _ = time_solver(solver, problems)
             _, r_sub = time_solver(solver, sub)
             rows.append((name, t, r_sub, sub))

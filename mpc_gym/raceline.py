@@ -171,10 +171,6 @@ def _solve(track: Track, vehicle: VehicleParams | None, margin: float, spacing: 
     return per_track[key]
 
 
-_SPEED_WEIGHTING = 0.0
-"""Exponent ``q`` of the optional speed weighting (0: plain minimum curvature)."""
-
-
 def _optimise(track: Track, half_width: float, margin: float, spacing: float) -> tuple[Track, np.ndarray, np.ndarray]:
     """The stations, their corridor, and the Gauss-Newton solve (see the module docstring)."""
     m = max(16, int(math.ceil(track.length / spacing)))
@@ -185,16 +181,6 @@ def _optimise(track: Track, half_width: float, margin: float, spacing: float) ->
     lower, upper = _station_bounds(track, s, half_width, margin)
     weight = np.full(m, math.sqrt(track.length / m))  # residual kappa sqrt(ds): the integral of kappa^2
     alpha = _gauss_newton(np.clip(np.zeros(m), lower, upper), points, normals, lower, upper, weight)
-    if _SPEED_WEIGHTING > 0:
-        from .reference import speed_profile
-
-        line = _line(track, s, points, normals, alpha)
-        s_l, v_l = speed_profile(line)
-        st, _, _ = track.project_many(line.position(s_l))
-        order = np.argsort(st)
-        v = np.interp(s, st[order], v_l[order], period=track.length)
-        weight = weight * (v.max() / v) ** (0.5 * _SPEED_WEIGHTING)
-        alpha = _gauss_newton(alpha, points, normals, lower, upper, weight)
     line = _line(track, s, points, normals, alpha)
     for _ in range(3):  # between stations the line may still bulge over a bound: tighten there, solve on
         tight = _tighten(track, line, s, half_width, margin, lower, upper)

@@ -1,0 +1,236 @@
+"""``mpcc``: a progress-maximising contouring MPC that races along the racing line.
+
+Where :class:`agents.mpc.MPCAgent` tracks the centre line at a reference speed, this agent
+maximises progress along the track's racing line (:func:`mpc_gym.racing_line`) within the
+track edges and the tyres' grip: Liniger's contouring formulation (:mod:`agents.mpcc_model`),
+condensed and solved by the same code-generated Gauss-Newton SQP as the MPC
+(:mod:`agents.mpc_solvers`), with the latency compensated through the same pipeline
+(:func:`agents.pipeline.predict_through_delay`), the same fallbacks (the previous plan shifted,
+then braking in lane; counted, never NaN) and the same tyre-slip feedforward. It *is* an
+:class:`~agents.mpc.MPCAgent` with another problem and another target: everything else is
+inherited.
+
+**What it knows.** Besides the task contract (:class:`mpc_gym.task.TaskSpec`) it is given the
+track map, the :class:`mpc_gym.Track` (centre line and widths), as racing MPCCs are: it computes
+the racing line once, its quasi-steady-state speed profile (the speed cap that lets a short
+horizon brake in time for what lies beyond it), and localises the observed pose on the line at
+every step. ``MPCCAgent.for_env(env)`` reads the map from ``env.unwrapped.track``.
+
+Usage::
+
+    env = gymnasium.make("mpc_gym/TrackFollow-v0", track="Spielberg")
+    agent = MPCCAgent.for_env(env)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from mpc_gym.raceline import racing_line
+from mpc_gym.reference import speed_profile
+from mpc_gym.task import TaskSpec
+from mpc_gym.track import Track
+
+from .geometry import Path, along_heading, rear_axle_offset, to_car_frame
+from .mpc import MPCAgent, MPCConfig
+from .mpcc_model import NU, build_contouring_problem
+
+__all__ = ["ContouringWeights", "MPCCConfig", "MPCCAgent"]
+
+
+@dataclass(frozen=True)
+class ContouringWeights:
+    """Weights of the contouring MPC's squared terms (summed over the horizon)."""
+
+    contour: float = 20.0
+    """Contouring error (across the racing line), per m^2: the pull to the line."""
+    lag: float = 200.0
+    """Lag error (along the line), per m^2: keeps the progress at the car."""
+    heading: float = 20.0
+    """Heading error to the line, per rad^2 (damping)."""
+    progress: float = 1.0
+    """Progress speed short of its target, per (m/s)^2: the progress reward."""
+    steer: float = 5.0
+    """Steering angle, per rad^2."""
+    steer_rate: float = 20_000.0
+    """Steering change between stages, per rad^2 (scaled with speed as the MPC's)."""
+    throttle_rate: float = 10.0
+    """Throttle change between stages, per unit^2."""
+    progress_rate: float = 0.1
+    """Progress-speed change between stages, per (m/s)^2."""
+    edge: float = 2000.0
+    """Slack over a track edge, per m^2 (soft constraint)."""
+    tyre: float = 200.0
+    """Slack over the friction ellipse, per (m/s^2)^2 (soft constraint)."""
+    speed_cap: float = 200.0
+    """Slack over the speed cap, per (m/s)^2 (soft constraint)."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"ContouringWeights.{f.name} must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class MPCCConfig(MPCConfig):
+    """Configuration of :class:`MPCCAgent`: the MPC's (model, solver, horizon, fallbacks) plus the
+    contouring fields below. Override with :func:`dataclasses.replace`."""
+
+    N: int = 10
+    """Horizon length, stages."""
+    contouring_weights: ContouringWeights = field(default_factory=ContouringWeights)
+    """Weights of the contouring objective."""
+    grip_scale: float = 0.9
+    """Fraction of the tyres' grip ``mu g`` the agent plans with: the friction ellipse of the model
+    and the speed cap (the racing line's quasi-steady-state speed for ``mu * grip_scale``) both use
+    it; the rest is the margin for the delay and the model's errors."""
+    v_theta_max: float = 60.0
+    """Upper bound of the progress speed, m/s."""
+    line_margin: float = 1.0
+    """Clearance of the car's body from the edges on the racing line it follows, m."""
+    edge_clearance: float = 0.3
+    """Clearance of the car's body from the edges in the soft edge constraint, m."""
+    cap_scale: float = 0.96
+    """Speed cap: this times the racing line's quasi-steady-state speed, dimensionless."""
+    progress_boost: float = 0.0
+    """Progress target above the speed cap, m/s (the push: the cap and the grip decide)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.contouring_weights, ContouringWeights):
+            raise ValueError(f"MPCCConfig.contouring_weights must be a ContouringWeights, got {self.contouring_weights!r}")
+        if not (isinstance(self.grip_scale, (int, float)) and 0 < self.grip_scale <= 1):
+            raise ValueError(f"MPCCConfig.grip_scale must be in (0, 1], got {self.grip_scale!r}")
+        for name in ("v_theta_max", "cap_scale"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"MPCCConfig.{name} must be a finite number > 0, got {v!r}")
+        for name in ("line_margin", "edge_clearance", "progress_boost"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"MPCCConfig.{name} must be a finite number >= 0, got {v!r}")
+        if self.target != "path":
+            raise ValueError("MPCCConfig.target must be 'path': the contouring MPC follows its reference line")
+
+
+class MPCCAgent(MPCAgent):
+    """Contouring MPC with stable-baselines3's ``predict``; built from the task and the track map."""
+
+    problem_builder = staticmethod(build_contouring_problem)
+
+    def __init__(self, config: MPCCConfig | None = None, task: TaskSpec | None = None,
+                 track: Track | None = None) -> None:
+        cfg = config if config is not None else MPCCConfig()
+        if not isinstance(cfg, MPCCConfig):
+            raise ValueError(f"config must be an MPCCConfig, got {type(cfg).__name__}")
+        if not isinstance(track, Track):
+            raise ValueError("MPCCAgent needs the track map (a mpc_gym.Track, e.g. env.unwrapped.track): "
+                             f"it races along the track's racing line; got {type(track).__name__}")
+        self.track = track
+        super().__init__(cfg, task)
+        self.line: Track = racing_line(track, self.vehicle, margin=cfg.line_margin)
+        """The racing line the agent follows (a Track whose widths reach the real edges)."""
+        s, v = speed_profile(self.line, replace(self.vehicle, mu=self.vehicle.mu * cfg.grip_scale))
+        self._cap_s = np.append(s, self.line.length)
+        self._cap_v = np.append(v, v[0])
+
+    @classmethod
+    def from_task(cls, task: TaskSpec, config: MPCCConfig | None = None, track: Track | None = None) -> "MPCCAgent":
+        """An agent for ``task`` on ``track`` (the map): the plant's pose offset, and no tyre-slip
+        correction on the kinematic plant."""
+        cfg = config if config is not None else MPCCConfig()
+        cfg = replace(cfg, pose_offset=rear_axle_offset(task))
+        if task.plant != "dynamic" and cfg.tyre_slip:
+            cfg = replace(cfg, tyre_slip=False)
+        return cls(cfg, task, track)
+
+    @classmethod
+    def for_env(cls, env: Any, config: MPCCConfig | None = None) -> "MPCCAgent":
+        """:meth:`from_task` for ``env.unwrapped.task`` on ``env.unwrapped.track``; feeds the
+        overlays when the environment renders (the racing line ahead as the target)."""
+        agent = cls.from_task(env.unwrapped.task, config, env.unwrapped.track)
+        agent._env = env.unwrapped
+        return agent
+
+    def reset(self) -> None:
+        """Forget the episode (as :meth:`MPCAgent.reset`) and the progress along the line."""
+        super().reset()
+        self._theta: float | None = None
+        self._v_theta = 0.0
+
+    def _cap(self, theta: np.ndarray) -> np.ndarray:
+        """Speed cap at arc lengths ``theta`` of the line (m), m/s."""
+        return self.config.cap_scale * np.interp(np.mod(theta, self.line.length), self._cap_s, self._cap_v)
+
+    def _act(self, pose: tuple[float, float, float], v: float, wps: np.ndarray) -> np.ndarray:
+        """Solve on a checked observation (pose m/rad, speed m/s; the waypoints are not needed:
+        the agent localises on its map)."""
+        cfg, lay, line = self.config, self.layout, self.line
+        x, y, psi = pose
+        v = max(v, 0.0)
+        xr, yr = along_heading(x, y, psi, -cfg.pose_offset)
+        s_now, _, _ = line.project(x, y, self._theta)
+        x0 = self._latency_state(v, float(line.curvature(s_now)))
+        # Where the pose point will be when this command acts, on the line.
+        c, s_ = math.cos(psi), math.sin(psi)
+        ax, ay = along_heading(x0[0], x0[1], x0[2], cfg.pose_offset)
+        theta0, _, _ = line.project(xr + c * ax - s_ * ay, yr + s_ * ax + c * ay, s_now)
+        self._theta = s_now
+        speeds = np.full(cfg.N, max(x0[3], 1.0))
+        if self._plan is not None:
+            shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
+            speeds = np.maximum(np.interp(np.arange(cfg.N) + shift, np.arange(cfg.N), self._plan[:, 2]), 1.0)
+        theta_hat = np.cumsum(speeds * cfg.dt)  # relative to theta0, m
+        s_abs = theta0 + theta_hat
+        ref = to_car_frame(line.position(s_abs), xr, yr, psi)
+        p = self._p
+        p[:] = 0.0
+        p[lay.x0] = (*x0, 0.0)
+        p[lay.u_prev] = (*self.history.last[0], self._v_theta)
+        p[lay.field("xr")], p[lay.field("yr")] = ref[:, 0], ref[:, 1]
+        p[lay.field("psir")] = np.unwrap(np.asarray(line.heading(s_abs)) - psi)
+        kappa = np.asarray(line.curvature(s_abs), dtype=float)
+        p[lay.field("kappa")] = kappa
+        p[lay.field("theta_hat")] = theta_hat
+        room = 0.5 * self.vehicle.width + cfg.edge_clearance
+        p[lay.field("left")] = np.asarray(line.width_left(s_abs)) - room
+        p[lay.field("right")] = np.asarray(line.width_right(s_abs)) - room
+        cap = self._cap(s_abs)
+        p[lay.field("v_cap")] = cap
+        p[lay.field("v_target")] = cap + cfg.progress_boost
+        # The curvature the car drives: the previous plan's steering (the line's before a plan).
+        L, steer = self.vehicle.wheelbase, self.vehicle.max_steer
+        if self._plan is not None:
+            shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
+            delta = np.interp(np.arange(cfg.N) + shift, np.arange(cfg.N), self._plan[:, 0]) * steer
+            p[lay.field("kappa_car")] = np.tan(delta) / L
+        else:
+            p[lay.field("kappa_car")] = kappa
+        self._v_apply = float(x0[3])
+        t0 = time.perf_counter()
+        result = self.solver.solve(p, self._warm_start())
+        self._times.append(time.perf_counter() - t0)
+        self._iters.append(result.iterations)
+        self._statuses.append(result.status)
+        self.last_result = result
+        if not result.success or not np.all(np.abs(result.u[:, :2]) <= 1.0 + 1e-6):
+            return self._fallback(f"solver: {result.status}, step {result.step_norm:.3g}")
+        self.last_status = result.status
+        self._plan = np.column_stack([np.clip(result.u[:, :2], -1.0, 1.0), np.clip(result.u[:, 2], 0.0, None)])
+        self._plan_age = 0
+        self._plan_states = result.states
+        self._v_theta = float(self._plan[0, 2])
+        self._kappa_apply = math.tan(self._plan[0, 0] * steer) / L  # the understeer feedforward's
+        ahead = np.vstack([to_car_frame(line.position(theta0 + np.arange(0.0, 1.0, 0.5)), xr, yr, psi), ref])
+        self._update_overlays(result.states, Path(ahead), ahead, xr, yr, psi)
+        env = self._env
+        if env is not None and env.render_mode:
+            for name, (points, colour) in self.overlays().items():
+                env.set_overlay(name, points, colour)
+        return self._plan[0, :NU - 1].copy()

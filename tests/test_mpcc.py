@@ -1,0 +1,103 @@
+"""Tests of agents.mpcc: the contouring MPC (fast ones on the uncompiled SQP, a clean race marked slow)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mpc_gym  # noqa: F401  (registers the environment)
+from agents.evaluation import run_episode
+from agents.mpcc import ContouringWeights, MPCCAgent, MPCCConfig
+from agents.mpcc_model import STAGE_FIELDS, ContouringLayout
+from agents.registry import make_agent
+from mpc_gym.reference import reference_lap_time
+from mpc_gym.task import TaskSpec
+
+FAST = MPCCConfig(solver="sqp")  # no C build: the fast tests stay fast on a machine without a cache
+
+
+def _env(track: str = "circle", **kwargs) -> gym.Env:
+    return gym.make("mpc_gym/TrackFollow-v0", track=track, plant="dynamic", **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"grip_scale": 0.0}, "grip_scale"),
+    ({"grip_scale": 1.2}, "grip_scale"),
+    ({"line_margin": -1.0}, "line_margin"),
+    ({"cap_scale": float("nan")}, "cap_scale"),
+    ({"target": "poly3"}, "target"),
+    ({"contouring_weights": {"lag": 1.0}}, "ContouringWeights"),
+])
+def test_bad_config_is_a_value_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MPCCConfig(**kwargs)
+
+
+def test_bad_weights_and_missing_map():
+    with pytest.raises(ValueError, match="ContouringWeights.lag"):
+        ContouringWeights(lag=-1.0)
+    with pytest.raises(ValueError, match="track map"):
+        MPCCAgent.from_task(TaskSpec(), FAST, track=None)
+
+
+def test_layout_covers_the_parameter_vector():
+    lay = ContouringLayout(10)
+    blocks = sorted([lay.x0, lay.u_prev] + [lay.field(f) for f in STAGE_FIELDS], key=lambda s: s.start)
+    assert blocks[0].start == 0 and blocks[-1].stop == lay.size
+    assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:]))
+
+
+def test_drives_off_the_line_within_the_edges_and_follows_the_racing_line():
+    """From rest on the circle: progress, on the road with the whole body, on the outer-edge racing line."""
+    env = _env()
+    agent = MPCCAgent.for_env(env, FAST)
+    obs, info = env.reset(seed=0)
+    margins, ns = [], []
+    for _ in range(160):
+        action, _ = agent.predict(obs)
+        assert action.shape == (2,) and np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1.0)
+        obs, _, terminated, _, info = env.step(action)
+        assert not terminated
+        margins.append(info["edge_margin"])
+        ns.append(info["cte"])
+    assert info["s"] > 80.0 and info["speed"] > 12.0  # 8 s from rest towards the cap (about 20 m/s here)
+    assert min(margins) >= 0.0
+    assert np.mean(ns[-40:]) < -1.5  # the outer (right) side, where the racing line is on a circle
+    stats = agent.solve_stats()
+    assert stats["solves"] == 160 and stats["brakes"] == 0
+    env.close()
+
+
+def test_bad_observation_falls_back_and_is_counted():
+    env = _env()
+    agent = MPCCAgent.for_env(env, FAST)
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        action, _ = agent.predict(obs)
+        obs, *_ = env.step(action)
+    bad = {**obs, "pose": np.array([np.nan, 0.0, 0.0])}
+    action, _ = agent.predict(bad)
+    assert np.all(np.isfinite(action))
+    assert agent.last_status.startswith("fallback") and agent.solve_stats()["bad_observations"] == 1
+    env.close()
+
+
+def test_registry_builds_mpcc():
+    env = _env()
+    agent = make_agent("mpcc", env)
+    assert isinstance(agent, MPCCAgent) and agent.line.name == "circle racing line"
+    env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("track", ["lakeside", "lake"])
+def test_three_clean_laps(track):
+    """The target: 3 laps without a moment over the track limits, quicker than the centre-line reference."""
+    env = _env(track, laps=3)
+    record, _ = run_episode(MPCCAgent.for_env(env), env, seed=0)
+    env.close()
+    assert record["laps_completed"] == 3 and record["track_limit_time"] == 0.0
+    assert record["best_lap_time"] < reference_lap_time(env.unwrapped.track)
