@@ -76,9 +76,15 @@ class ContouringLayout:
         return NX + NU + len(STAGE_FIELDS) * self.n
 
 
-def _soft_excess(value: Any, limit: Any) -> Any:
-    """``max(0, value - limit)``: the slack of a softened upper bound."""
-    return ca.fmax(value - limit, 0.0)
+def _soft_excess(value: Any, limit: Any, width: float) -> Any:
+    """The slack of a softened upper bound, ``max(0, value - limit)`` with its kink rounded over
+    ``width`` (units of ``value``): ``0.5 (e + sqrt(e^2 + width^2)) - width / 2``, ``e = value - limit``.
+
+    Rounded so that Gauss-Newton does not cycle across the kink when the car rides a bound (the
+    speed cap, the grip limit); zero at the bound's ``-inf`` side, ``width (sqrt(2) - 1) / 2`` on it.
+    """
+    e = value - limit
+    return 0.5 * (e + ca.sqrt(e * e + width * width)) - 0.5 * width
 
 
 def build_contouring_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
@@ -133,10 +139,10 @@ def build_contouring_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             sq(w.steer_rate) * rate_scale * (uk[0] - prev[0]) * vehicle.max_steer,
             sq(w.throttle_rate) * (uk[1] - prev[1]),
             sq(w.progress_rate) * (uk[2] - prev[2]),
-            sq(w.edge) * _soft_excess(e_con, stage["left"][k]),
-            sq(w.edge) * _soft_excess(-e_con, stage["right"][k]),
-            sq(w.tyre) * _soft_excess(a_tot, cfg.grip_scale * vehicle.max_lateral_accel),
-            sq(w.speed_cap) * _soft_excess(car[3], stage["v_cap"][k]),
+            sq(w.edge) * _soft_excess(e_con, stage["left"][k], 0.1),
+            sq(w.edge) * _soft_excess(-e_con, stage["right"][k], 0.1),
+            sq(w.tyre) * _soft_excess(a_tot, cfg.grip_scale * vehicle.max_lateral_accel, 0.5),
+            sq(w.speed_cap) * _soft_excess(car[3], stage["v_cap"][k], 0.5),
         ]
         x = ca.vertcat(car, theta)
         prev = uk
