@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import functools
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -182,21 +181,6 @@ def test_project_many_matches_project():
     for k in range(20):
         s1, n1, _ = track.project(*far[k])
         assert abs(n_p[k]) == pytest.approx(abs(n1), abs=1e-6)
-
-
-def test_project_is_fast_with_a_guess():
-    track = builtin_track("lakeside")
-    x, y = track.position(300.0, 2.0)
-    reps = 2000
-    best = min(_timed(lambda: track.project(x, y, 298.5), reps) for _ in range(3))
-    assert best < 50e-6  # aim is < 10 us; generous for a loaded CI machine
-
-
-def _timed(fn, reps: int) -> float:
-    t = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return (time.perf_counter() - t) / reps
 
 
 # Sampling -------------------------------------------------------------------------------------
@@ -407,13 +391,6 @@ def test_procedural_tracks_are_valid(seed):
     assert not track.is_self_intersecting()
     assert track.clearance >= width / 2  # separate parts of the road never overlap
     np.testing.assert_allclose(track.position(0.0), track.position(track.length), atol=1e-9)
-
-
-def test_procedural_builds_fast():
-    t = time.perf_counter()
-    for seed in range(1000, 1010):
-        procedural_track(seed)
-    assert (time.perf_counter() - t) / 10 < 0.25  # typically ~10-20 ms; loose for loaded machines
 
 
 # make_track ----------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 run:
   total_timesteps: 60000000
-  seed: 1
+  seed: 0
   n_envs: 1024
   vec_env: batched
   plant: dynamic
@@ -38,12 +38,13 @@ run:
   - Sochi
   procedural: 8
   refresh_every: 40
+  stall_time: 5.0
   balance_tracks: true
   reward_weights:
     progress: 0.1
     cte: 0.0
     action_rate: 0.01
-    off_track: 50.0
+    off_track: 400.0
     tracking: 0.08
     tracking_scale: 0.5
   normalize:

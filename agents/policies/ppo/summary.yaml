@@ -1,5 +1,5 @@
-wall_time_s: 1761.0
-timesteps: 11994112
-steps_per_s: 6810.7
-best_score: 1.1819656107691416
-best_timesteps: 11994112
+wall_time_s: 1773.7
+timesteps: 9657344
+steps_per_s: 5444.6
+best_score: 1.4045952801299224
+best_timesteps: 7000064
