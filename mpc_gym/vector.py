@@ -38,7 +38,7 @@ import numpy as np
 from .checks import real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .env import (START_OPTIONS, check_episode_args, check_start_on_track, default_max_time, episode_truncated,
-                  is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
+                  edge_margin, is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
 from .kernels import PhysicsKernel
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
@@ -313,7 +313,8 @@ class BatchedTrackSim:
     def info(self, off_track: np.ndarray | None = None,
              rewards: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
-        last_lap_time (s, NaN before the first lap), off_track, time (s), one ``reward_<term>`` per term.
+        last_lap_time (s, NaN before the first lap), off_track, time (s), edge_margin (m, the car body
+        to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), one ``reward_<term>`` per term.
 
         Without ``off_track``/``rewards`` (just after a reset) they are computed from the state as
         the single env's reset info does: no progress and no change of command yet.
@@ -328,6 +329,7 @@ class BatchedTrackSim:
             "s": self.s.copy(), "cte": self.cte.copy(), "epsi": wrap_angle(self.state[2] - self.track_heading),
             "speed": self.state[3].copy(), "lap": timer.laps.copy(), "last_lap_time": timer.last_lap_time.copy(),
             "off_track": off_track, "time": self.time.copy(),
+            "edge_margin": edge_margin(self._pool.view(self._cars), self.s, self.cte, 0.5 * self.vehicle.width),
             **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
         }
 

@@ -28,7 +28,7 @@ def follow(obs: dict[str, np.ndarray], k: int) -> np.ndarray:
 def drive_side_by_side(sim: BatchedTrackSim, singles: list[TrackFollowEnv], steps: int,
                        check: Callable[[int, int], None] | None = None) -> np.ndarray:
     """Drive car i of ``sim`` and ``singles[i]`` with the same actions from `STARTS`, comparing observations,
-    rewards, episode ends, cte and laps at 1e-9 while each lives (``check(step, car)`` adds checks);
+    rewards, episode ends, cte, edge margin and laps at 1e-9 while each lives (``check(step, car)`` adds checks);
     returns which cars are still alive."""
     obs_b = sim.reset(options=STARTS)
     obs_s = [env.reset(options={k: float(v[i]) for k, v in STARTS.items()})[0] for i, env in enumerate(singles)]
@@ -46,6 +46,7 @@ def drive_side_by_side(sim: BatchedTrackSim, singles: list[TrackFollowEnv], step
             assert rew_b[i] == pytest.approx(rew, abs=1e-9)
             assert term_b[i] == term and trunc_b[i] == trunc
             assert info_b["cte"][i] == pytest.approx(info["cte"], abs=1e-9)
+            assert info_b["edge_margin"][i] == pytest.approx(info["edge_margin"], abs=1e-9)
             assert info_b["lap"][i] == info["lap"]
             if term or trunc:
                 alive[i] = False
