@@ -270,7 +270,8 @@ class TrackFollowEnv(gym.Env):
     `plant` ("dynamic" or "kinematic"), `delay` (s, default 0.1), `laps` (3), `render_mode`
     (None, "human", "rgb_array"), `control_dt` (s, `mpc_gym.task.CONTROL_DT` = 0.05),
     `steer_delay`/`throttle_delay` (s, default `delay`), `vehicle` (`VehicleParams`),
-    `reward_weights` (`RewardWeights`), `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`.
+    `reward_weights` (`RewardWeights`), `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`, `render_hud`
+    (True, "compact" for small frames such as GIFs, or False; see `mpc_gym.render.TrackRenderer`).
 
     Numbers must be numbers (a bool or a string is a `ValueError`, see `mpc_gym.checks`):
     `max_time` and `waypoint_spacing` finite and positive, `laps` and `waypoint_count` integers,
@@ -298,6 +299,7 @@ class TrackFollowEnv(gym.Env):
         waypoint_spacing: float = WAYPOINT_SPACING,
         render_size: tuple[int, int] = (800, 600),
         camera: str = "follow",
+        render_hud: bool | str = True,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -322,6 +324,11 @@ class TrackFollowEnv(gym.Env):
         self.render_mode = render_mode
         self._render_size = tuple(render_size)
         self._camera = camera
+        from .render import HUD_STYLES  # pygame is imported only when a renderer is built
+
+        if render_hud not in HUD_STYLES:
+            raise ValueError(f"render_hud must be one of {HUD_STYLES}, got {render_hud!r}")
+        self._render_hud = render_hud
         self._renderer: Any = None
         self._step_fn = PLANTS[plant]
         self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
@@ -423,7 +430,7 @@ class TrackFollowEnv(gym.Env):
 
             self._renderer = TrackRenderer(
                 self.track, self.vehicle, self.render_mode, size=self._render_size,
-                fps=self.metadata["render_fps"], camera=self._camera,
+                fps=self.metadata["render_fps"], camera=self._camera, hud=self._render_hud,
             )
         return self._renderer.render(self._render_view())
 

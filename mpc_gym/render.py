@@ -47,6 +47,8 @@ __all__ = [
 ]
 
 RENDER_MODES = ("human", "rgb_array")
+HUD_STYLES = (True, False, "full", "compact")
+"""Values of ``TrackRenderer(hud=...)``."""
 CAMERAS = ("follow", "track")
 
 RGB = tuple[int, int, int]
@@ -212,8 +214,11 @@ class TrackRenderer:
         fps: frame rate of the human window, frames/s.
         camera: ``"follow"`` (car-centred, fixed scale) or ``"track"`` (whole track fitted).
         pixels_per_metre: scale of the follow camera, px/m (default 6).
-        hud: draw the HUD panel, the off-track banner and the minimap (off for small frames
-            used as pixel observations).
+        hud: ``True`` (or ``"full"``): the HUD panel (speed, laps, lap times, cte, actuator bars,
+            the legend of the drawn paths), the off-track banner and the minimap; ``"compact"``:
+            one translucent strip at the bottom (track, lap, lap time, speed, cte, then the
+            legend), a smaller banner and minimap, for small frames such as GIFs; ``False``:
+            none of it (pixel observations).
 
     In human mode the window's events are pumped at every frame so it stays responsive; if the
     user closes it, rendering stops (the episode goes on) until :meth:`close` and a new frame.
@@ -229,7 +234,7 @@ class TrackRenderer:
         fps: int = 20,
         camera: str = "follow",
         pixels_per_metre: float = FOLLOW_SCALE,
-        hud: bool = True,
+        hud: bool | str = True,
     ) -> None:
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
@@ -238,6 +243,8 @@ class TrackRenderer:
         width, height = (int(v) for v in size)
         if width < 64 or height < 64:
             raise ValueError(f"size must be at least (64, 64) px, got {size!r}")
+        if hud not in HUD_STYLES:
+            raise ValueError(f"hud must be one of {HUD_STYLES}, got {hud!r}")
         if not (fps > 0):
             raise ValueError(f"fps must be positive, got {fps!r}")
         if not (pixels_per_metre > 0 and math.isfinite(pixels_per_metre)):
@@ -258,7 +265,8 @@ class TrackRenderer:
         self.camera = camera
         self.size = (width, height)
         self.fps = int(fps)
-        self.hud = bool(hud)
+        self.hud = hud is not False
+        self.compact = hud == "compact"
         self.geometry = _TrackGeometry(track)
         self.track_name = str(getattr(track, "name", "") or "")
 
@@ -281,7 +289,7 @@ class TrackRenderer:
             self._draw_static(self._background, *self._origin, self.scale, pattern=False)
         # The track camera shows the whole track already: no minimap there.
         self._minimap = self._build_minimap() if camera == "follow" and self.hud else None
-        self._panels: dict[int, Any] = {}
+        self._panels: dict[Any, Any] = {}
 
     # Static world ------------------------------------------------------------------------------
     @staticmethod
@@ -301,7 +309,7 @@ class TrackRenderer:
         lo, hi = self.geometry.lo, self.geometry.hi
         hud_w, hud_h = _HUD_WIDTH + 20, self._panel_height(1) + 20
         full = self._fit(lo, hi, (0, 0, w, h), 20)
-        if not self.hud:
+        if not self.hud or self.compact:
             return full
         regions = ((hud_w, 0, w - hud_w, h), (0, hud_h, w, h - hud_h))
         beside = [self._fit(lo, hi, r, 20) for r in regions if min(r[2:]) > 100]
@@ -412,7 +420,8 @@ class TrackRenderer:
         pg = self._pg
         g = self.geometry
         w, h = self.size
-        box = (max(80, min(200, w // 4)), max(60, min(150, h // 4)))
+        share = 5 if self.compact else 4
+        box = (max(80, min(200, w // share)), max(60, min(150, h // share)))
         span = np.maximum(g.hi - g.lo, 1e-6)
         # Shrink the box to the track's aspect ratio so the panel hugs the track.
         scale = min((box[0] - 16) / span[0], (box[1] - 16) / span[1])
@@ -571,19 +580,72 @@ class TrackRenderer:
             pg.draw.rect(canvas, colour_pos if value > 0 else colour_neg, pg.Rect(left, by, length, bh))
         pg.draw.line(canvas, HUD_TEXT, (bx + half, by - 2), (bx + half, by + bh + 1), 1)
 
+    @staticmethod
+    def _legend_items(view: RenderView) -> list[tuple[str, RGB]]:
+        """(label, colour) of each path drawn: the centre line ahead, then the overlays by name
+        (underscores shown as spaces); an empty path (no solve yet) gets no entry."""
+        items = [("centre line ahead", CENTRE_LINE_COLOUR)] if len(_as_path(view.centre_line_ahead)) else []
+        items += [
+            (name.replace("_", " "), tuple(int(c) for c in colour))
+            for name, (path, colour) in view.overlays.items()
+            if len(_as_path(path))
+        ]
+        return items
+
+    def _draw_off_track(self, size: int) -> None:
+        """The red frame border and the "OFF TRACK" banner (font ``size``)."""
+        pg = self._pg
+        canvas = self._canvas
+        w = self.size[0]
+        pg.draw.rect(canvas, OFF_TRACK_COLOUR, canvas.get_rect(), 4 if size > 30 else 3)
+        label = self._text("OFF TRACK", size, (255, 255, 255))
+        box = label.get_rect(center=(w // 2, 12 + size // 2)).inflate(size * 0.6, size * 0.27)
+        pg.draw.rect(canvas, OFF_TRACK_COLOUR, box, border_radius=8)
+        canvas.blit(label, label.get_rect(center=box.center))
+
+    def _draw_compact_hud(self, view: RenderView) -> None:
+        """One translucent strip at the bottom left: track, lap, lap time, speed and cte on the
+        first row, the legend of the drawn paths on the second."""
+        pg = self._pg
+        canvas = self._canvas
+        w, h = self.size
+        speed = float(view.speed) if math.isfinite(view.speed) else 0.0
+        cte = float(view.cte) if math.isfinite(view.cte) else 0.0
+        status = (f"{self.track_name or 'track'}  lap {min(view.lap + 1, view.laps)}/{view.laps} "
+                  f"{format_time(view.lap_time)}  {speed:4.1f} m/s  cte {cte:+.2f} m")
+        first = self._text(status, 18, HUD_TEXT)
+        legend = [(self._text(name, 18, HUD_TEXT), colour) for name, colour in self._legend_items(view)]
+        legend_w = sum(16 + label.get_width() + 10 for label, _ in legend)
+        rows = 2 if legend else 1
+        strip_w = min(w - 8, max(first.get_width(), legend_w) + 12)
+        strip_h = 16 * rows + 6
+        strip = self._panels.get(("compact", strip_w, strip_h))
+        if strip is None:
+            strip = pg.Surface((strip_w, strip_h), pg.SRCALPHA)
+            pg.draw.rect(strip, (10, 14, 20, 150), strip.get_rect(), border_radius=6)
+            self._panels[("compact", strip_w, strip_h)] = strip
+        x0, y0 = 4, h - strip_h - 4
+        canvas.blit(strip, (x0, y0))
+        canvas.blit(first, (x0 + 6, y0 + 4))
+        x, y = x0 + 6, y0 + 20
+        for label, colour in legend:
+            pg.draw.line(canvas, colour, (x, y + 6), (x + 12, y + 6), 3)
+            canvas.blit(label, (x + 16, y))
+            x += 16 + label.get_width() + 10
+        if view.off_track:
+            self._draw_off_track(22)
+
     def _draw_hud(self, view: RenderView) -> None:
         """Speed, lap, lap times, cross-track error, actuator bars and the off-track banner."""
+        if self.compact:
+            self._draw_compact_hud(view)
+            return
         pg = self._pg
         canvas = self._canvas
         w, h = self.size
         x0, y0 = 10, 10
         # Legend of the drawn paths inside the panel, laid out first: it sets the panel height.
-        items = [("centre line", CENTRE_LINE_COLOUR)] if len(_as_path(view.centre_line_ahead)) else []
-        items += [
-            (name, tuple(int(c) for c in colour))
-            for name, (path, colour) in view.overlays.items()
-            if len(_as_path(path))  # an agent's empty path (no solve yet) gets no legend entry
-        ]
+        items = self._legend_items(view)
         legend: list[tuple[int, int, Any, RGB]] = []
         lx, row = 0, 0
         for name, colour in items:
@@ -624,11 +686,7 @@ class TrackRenderer:
             canvas.blit(label, (x + lx + 26, ly))
 
         if view.off_track:
-            pg.draw.rect(canvas, OFF_TRACK_COLOUR, canvas.get_rect(), 4)
-            label = self._text("OFF TRACK", 44, (255, 255, 255))
-            box = label.get_rect(center=(w // 2, 40)).inflate(28, 12)
-            pg.draw.rect(canvas, OFF_TRACK_COLOUR, box, border_radius=8)
-            canvas.blit(label, label.get_rect(center=box.center))
+            self._draw_off_track(44)
 
     def _draw_minimap(self, view: RenderView, scale: float, ox: float, oy: float) -> None:
         """The pre-rendered minimap, the follow camera's field of view and the car's dot."""

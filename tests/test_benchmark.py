@@ -137,9 +137,10 @@ def test_cli_arguments_override_the_suite():
         cli.suite_from_args(cli.build_parser().parse_args(["--agents", "mpc,bogus"]))
 
 
-TINY = ["--agents", "pure_pursuit", "--tracks", "circle", "--laps", "1", "--delays", "0.1", "--no-sweep",
-        "--no-highway", "--no-progress", "--jobs", "1"]
-"""One pure-pursuit lap of the circle through the command line (about a second)."""
+TINY = ["--agents", "pure_pursuit", "--tracks", "circle", "--laps", "1", "--delays", "0.1", "--no-progress",
+        "--jobs", "1"]
+"""One pure-pursuit lap of the circle through the command line (about a second): with --tracks there
+is no delay sweep, highway-env check or GIF."""
 
 
 def _cli(argv: list[str], capsys) -> tuple[int, str]:
@@ -273,7 +274,7 @@ def test_cli_quick_on_two_processes(tmp_path):
     assert code == 0
     doc = load_results(tmp_path)
     assert validate_results(doc) == [] and doc["runs"][0]["laps_completed"] == 1
-    assert doc["suite"]["name"] == "quick" and (tmp_path / "report.md").is_file()
+    assert doc["suite"]["name"] == "custom: --quick --agents pure_pursuit" and (tmp_path / "report.md").is_file()
     assert (tmp_path / "traces").is_dir() and list(tmp_path.glob("paths_*.png"))
 
 

@@ -24,8 +24,8 @@ __all__ = ["build_parser", "suite_from_args", "main", "SUITE_OPTIONS"]
 
 PROG = "run_benchmark.py"
 
-SUITE_OPTIONS = ("agents", "tracks", "plant", "delays", "laps", "seeds", "sweep_delay", "no_sweep", "sweep_track",
-                 "no_highway", "no_gif", "quick")
+SUITE_OPTIONS = ("quick", "agents", "tracks", "plant", "delays", "laps", "seeds", "sweep_delay", "no_sweep",
+                 "sweep_track", "highway", "no_highway", "gif", "no_gif")
 """Options that define the suite (``--resume`` takes the suite from the folder instead)."""
 
 
@@ -50,21 +50,41 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(v.strip() for v in text.split(",") if v.strip())
 
 
+def _defaults() -> tuple[Suite, Suite]:
+    """The default and the quick suite of every agent: ``--help`` quotes their values."""
+    return default_suite(ALL_AGENTS), quick_suite(ALL_AGENTS)
+
+
+def _list(values: tuple) -> str:
+    return ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (option names as in issue 5)."""
+    """The argument parser; every default in ``--help`` is read from :func:`default_suite` and
+    :func:`quick_suite`, so the help cannot drift from what runs."""
+    d, q = _defaults()
     p = _Parser(
         prog=PROG,
         description="Race every agent on every task under actuation delay; write results.json/.csv, "
-                    "report.md and plots.")
+                    "report.md and plots. Without suite options it runs the default suite: "
+                    f"{len(d.agents) * len(d.tracks) * len(d.delays) * d.seeds} runs ({len(d.agents)} agents x "
+                    f"{len(d.tracks)} tracks x {len(d.delays)} delays), the delay sweep "
+                    f"({len(d.runs()) - len(d.agents) * len(d.tracks) * len(d.delays) * d.seeds} runs), "
+                    "the highway-env check and a GIF.")
     p.add_argument("--agents", type=_names, default=None,
-                   help=f"comma-separated subset of {','.join(ALL_AGENTS)} (default: all)")
+                   help=f"comma-separated subset of {_list(ALL_AGENTS)} (default: all)")
     p.add_argument("--tracks", type=_names, default=None,
                    help="comma-separated track names (built-ins and shipped circuits, e.g. lakeside,Spielberg,lake; "
-                        "see mpc_gym.list_tracks()), random:<seed> or CSV paths (a CSV's name is its stem)")
-    p.add_argument("--plant", choices=("dynamic", "kinematic"), default=None, help="plant (default dynamic)")
-    p.add_argument("--delays", type=_floats, default=None, help="actuation delays in s, e.g. 0.1,0.2 (default 0.1)")
-    p.add_argument("--laps", type=int, default=None, help="laps per run (default 3; --quick: 1)")
-    p.add_argument("--seeds", type=int, default=None, help="seeds per task, 0..N-1 (start offset; default 1)")
+                        "see mpc_gym.list_tracks()), random:<seed> or CSV paths (a CSV's name is its stem). "
+                        f"Default: {_list(d.tracks)} (--quick: {_list(q.tracks)}). With --tracks only those tracks "
+                        "run: no delay sweep, highway-env check or GIF unless asked")
+    p.add_argument("--plant", choices=("dynamic", "kinematic"), default=None, help=f"plant (default {d.plant})")
+    p.add_argument("--delays", type=_floats, default=None,
+                   help=f"actuation delays in s, e.g. 0.1,0.2 (default {_list(d.delays)}; --quick: {_list(q.delays)})")
+    p.add_argument("--laps", type=int, default=None, help=f"laps per run (default {d.laps}; --quick: {q.laps}; the delay sweep: {d.sweep_laps})")
+    p.add_argument("--seeds", type=int, default=None,
+                   help=f"seeds per task, 0..N-1 (the start offset); tables show their mean and spread "
+                        f"(default {d.seeds})")
     p.add_argument("--jobs", type=int, default=None,
                    help="parallel processes (default and maximum: the cores, see --force-jobs)")
     p.add_argument("--force-jobs", action="store_true", help="allow --jobs above the core count")
@@ -75,20 +95,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the benchmark already in --out")
     p.add_argument("--allow-errors", action="store_true",
                    help="exit 0 even when runs errored (for sweeps that expect some to fail)")
-    p.add_argument("--sweep-delay", action="store_true", help="add the delay sweep 0-0.3 s (on in the default suite)")
-    p.add_argument("--no-sweep", action="store_true", help="leave the delay sweep out")
-    p.add_argument("--sweep-track", default=None, help="track of the delay sweep (default lakeside)")
-    p.add_argument("--no-highway", action="store_true", help="skip the highway-env external check")
-    p.add_argument("--no-gif", action="store_true", help="skip the GIF of an MPC lap")
-    p.add_argument("--quick", action="store_true", help="a smoke suite under a minute")
+    p.add_argument("--sweep-delay", action="store_true",
+                   help=f"add the delay sweep, {_list(d.sweep_delays)} s, {d.sweep_laps} laps, for "
+                        f"{_list(d.sweep_agents)} (in the default suite)")
+    p.add_argument("--no-sweep", action="store_true", help="leave the delay sweep out of the default suite")
+    p.add_argument("--sweep-track", default=None, help=f"track of the delay sweep (default {d.sweep_track})")
+    p.add_argument("--highway", action="store_true",
+                   help=f"add the external check on highway-env's racetrack-v0 (in the default suite, "
+                        f"{d.highway_seconds:g} s; --quick: {q.highway_seconds:g} s)")
+    p.add_argument("--no-highway", action="store_true", help="leave the highway-env check out of the default suite")
+    p.add_argument("--gif", action="store_true",
+                   help="add a GIF of one lap of the MPC (else the first agent) on the suite's first track "
+                        "(in the default suite)")
+    p.add_argument("--no-gif", action="store_true", help="leave the GIF out of the default suite")
+    p.add_argument("--quick", action="store_true", help=f"a smoke suite under a minute: {q.laps} lap of {_list(q.tracks)} per agent at "
+                                               f"{_list(q.delays)} s")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+def _given(args: argparse.Namespace) -> list[str]:
+    """The suite options given, as they would be typed (``--quick`` first)."""
+    defaults = build_parser().parse_args([])
+    out = []
+    for name in SUITE_OPTIONS:
+        value = getattr(args, name)
+        if value == getattr(defaults, name):
+            continue
+        flag = f"--{name.replace('_', '-')}"
+        out.append(flag if value is True else f"{flag} {_list(value) if isinstance(value, tuple) else value}")
+    return out
+
+
+def suite_name(args: argparse.Namespace) -> str:
+    """How the suite was asked for: "default", "quick", or "custom: <the options given>"."""
+    given = _given(args)
+    if not given:
+        return "default"
+    if given == ["--quick"]:
+        return "quick"
+    return "custom: " + " ".join(given)
 
 
 def suite_from_args(args: argparse.Namespace) -> Suite:
     """The :class:`Suite` the arguments describe (default or quick suite, then the overrides).
 
-    A :class:`SuiteError` for an unknown agent or anything :class:`Suite` rejects.
+    The delay sweep, the highway-env check and the GIF stay in the default suite unless removed
+    (``--no-sweep``, ...); with ``--tracks`` or ``--quick`` they run only when asked
+    (``--sweep-delay``, ``--highway``, ``--gif``). A :class:`SuiteError` for an unknown agent,
+    contradictory flags or anything :class:`Suite` rejects.
     """
     agents = ALL_AGENTS if args.agents is None else args.agents
     unknown = [a for a in agents if a not in ALL_AGENTS]
@@ -98,8 +153,14 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
         raise SuiteError("--agents: at least one agent is needed")
     if args.tracks is not None and not args.tracks:
         raise SuiteError("--tracks: at least one track is needed")
+    for on, off in (("sweep_delay", "no_sweep"), ("highway", "no_highway"), ("gif", "no_gif")):
+        if getattr(args, on) and getattr(args, off):
+            raise SuiteError(f"--{on.replace('_', '-')} and --{off.replace('_', '-')} exclude each other")
     suite = quick_suite(agents) if args.quick else default_suite(agents)
-    changes: dict = {}
+    extras = not args.quick and not args.tracks  # the default suite's sweep, check and GIF
+    changes: dict = {"name": suite_name(args), "sweep": extras and not args.no_sweep or args.sweep_delay,
+                     "highway_check": extras and not args.no_highway or args.highway,
+                     "gif": extras and not args.no_gif or args.gif}
     if args.tracks:
         changes["tracks"] = args.tracks
     if args.plant:
@@ -110,16 +171,8 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
         changes["laps"] = args.laps
     if args.seeds is not None:
         changes["seeds"] = args.seeds
-    if args.sweep_delay:
-        changes["sweep"] = True
-    if args.no_sweep:
-        changes["sweep"] = False
     if args.sweep_track:
         changes["sweep_track"] = args.sweep_track
-    if args.no_highway:
-        changes["highway_check"] = False
-    if args.no_gif:
-        changes["gif"] = False
     sweep_agents = tuple(a for a in suite.sweep_agents if a in agents) or tuple(agents)
     changes["sweep_agents"] = sweep_agents
     return replace(suite, **changes)
@@ -156,9 +209,20 @@ def _plan(args: argparse.Namespace) -> tuple[Suite, Path]:
     return load_suite(args.resume), args.resume
 
 
+def finished_line(doc: dict, seconds: float, out: Path) -> str:
+    """The last line of a benchmark: the tasks it counts are those of the progress bar."""
+    from .core import describe_tasks
+
+    kinds = ["run"] * len(doc["runs"]) + ["highway"] * len(doc.get("highway_check") or []) + \
+        ["gif"] * len(doc.get("media") or [])
+    failed = sum(1 for key in ("runs", "highway_check", "media") for r in doc.get(key) or [] if r.get("error"))
+    return (f"{len(kinds)} tasks ({describe_tasks(kinds)}; {failed} failed) in {seconds:.1f} s "
+            f"-> {out}/report.md")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print where the outputs went. See the module docstring for exit codes."""
-    from .core import Interrupted, run_suite
+    from .core import Interrupted, run_suite, solver_note
 
     args = build_parser().parse_args(argv)
     command = "python benchmarks/run_benchmark.py" + ("" if not argv and len(sys.argv) <= 1 else " " +
@@ -181,7 +245,10 @@ def main(argv: list[str] | None = None) -> int:
     runs = doc["runs"]
     failed = sum(1 for r in runs if r.get("error"))
     others = [c for key in ("highway_check", "media") for c in doc.get(key) or [] if c.get("error")]
-    print(f"{len(runs)} runs ({failed} failed) in {time.perf_counter() - t0:.1f} s -> {out}/report.md")
+    print(finished_line(doc, time.perf_counter() - t0, out))
+    note = solver_note(doc.get("solvers") or {})
+    if note:
+        print(f"{PROG}: note: {note}", file=sys.stderr)
     problems = doc["environment"]["outputs"]["problems"]
     for p in problems:
         print("schema problem:", p, file=sys.stderr)

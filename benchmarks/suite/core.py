@@ -31,7 +31,7 @@ from .runner import Task, run_tasks
 from .spec import Suite, SuiteError, check_tracks
 
 __all__ = ["run_suite", "suite_tasks", "HIGHWAY_AGENTS", "write_outputs", "Interrupted", "load_suite",
-           "prepare_folder"]
+           "prepare_folder", "describe_tasks", "solver_summary", "solver_note", "TASK_NOUNS"]
 
 
 class Interrupted(KeyboardInterrupt):
@@ -52,14 +52,62 @@ HIGHWAY_AGENTS = ("mpc", "pure_pursuit")
 
 
 def suite_tasks(suite: Suite) -> list[Task]:
-    """Every task of ``suite``: its runs, the highway-env check per agent, the GIF."""
+    """Every task of ``suite``: its runs, the highway-env check per agent, the GIF (of the MPC, else
+    the first agent, on the suite's first track at its first delay)."""
     tasks = [Task("run", run=r) for r in suite.runs()]
     if suite.highway_check:
         agents = [a for a in HIGHWAY_AGENTS if a in suite.agents] or [suite.agents[0]]
         tasks += [Task("highway", agent=a, seconds=suite.highway_seconds, delay=DEFAULT_DELAY) for a in agents]
-    if suite.gif and "mpc" in suite.agents:
-        tasks.append(Task("gif", agent="mpc", track="lakeside", plant=suite.plant, delay=DEFAULT_DELAY))
+    if suite.gif:
+        agent = "mpc" if "mpc" in suite.agents else suite.agents[0]
+        tasks.append(Task("gif", agent=agent, track=suite.tracks[0], plant=suite.plant, delay=float(suite.delays[0])))
     return tasks
+
+
+TASK_NOUNS = {"run": ("run", "runs"), "highway": ("highway-env check", "highway-env checks"), "gif": ("GIF", "GIFs")}
+"""How the progress bar's and the final line's items are called, per task kind."""
+
+
+def describe_tasks(kinds: list[str]) -> str:
+    """``"112 runs, 2 highway-env checks, 1 GIF"``: the tasks of each kind, in that order."""
+    parts = []
+    for kind, (one, many) in TASK_NOUNS.items():
+        n = kinds.count(kind)
+        if n:
+            parts.append(f"{n} {one if n == 1 else many}")
+    return ", ".join(parts)
+
+
+def solver_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The solver variants the runs used and whether a C compiler was there.
+
+    ``{"compiler": name or None, "variants": {agent: [variant, ...]}, "uncompiled_runs": n}``;
+    ``uncompiled_runs`` counts the runs of the SQP that ran uncompiled (``"sqp/..."``: no C compiler,
+    or it failed), whose solves are several times slower than the compiled fast path (``"sqp_c/..."``).
+    """
+    from agents.mpc_solvers import compiler
+
+    variants: dict[str, list[str]] = {}
+    uncompiled = 0
+    for r in runs:
+        name = (r.get("solver") or {}).get("solver")
+        if not name:
+            continue
+        seen = variants.setdefault(r["agent"], [])
+        if name not in seen:
+            seen.append(name)
+        uncompiled += str(name).startswith("sqp/")
+    return {"compiler": compiler(), "variants": variants, "uncompiled_runs": uncompiled}
+
+
+def solver_note(summary: dict[str, Any]) -> str | None:
+    """One line when the MPC ran without its compiled fast path, else None."""
+    if not summary.get("uncompiled_runs"):
+        return None
+    why = "no C compiler found ($CC, gcc, cc, clang)" if summary.get("compiler") is None else \
+        f"compiling with {summary['compiler']} failed"
+    return (f"{why}: {summary['uncompiled_runs']} MPC run(s) used the uncompiled SQP, whose solves are "
+            "several times slower; install a C compiler for the compiled fast path (sqp_c)")
 
 
 def load_suite(out: str | Path) -> Suite:
@@ -119,8 +167,9 @@ def _vehicle() -> dict[str, float]:
     return VehicleParams().as_dict()
 
 
-def write_outputs(document: dict[str, Any], out: Path, plots: bool = True) -> dict[str, Any]:
-    """results.json, results.csv, the plots and report.md of ``document`` into ``out``."""
+def write_outputs(document: dict[str, Any], out: Path, plots: bool = True, progress: bool = False) -> dict[str, Any]:
+    """results.json, results.csv, the plots (a progress bar with ``progress``) and report.md of
+    ``document`` into ``out``."""
     from .report import render_report
 
     write_json(out / "results.json", document)
@@ -130,7 +179,7 @@ def write_outputs(document: dict[str, Any], out: Path, plots: bool = True) -> di
         from .plots import make_plots
 
         try:
-            names = make_plots(document, out)
+            names = make_plots(document, out, progress=progress)
         except Exception as exc:  # noqa: BLE001 - a plotting bug must not lose the results
             document.setdefault("environment", {})["plot_error"] = f"{type(exc).__name__}: {exc}"
             write_json(out / "results.json", document)
@@ -172,7 +221,8 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     previous = signal.signal(signal.SIGTERM, _raise_interrupted) if main_thread else None
     stopped: int | None = None
     try:
-        run_tasks(todo, jobs, out, progress=progress, on_result=record, done=resumed)
+        run_tasks(todo, jobs, out, progress=progress, on_result=record, done=resumed,
+                  desc=describe_tasks([t.kind for t in tasks]))
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM through _raise_interrupted
         stopped = getattr(exc, "signum", signal.SIGINT)
     finally:
@@ -192,10 +242,11 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
                         "interrupted": signal.Signals(stopped).name if stopped is not None else None},
         "suite": {**asdict(suite), "runs": sum(1 for t in tasks if t.kind == "run")},
         "runs": runs,
+        "solvers": solver_summary(runs),
         "highway_check": [r["record"] for r in results if r["kind"] == "highway"],
         "media": [r["record"] for r in results if r["kind"] == "gif"],
     }
-    info = write_outputs(document, out, plots=plots and stopped is None)
+    info = write_outputs(document, out, plots=plots and stopped is None, progress=progress)
     document["environment"]["outputs"] = info
     if stopped is not None:
         raise Interrupted(stopped, document)

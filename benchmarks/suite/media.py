@@ -1,6 +1,8 @@
-"""A GIF of one MPC lap with its predicted path (green) and reference (yellow) drawn over it.
+"""A GIF of one lap of an agent with the centre line ahead (yellow) and, for the MPC, its
+predicted path (green) and the path it tracks (orange) drawn over it, named in the legend.
 
-Frames come from the environment's own ``render_mode="rgb_array"`` renderer; the overlays are
+Frames come from the environment's own ``render_mode="rgb_array"`` renderer with its compact HUD
+(one strip at the bottom, so the HUD covers little of the small frame); the overlays are
 set every step through ``env.unwrapped.set_overlay`` from the agent's world-frame
 ``predicted_path`` / ``target_path`` (or its ``overlays()``). Written with Pillow.
 """
@@ -49,7 +51,7 @@ def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plan
     from agents.registry import make_agent
 
     env = gym.make("mpc_gym/TrackFollow-v0", track=track, plant=plant, delay=delay, laps=1,
-                   render_mode="rgb_array", render_size=size)
+                   render_mode="rgb_array", render_size=size, render_hud="compact")
     frames: list[Any] = []
     counter = {"k": 0}
 

@@ -1,25 +1,54 @@
-"""``report.md`` from a results document: tables per plant and delay, a generated summary.
+"""``report.md`` from a results document: the answer first, then tables per plant and delay.
 
 Everything is computed from the results document alone (:func:`render_report`), so a report can
-be regenerated from any ``results.json``. Cells aggregate the seeds of an (agent, track): best
-lap = fastest over seeds, mean |cte| = mean over seeds, max |cte| = worst, completion = mean.
-Units: s, m, m/s, ms.
+be regenerated from any ``results.json``; the numbers come from :mod:`benchmarks.suite.scores`
+(its docstring defines finished, best lap, vs ref and mean |cte|). Every comparison in the prose
+is over one set of tracks, named; every table says in its caption over which runs its mean |cte|
+is taken. Agents are whatever the runs name (:func:`~benchmarks.suite.scores.order_agents`);
+record fields the report does not know are ignored. Units: s, m, m/s, ms.
 """
 
 from __future__ import annotations
 
 import math
-import statistics
 from collections import defaultdict
 from typing import Any, Iterable
 
-__all__ = ["aggregate", "render_report", "summary_paragraph", "markdown_table", "main_table"]
+from .scores import (Cell, Comparison, agent_summary, aggregate, baseline_agent, compare, order_agents,
+                     pareto_front, track_fronts)
+
+__all__ = ["aggregate", "render_report", "headline_paragraph", "summary_paragraph", "markdown_table",
+           "main_table", "scorecard_table", "summary_table", "comparison_table", "readme_table",
+           "highway_paragraph", "highway_table", "HEADLINE_PLOT", "LATENCY_PAIR"]
+
+HEADLINE_PLOT = "lap_vs_cte.png"
+"""File name of the headline figure (:func:`benchmarks.suite.plots.plot_lap_vs_cte`)."""
+
+LATENCY_PAIR = ("mpc", "mpc_nocomp")
+"""The same MPC with latency compensation on and off."""
 
 
 def _fmt(value: float | None, digits: int = 2, suffix: str = "") -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "-"
     return f"{value:.{digits}f}{suffix}"
+
+
+def _pm(value: float | None, sd: float | None, digits: int = 2, suffix: str = "", sign: bool = False) -> str:
+    """``"1.23 ± 0.04 s"``; without ``sd`` just the value; ``sign``: a leading + on positives."""
+    if value is None or not math.isfinite(value):
+        return "-"
+    text = f"{value:+.{digits}f}" if sign else f"{value:.{digits}f}"
+    return text + (f" ± {sd:.{digits}f}" if sd is not None else "") + suffix
+
+
+def _n(count: int, noun: str, plural: str | None = None) -> str:
+    return f"{count} {noun if count == 1 else plural or noun + 's'}"
+
+
+def _names(tracks: Iterable[str]) -> str:
+    tracks = list(tracks)
+    return ", ".join(tracks) if len(tracks) <= 8 else ", ".join(tracks[:8]) + ", ..."
 
 
 def markdown_table(header: list[str], rows: Iterable[list[str]], align: str | None = None) -> str:
@@ -32,201 +61,273 @@ def markdown_table(header: list[str], rows: Iterable[list[str]], align: str | No
     return "\n".join(lines)
 
 
-def aggregate(runs: list[dict[str, Any]]) -> dict[tuple, dict[str, Any]]:
-    """Cells keyed by (plant, delay, track, agent): seeds folded (see the module docstring)."""
-    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
-    for r in runs:
-        groups[(r["plant"], float(r["delay"]), r["track"], r["agent"])].append(r)
-    cells: dict[tuple, dict[str, Any]] = {}
-    for key, rs in groups.items():
-        ok = [r for r in rs if r.get("error") is None]
-        bests = [r["best_lap_time"] for r in ok if r.get("best_lap_time") is not None]
-        refs = [r["reference_lap_time"] for r in rs if r.get("reference_lap_time")]
-        best = min(bests) if bests else None
-        ref = refs[0] if refs else None
-        laps_target = rs[0].get("laps") or 0
-        cells[key] = {
-            "runs": len(rs),
-            "errors": [r["error"] for r in rs if r.get("error")],
-            "best_lap_time": best,
-            "reference_lap_time": ref,
-            "over_reference": (100.0 * (best / ref - 1.0)) if best is not None and ref else None,
-            "mean_abs_cte": statistics.fmean(r["mean_abs_cte"] for r in ok) if ok else None,
-            "max_abs_cte": max(r["max_abs_cte"] for r in ok) if ok else None,
-            "completion": statistics.fmean((r.get("completion") or 0.0) for r in ok) if ok else 0.0,
-            "laps_completed": sum(r["laps_completed"] for r in ok),
-            "laps_target": laps_target * len(rs),
-            "off_track": sum(1 for r in ok if r.get("off_track")),
-            "stalled": sum(1 for r in ok if r.get("stalled")),
-            "mean_speed": statistics.fmean(r["mean_speed"] for r in ok) if ok else None,
-            "solve_median": _median([(r.get("solve_ms") or {}).get("median") for r in ok]),
-            "solve_p99": _max([(r.get("solve_ms") or {}).get("p99") for r in ok]),
-            "solve_max": _max([(r.get("solve_ms") or {}).get("max") for r in ok]),
-            "failures": sum(int(r.get("failures") or 0) for r in ok),
-        }
-    return cells
-
-
-def _median(values: list[float | None]) -> float | None:
-    v = [x for x in values if x is not None]
-    return statistics.median(v) if v else None
-
-
-def _max(values: list[float | None]) -> float | None:
-    v = [x for x in values if x is not None]
-    return max(v) if v else None
-
-
-def _completion(cell: dict[str, Any]) -> str:
-    if cell["errors"] and cell["runs"] == len(cell["errors"]):
+def _laps(cell: Cell) -> str:
+    """Laps completed of the laps asked, and how the cell ended when it did not finish."""
+    if cell.errored:
         return "error"
-    text = f"{cell['laps_completed']}/{cell['laps_target']}"
-    if cell["off_track"]:
-        text += f" off@{100 * cell['completion']:.0f}%"
-    elif cell.get("stalled"):
-        text += f" stalled@{100 * cell['completion']:.0f}%"
-    elif cell["laps_completed"] < cell["laps_target"]:
-        text += f" ({100 * cell['completion']:.0f}%)"
+    text = f"{cell.laps_completed}/{cell.laps_target}"
+    pct = f"{100 * cell.completion:.0f}%"
+    if cell.off_track:
+        text += f" off@{pct}"
+    elif cell.stalled:
+        text += f" stalled@{pct}"
+    elif cell.laps_completed < cell.laps_target:
+        text += f" ({pct})"
+    if cell.seeds > 1 and not cell.finished:
+        text += f", {cell.finished_seeds}/{cell.seeds} seeds finished"
     return text
 
 
-def _order(values: Iterable[str], preferred: Iterable[str]) -> list[str]:
-    vals = list(dict.fromkeys(values))
-    pref = [p for p in preferred if p in vals]
-    return pref + [v for v in vals if v not in pref]
+def _lap_text(cell: Cell) -> str:
+    """Best lap and vs ref of a cell, "no lap" when no seed finished."""
+    if cell.best_lap_time is None or cell.over_reference is None:
+        return "no lap"
+    return (f"{_pm(cell.best_lap_time, cell.best_lap_sd, 2, ' s')} "
+            f"({_pm(cell.over_reference, cell.over_reference_sd, 1, '%', sign=True)})")
 
 
-def main_table(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, agents: list[str],
-               tracks: list[str]) -> str:
-    """Tracks x agents, one row per pair: best lap (s, % over reference), |cte|, completion."""
+def scorecard_table(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str],
+                    tracks: list[str]) -> str:
+    """Tracks as rows, agents as columns; a cell is "best lap s (vs ref) · mean/max |cte| m · laps"."""
+    rows = []
+    for t in tracks:
+        refs = [c.reference_lap_time for a in agents if (c := cells.get((plant, delay, t, a))) and c.reference_lap_time]
+        row = [t, _fmt(refs[0] if refs else None, 1)]
+        for a in agents:
+            c = cells.get((plant, delay, t, a))
+            if c is None:
+                row.append("-")
+            elif c.errored:
+                row.append("error")
+            else:
+                row.append(f"{_lap_text(c)} · {_pm(c.mean_abs_cte, c.mean_abs_cte_sd)}/{_fmt(c.max_abs_cte, 2)} m"
+                           f" · {_laps(c)}")
+        rows.append(row)
+    return markdown_table(["track", "ref lap (s)"] + agents, rows, "lr" + "r" * len(agents))
+
+
+def main_table(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str], tracks: list[str]) -> str:
+    """Tracks x agents, one row per pair: best lap (s, % over reference), |cte|, laps, solve times."""
     rows = []
     for t in tracks:
         for a in agents:
             c = cells.get((plant, delay, t, a))
             if c is None:
                 continue
-            errored = c["errors"] and c["runs"] == len(c["errors"])
             rows.append([
-                t, _fmt(c["reference_lap_time"], 1), a,
-                "error" if errored else _fmt(c["best_lap_time"], 2),
-                _fmt(c["over_reference"], 1, "%") if c["over_reference"] is None else f"{c['over_reference']:+.1f}%",
-                _fmt(c["mean_abs_cte"], 2), _fmt(c["max_abs_cte"], 2), _completion(c),
-                "-" if c["solve_median"] is None else f"{c['solve_median']:.3f} / {c['solve_p99']:.3f}",
+                t, _fmt(c.reference_lap_time, 1), a,
+                "error" if c.errored else _pm(c.best_lap_time, c.best_lap_sd, 2),
+                _pm(c.over_reference, c.over_reference_sd, 1, "%", sign=True),
+                _pm(c.mean_abs_cte, c.mean_abs_cte_sd, 2), _fmt(c.max_abs_cte, 2), _laps(c),
+                "-" if c.solve_median is None else f"{c.solve_median:.3f} / {_fmt(c.solve_p99, 3)}",
             ])
     header = ["track", "ref lap (s)", "agent", "best lap (s)", "vs ref", "mean abs cte (m)",
               "max abs cte (m)", "laps", "solve ms (median / p99)"]
     return markdown_table(header, rows, "lrlrrrrrr")
 
 
-def scorecard_table(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, agents: list[str],
-                    tracks: list[str]) -> str:
-    """Tracks as rows, agents as columns; a cell is "best lap s (vs ref) · mean/max |cte| m · laps"."""
-    rows = []
-    for t in tracks:
-        ref = next((cells[(plant, delay, t, a)]["reference_lap_time"] for a in agents
-                    if (plant, delay, t, a) in cells and cells[(plant, delay, t, a)]["reference_lap_time"]), None)
-        row = [t, _fmt(ref, 1)]
-        for a in agents:
-            c = cells.get((plant, delay, t, a))
-            if c is None:
-                row.append("-")
-            elif c["errors"] and c["runs"] == len(c["errors"]):
-                row.append("error")
-            else:
-                lap = (f"{c['best_lap_time']:.2f} s ({c['over_reference']:+.1f}%)"
-                       if c["best_lap_time"] is not None and c["over_reference"] is not None else "no lap")
-                row.append(f"{lap} · {_fmt(c['mean_abs_cte'], 2)}/{_fmt(c['max_abs_cte'], 2)} m · {_completion(c)}")
-        rows.append(row)
-    return markdown_table(["track", "ref lap (s)"] + agents, rows, "lr" + "r" * len(agents))
-
-
-def summary_table(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, agents: list[str],
-                  tracks: list[str]) -> str:
-    """Agents as rows: tracks finished, mean % over reference, mean and worst |cte|, laps."""
+def summary_table(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str], tracks: list[str]) -> str:
+    """Agents as rows, each over the tracks it finished: vs ref and mean |cte| (mean ± sd across
+    them), worst |cte|; laps over every track."""
     rows = []
     for a in agents:
-        cs = [cells[(plant, delay, t, a)] for t in tracks if (plant, delay, t, a) in cells]
-        if not cs:
+        s = agent_summary(cells, plant, delay, a, tracks)
+        if not s.tracks:
             continue
-        finished = [c for c in cs if c["laps_completed"] >= c["laps_target"] and not c["off_track"]]
-        over = [c["over_reference"] for c in finished if c["over_reference"] is not None]
-        ctes = [c["mean_abs_cte"] for c in cs if c["mean_abs_cte"] is not None]
-        maxes = [c["max_abs_cte"] for c in cs if c["max_abs_cte"] is not None]
-        rows.append([
-            a, f"{len(finished)}/{len(cs)}",
-            f"{statistics.fmean(over):+.1f}%" if over else "-",
-            _fmt(statistics.fmean(ctes) if ctes else None, 2), _fmt(max(maxes) if maxes else None, 2),
-            f"{sum(c['laps_completed'] for c in cs)}/{sum(c['laps_target'] for c in cs)}",
-        ])
-    header = ["agent", "tracks finished", "mean best lap vs ref (finished)", "mean abs cte (m)",
-              "worst abs cte (m)", "laps"]
+        rows.append([a, f"{len(s.finished)}/{len(s.tracks)}",
+                     _pm(s.over_reference, s.over_reference_sd, 1, "%", sign=True),
+                     _pm(s.mean_abs_cte, s.mean_abs_cte_sd, 2), _fmt(s.worst_abs_cte, 2),
+                     f"{s.laps_completed}/{s.laps_target}"])
+    header = ["agent", "tracks finished", "best lap vs ref", "mean abs cte (m)", "worst abs cte (m)",
+              "laps (all tracks)"]
     return markdown_table(header, rows)
 
 
-def summary_paragraph(cells: dict[tuple, dict[str, Any]], plant: str, delay: float, agents: list[str],
-                      tracks: list[str]) -> str:
-    """A few sentences of what the numbers say, generated from them."""
-    def cell(t: str, a: str) -> dict[str, Any] | None:
-        return cells.get((plant, delay, t, a))
+def _change(c: Comparison) -> str:
+    if c.lap_change is None:
+        return "-"
+    return f"{abs(c.lap_change):.1f}% {'slower' if c.lap_change > 0 else 'faster'}"
 
-    def finished(c: dict[str, Any] | None) -> bool:
-        return bool(c) and c["laps_completed"] >= c["laps_target"] and not c["off_track"]
 
-    out: list[str] = []
-    stats = {}
+def comparison_table(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str],
+                     tracks: list[str], base: str) -> str | None:
+    """Every other agent against ``base`` on the tracks both finished."""
+    rows = []
     for a in agents:
-        cs = [cell(t, a) for t in tracks]
-        fin = [c for c in cs if finished(c)]
-        over = [c["over_reference"] for c in fin if c["over_reference"] is not None]
-        ctes = [c["mean_abs_cte"] for c in fin if c["mean_abs_cte"] is not None]
-        stats[a] = {"fin": len(fin), "n": sum(1 for c in cs if c), "over": statistics.fmean(over) if over else None,
-                    "cte": statistics.fmean(ctes) if ctes else None,
-                    "errors": sum(1 for c in cs if c and c["errors"])}
-    full = [a for a in agents if stats[a]["n"] and stats[a]["fin"] == stats[a]["n"]]
-    out.append(f"On the {plant} plant with {delay * 1000:.0f} ms actuation delay, "
-               + (f"{', '.join(full)} finished every lap on all {len(tracks)} tracks" if full
-                  else "no agent finished every lap on every track") + ".")
-    partial = [f"{a} ({stats[a]['fin']}/{stats[a]['n']})" for a in agents if stats[a]["n"] and a not in full
-               and not stats[a]["errors"] == stats[a]["n"]]
-    if partial:
-        out.append(f"Tracks finished by the others: {', '.join(partial)}.")
-    broken = [a for a in agents if stats[a]["n"] and stats[a]["errors"] == stats[a]["n"]]
+        if a == base:
+            continue
+        c = compare(cells, plant, delay, a, base, tracks)
+        missed = len(c.only_b)
+        rows.append([a, f"{len(c.tracks)}/{len(tracks)}", _change(c), _fmt(c.cte_a, 2), _fmt(c.cte_b, 2),
+                     _fmt(c.cte_ratio, 2, "x"), f"{missed} ({_names(c.only_b)})" if missed else "0"])
+    if not rows:
+        return None
+    header = ["agent", "tracks both finished", f"best lap against {base}", "mean abs cte (m)",
+              f"{base}'s mean abs cte (m)", "ratio", f"tracks {base} finished and it did not"]
+    return markdown_table(header, rows)
+
+
+def _challenger(agents: list[str], base: str) -> str | None:
+    """The learned policy the headline compares with the baseline: ``ppo``, else the first PPO agent."""
+    if "ppo" in agents and base != "ppo":
+        return "ppo"
+    return next((a for a in agents if a.startswith("ppo") and a != base), None)
+
+
+def _pair_sentence(c: Comparison, n_tracks: int) -> str:
+    """"``a`` against ``b`` on the k tracks both finished (...): ..."."""
+    if not c.tracks:
+        return f"{c.a} and {c.b} finished no track in common."
+    where = _names(c.tracks) if len(c.tracks) < n_tracks else "all of them"
+    text = (f"{c.a} against {c.b} on the {_n(len(c.tracks), 'track')} both finished ({where}): best lap "
+            f"{_change(c)} on average, mean |cte| {_fmt(c.cte_a, 2)} m against {_fmt(c.cte_b, 2)} m "
+            f"({_fmt(c.cte_ratio, 2)} times {c.b}'s)")
+    if c.only_b:
+        text += f"; {c.a} did not finish {_n(len(c.only_b), 'track')} {c.b} finished ({_names(c.only_b)})"
+    if c.only_a:
+        text += f"; {c.b} did not finish {_n(len(c.only_a), 'track')} {c.a} finished ({_names(c.only_a)})"
+    return text + "."
+
+
+def _front_sentence(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str], tracks: list[str]) -> str:
+    """The Pareto front of the agents that finished every track, and per track."""
+    full = {a: agent_summary(cells, plant, delay, a, tracks) for a in agents}
+    complete = {a: (s.over_reference, s.mean_abs_cte) for a, s in full.items()
+                if s.tracks and len(s.finished) == len(tracks) and s.over_reference is not None
+                and s.mean_abs_cte is not None}
+    fronts = track_fronts(cells, plant, delay, agents, tracks)
+    counts: dict[str, int] = defaultdict(int)
+    for front in fronts.values():
+        for a in front:
+            counts[a] += 1
+    parts = []
+    if complete:
+        front = pareto_front(complete)
+        others = [a for a in complete if a not in front]
+        parts.append(f"Pareto front of lap time against mean |cte| among the agents that finished all "
+                     f"{_n(len(tracks), 'track')} (their means over them): **{', '.join(front)}**"
+                     + (f" (beaten on both by it: {', '.join(others)})" if others and len(front) == 1 else
+                        f" (off the front: {', '.join(others)})" if others else "") + ".")
+    else:
+        parts.append(f"No agent finished all {_n(len(tracks), 'track')}, so no front over all of them.")
+    if counts:
+        ranked = sorted(counts.items(), key=lambda kv: (-kv[1], agents.index(kv[0])))
+        parts.append("On the front of each track (among the agents that finished it): "
+                     + ", ".join(f"{a} on {v} of {len(tracks)}" for a, v in ranked) + ".")
+    return " ".join(parts)
+
+
+def summary_paragraph(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str],
+                      tracks: list[str]) -> str:
+    """What the numbers say, generated from them: each comparison over one named set of tracks."""
+    out: list[str] = []
+    n = len(tracks)
+    sums = {a: agent_summary(cells, plant, delay, a, tracks) for a in agents}
+    done = [f"{a} {len(s.finished)}/{len(s.tracks)}"
+            + (f" (not {_names(t for t in s.tracks if t not in s.finished)})" if 0 < len(s.finished) < len(s.tracks)
+               else "") for a, s in sums.items() if s.tracks and len(s.errored) < len(s.tracks)]
+    out.append(f"On the {plant} plant with {delay * 1000:.0f} ms actuation delay, tracks finished (every lap of "
+               f"every seed, on the track): " + "; ".join(done) + ".")
+    broken = [a for a, s in sums.items() if s.tracks and len(s.errored) == len(s.tracks)]
     if broken:
-        out.append(f"Every run of {', '.join(broken)} failed with an error (see the failures section).")
-    # Speed: per-track winners among agents that finished.
-    wins: dict[str, int] = defaultdict(int)
+        out.append(f"Every run of {', '.join(broken)} failed with an error (see the Failures section).")
+    wins: dict[str, list[str]] = defaultdict(list)
+    contested = 0
     for t in tracks:
-        cand = [(cell(t, a)["best_lap_time"], a) for a in agents if finished(cell(t, a))
-                and cell(t, a)["best_lap_time"] is not None]
+        cand = [(c.best_lap_time, a) for a in agents if (c := cells.get((plant, delay, t, a))) and c.finished
+                and c.best_lap_time is not None]
         if cand:
-            wins[min(cand)[1]] += 1
+            contested += 1
+            wins[min(cand)[1]].append(t)
     if wins:
-        ranked = sorted(wins.items(), key=lambda kv: -kv[1])
-        out.append("Fastest lap: " + ", ".join(f"{a} on {n} track{'s' if n > 1 else ''}" for a, n in ranked) + ".")
-    overs = {a: s["over"] for a, s in stats.items() if s["over"] is not None}
-    if overs:
-        out.append("Best laps against the quasi-steady-state reference, averaged over the tracks each finished: "
-                   + ", ".join(f"{a} {v:+.1f}%" for a, v in sorted(overs.items(), key=lambda kv: kv[1])) + ".")
-    ctes = {a: s["cte"] for a, s in stats.items() if s["cte"] is not None}
-    if ctes:
-        best = min(ctes, key=ctes.get)
-        out.append(f"Closest to the centre line on the tracks each finished: {best} (mean |cte| {ctes[best]:.2f} m); "
-                   + ", ".join(f"{a} {v:.2f} m" for a, v in sorted(ctes.items(), key=lambda kv: kv[1]) if a != best) + ".")
-    if "mpc" in stats and "mpc_nocomp" in stats and stats["mpc"]["cte"] and stats["mpc_nocomp"]["cte"]:
-        m, n = stats["mpc"], stats["mpc_nocomp"]
-        ratio = n["cte"] / m["cte"]
-        out.append(f"Switching the MPC's latency compensation off changes its mean |cte| by a factor {ratio:.2f} "
-                   f"and tracks finished from {m['fin']} to {n['fin']} of {m['n']}.")
-    if "mpc" in stats and "ppo" in stats and stats["ppo"]["n"] and not stats["ppo"]["errors"] == stats["ppo"]["n"]:
-        pairs = [(cell(t, "ppo"), cell(t, "mpc")) for t in tracks]
-        both = [(p, m) for p, m in pairs if finished(p) and finished(m)]
-        if both:
-            lap = statistics.fmean(p["best_lap_time"] / m["best_lap_time"] for p, m in both)
-            cte = statistics.fmean(p["mean_abs_cte"] / max(m["mean_abs_cte"], 1e-9) for p, m in both)
-            faster = "faster" if lap < 1 else "slower"
-            out.append(f"PPO against the MPC on the {len(both)} tracks both finished: best lap {abs(lap - 1) * 100:.1f}% "
-                       f"{faster} on average, mean |cte| {cte:.2f} times the MPC's.")
+        ranked = sorted(wins.items(), key=lambda kv: -len(kv[1]))
+        out.append(f"Fastest lap among the agents that finished each track: "
+                   + ", ".join(f"{a} on {len(ts)} of {contested}" + (f" ({_names(ts)})" if len(ts) <= 2 else "")
+                               for a, ts in ranked) + ".")
+    base = baseline_agent(agents)
+    challenger = _challenger(agents, base)
+    if challenger:
+        out.append(_pair_sentence(compare(cells, plant, delay, challenger, base, tracks), n))
+    on, off = LATENCY_PAIR
+    if on in agents and off in agents:
+        c = compare(cells, plant, delay, off, on, tracks)
+        s_on = sums[on]
+        text = (f"Latency compensation on ({on}) against off ({off}), on the {_n(len(c.tracks), 'track')} both "
+                f"finished" + (f" ({_names(c.tracks)})" if c.tracks else ""))
+        if c.tracks:
+            text += (f": off is {_change(c)} with {_fmt(c.cte_ratio, 2)} times the mean |cte| "
+                     f"({_fmt(c.cte_a, 2)} m against {_fmt(c.cte_b, 2)} m)")
+        text += (f"; without it the MPC did not finish {len(c.only_b)} of the {len(s_on.finished)} tracks "
+                 f"{on} finished" + (f" ({_names(c.only_b)})" if c.only_b else "") + ".")
+        out.append(text)
+    out.append(_front_sentence(cells, plant, delay, agents, tracks))
     return " ".join(out)
+
+
+def headline_paragraph(document: dict[str, Any]) -> str:
+    """The report's first paragraph: the MPC against the learned policy, lap speed and cte, at the
+    suite's first plant and delay, over the tracks both finished."""
+    main = [r for r in document.get("runs", []) if r.get("kind", "main") == "main"]
+    if not main:
+        return "No run of the main grid finished, so there is nothing to compare yet."
+    cells = aggregate(main)
+    agents = order_agents(r["agent"] for r in main)
+    tracks = list(dict.fromkeys(r["track"] for r in main))
+    plant = main[0]["plant"]
+    delay = float(main[0]["delay"])
+    seeds = max(c.seeds for c in cells.values())
+    base = baseline_agent(agents)
+    challenger = _challenger(agents, base)
+    setup = (f"**The answer** ({plant} plant, {delay * 1000:.0f} ms actuation delay, {_n(len(tracks), 'track')}, "
+             f"{_n(seeds, 'seed')} each):")
+    s_base = agent_summary(cells, plant, delay, base, tracks)
+    if challenger is None:
+        lines = [setup, f"{base} finished {len(s_base.finished)} of {len(s_base.tracks)} tracks; no learned policy "
+                        "was in this suite to compare with."]
+    else:
+        s_ch = agent_summary(cells, plant, delay, challenger, tracks)
+        c = compare(cells, plant, delay, challenger, base, tracks)
+        lines = [setup, f"{base} finished {len(s_base.finished)} of {len(s_base.tracks)} tracks and {challenger} "
+                        f"{len(s_ch.finished)} of {len(s_ch.tracks)}."]
+        if c.tracks:
+            lines.append(f"On the {_n(len(c.tracks), 'track')} both finished, {challenger}'s best lap is "
+                         f"{_change(c)} than {base}'s on average and its mean |cte| is {_fmt(c.cte_ratio, 1)} times "
+                         f"{base}'s ({_fmt(c.cte_a, 2)} m against {_fmt(c.cte_b, 2)} m)"
+                         + (f"; {challenger} did not finish {_names(c.only_b)}" if c.only_b else "")
+                         + (f"; {base} did not finish {_names(c.only_a)}" if c.only_a else "") + ".")
+        else:
+            lines.append(f"They finished no track in common.")
+    lines.append(_front_sentence(cells, plant, delay, agents, tracks))
+    return " ".join(lines)
+
+
+def readme_table(document: dict[str, Any], descriptions: dict[str, str] | None = None) -> str:
+    """The README's table: per agent at the first plant and delay, over the tracks it finished."""
+    main = [r for r in document.get("runs", []) if r.get("kind", "main") == "main"]
+    cells = aggregate(main)
+    agents = order_agents(r["agent"] for r in main)
+    tracks = list(dict.fromkeys(r["track"] for r in main))
+    plant, delay = main[0]["plant"], float(main[0]["delay"])
+    rows = []
+    for a in agents:
+        s = agent_summary(cells, plant, delay, a, tracks)
+        note = (descriptions or {}).get(a)
+        rows.append([f"`{a}`" + (f" ({note})" if note else ""), f"{len(s.finished)}/{len(s.tracks)}",
+                     _pm(s.over_reference, None, 1, "%", sign=True), _fmt(s.mean_abs_cte, 2),
+                     _fmt(s.worst_abs_cte, 2)])
+    return markdown_table(["agent", "tracks finished", "best lap vs ref", "mean \\|cte\\| (m)",
+                           "worst \\|cte\\| (m)"], rows)
+
+
+def _sweep_cell(c: Cell | None) -> str:
+    if c is None:
+        return "-"
+    if c.errored:
+        return "error"
+    if c.best_lap_time is None:
+        return f"{'off' if c.off_track else 'stalled' if c.stalled else 'no lap'}@{100 * c.completion:.0f}%"
+    return (f"{_pm(c.best_lap_time, c.best_lap_sd, 1)} / {_pm(c.mean_abs_cte, c.mean_abs_cte_sd, 2)}"
+            + ("" if c.finished else f" ({c.finished_seeds}/{c.seeds} seeds)"))
 
 
 def sweep_table(runs: list[dict[str, Any]], plant: str, track: str, agents: list[str]) -> str | None:
@@ -236,44 +337,63 @@ def sweep_table(runs: list[dict[str, Any]], plant: str, track: str, agents: list
     delays = sorted({float(r["delay"]) for r in sel})
     if not delays:
         return None
-    rows = []
-    for a in agents:
-        row = [a]
-        for d in delays:
-            rs = [r for r in sel if r["agent"] == a and float(r["delay"]) == d]
-            if not rs:
-                row.append("-")
-                continue
-            r = rs[0]
-            if r.get("error"):
-                row.append("error")
-            elif r.get("best_lap_time") is None:
-                row.append(f"off@{100 * (r.get('completion') or 0):.0f}%")
-            else:
-                row.append(f"{r['best_lap_time']:.1f} / {r['mean_abs_cte']:.2f}"
-                           + (" off" if r.get("off_track") else ""))
-        rows.append(row)
+    cells = aggregate(sel)
+    rows = [[a] + [_sweep_cell(cells.get((plant, d, track, a))) for d in delays] for a in agents]
     return markdown_table(["agent"] + [f"{d:.2f} s" for d in delays], rows)
+
+
+def sweep_paragraph(runs: list[dict[str, Any]], agents: list[str]) -> str:
+    """Which delays each sweep agent finishes (every seed), and how its error grows."""
+    sweep = [r for r in runs if r.get("kind") == "sweep"]
+    cells = aggregate(sweep)
+    parts = []
+    for a in agents:
+        cs = sorted((c for c in cells.values() if c.agent == a), key=lambda c: c.delay)
+        if not cs:
+            continue
+        if all(c.errored for c in cs):
+            parts.append(f"{a} failed with an error at every delay")
+            continue
+        clean = [c for c in cs if c.finished]
+        if not clean:
+            parts.append(f"{a} finished at no delay")
+            continue
+        delays = ", ".join(f"{c.delay:.2f}" for c in clean)
+        lo, hi = clean[0], clean[-1]
+        if lo is hi:
+            parts.append(f"{a} finished only at {delays} s (mean |cte| {lo.mean_abs_cte:.2f} m)")
+        else:
+            parts.append(f"{a} finished at {delays} s (mean |cte| {lo.mean_abs_cte:.2f} m at "
+                         f"{lo.delay:.2f} s, {hi.mean_abs_cte:.2f} m at {hi.delay:.2f} s)")
+    return ("In the delay sweep, " + "; ".join(parts) + ".") if parts else ""
 
 
 def _load(values: Any) -> str:
     return "/".join(f"{v:.1f}" for v in values) if values else "?"
 
 
+def _median(values: list[float | None]) -> float | None:
+    import statistics
+
+    v = [x for x in values if x is not None]
+    return statistics.median(v) if v else None
+
+
 def solver_table(runs: list[dict[str, Any]]) -> str | None:
     """Solve times per agent over all its runs: medians of the run medians and p99s, worst max (ms),
-    solves that fell back to the shifted plan or braking, and the solver's name."""
+    solves that fell back to the shifted plan or braking, and the solver variant."""
     rows = []
-    for a in dict.fromkeys(r["agent"] for r in runs):
+    for a in order_agents(r["agent"] for r in runs):
         rs = [r for r in runs if r["agent"] == a and r.get("error") is None and r.get("solve_ms")]
         if not rs:
             continue
         med = _median([r["solve_ms"].get("median") for r in rs])
         p99 = _median([r["solve_ms"].get("p99") for r in rs])
-        mx = _max([r["solve_ms"].get("max") for r in rs])
+        mx = max((r["solve_ms"]["max"] for r in rs if r["solve_ms"].get("max") is not None), default=None)
         solves = sum(int((r.get("solver") or {}).get("solves") or 0) for r in rs)
-        name = next(((r.get("solver") or {}).get("solver") for r in rs if (r.get("solver") or {}).get("solver")), "-")
-        rows.append([a, str(name), str(solves), _fmt(med, 3), _fmt(p99, 3), _fmt(mx, 3),
+        names = list(dict.fromkeys(str((r.get("solver") or {}).get("solver")) for r in rs
+                                   if (r.get("solver") or {}).get("solver"))) or ["-"]
+        rows.append([a, ", ".join(names), str(solves), _fmt(med, 3), _fmt(p99, 3), _fmt(mx, 3),
                      str(sum(int(r.get("failures") or 0) for r in rs))])
     if not rows:
         return None
@@ -281,30 +401,21 @@ def solver_table(runs: list[dict[str, Any]]) -> str | None:
                            "fallbacks"], rows, "llrrrrr")
 
 
-def sweep_paragraph(runs: list[dict[str, Any]], agents: list[str]) -> str:
-    """Which delays each sweep agent still laps cleanly, and how its error grows."""
-    sweep = [r for r in runs if r.get("kind") == "sweep"]
-    parts = []
-    for a in agents:
-        rs = sorted((r for r in sweep if r["agent"] == a), key=lambda r: r["delay"])
-        if not rs:
-            continue
-        if all(r.get("error") for r in rs):
-            parts.append(f"{a} failed with an error at every delay")
-            continue
-        clean = [r for r in rs if r.get("error") is None and r.get("best_lap_time") is not None
-                 and not r.get("off_track")]
-        if not clean:
-            parts.append(f"{a} completed no clean lap at any delay")
-            continue
-        delays = ", ".join(f"{r['delay']:.2f}" for r in clean)
-        lo, hi = clean[0], clean[-1]
-        if lo is hi:
-            parts.append(f"{a} lapped cleanly only at {delays} s (mean |cte| {lo['mean_abs_cte']:.2f} m)")
-        else:
-            parts.append(f"{a} lapped cleanly at {delays} s (mean |cte| {lo['mean_abs_cte']:.2f} m at "
-                         f"{lo['delay']:.2f} s, {hi['mean_abs_cte']:.2f} m at {hi['delay']:.2f} s)")
-    return ("In the delay sweep, " + "; ".join(parts) + ".") if parts else ""
+def solver_line(document: dict[str, Any]) -> str | None:
+    """The solver variants of the MPC agents and whether they ran compiled (``document["solvers"]``)."""
+    info = document.get("solvers")
+    if not info or not info.get("variants"):
+        return None
+    variants = sorted({v for vs in info["variants"].values() for v in vs})
+    compiled = all(v.startswith("sqp_c") or v.startswith("ipopt") for v in variants)
+    text = f"MPC solver: {', '.join(variants)} "
+    if compiled:
+        text += f"(the compiled fast path, C compiler `{info.get('compiler')}`)"
+    else:
+        text += (f"(**{info.get('uncompiled_runs', '?')} run(s) used the uncompiled SQP**, "
+                 + ("no C compiler found" if info.get("compiler") is None else "compiling failed")
+                 + ": their solve times are several times those of the compiled `sqp_c`)")
+    return text
 
 
 def highway_paragraph(checks: list[dict[str, Any]]) -> str:
@@ -337,69 +448,113 @@ def highway_table(checks: list[dict[str, Any]]) -> str:
                            "full lap (s)", "mean speed (m/s)", "left the road", "time (s)"], rows)
 
 
-def render_report(document: dict[str, Any], plots: list[str] | None = None) -> str:
-    """The whole ``report.md`` for a results document; ``plots`` are PNG names beside it."""
+def _seeds_line(cells: dict[tuple, Cell], suite: dict[str, Any]) -> str:
+    """How many seeds each figure rests on."""
+    counts = sorted({c.seeds for c in cells.values()})
+    asked = suite.get("seeds", counts[-1] if counts else 1)
+    each = "/".join(str(c) for c in counts) if counts else "0"
+    text = (f"Seeds: {asked} asked per agent, track and delay (seed k starts the car at offset k); each table "
+            f"cell rests on {each} run(s)")
+    if asked > 1:
+        text += (": a cell shows the mean over its seeds ± their standard deviation, an agent's figure over "
+                 "tracks the mean over its cells ± the standard deviation across tracks")
+    else:
+        text += "; an agent's figure over tracks is the mean over its cells ± the standard deviation across tracks"
+    return text + "."
+
+
+def _header(document: dict[str, Any], cells: dict[tuple, Cell]) -> list[str]:
     runs = document.get("runs", [])
     env = document.get("environment", {})
     suite = document.get("suite", {})
     vehicle = document.get("vehicle", {})
-    preferred = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "ppo_bc", "pure_pursuit")
-    main = [r for r in runs if r.get("kind", "main") == "main"]
-    cells = aggregate(main)
-    agents = _order((r["agent"] for r in main), preferred)
-    tracks = list(dict.fromkeys(r["track"] for r in main))
-    lines = ["# mpc-gym benchmark report", ""]
     v = env.get("versions", {})
-    lines.append(f"Command: `{env.get('command', 'python benchmarks/run_benchmark.py')}`  ")
-    lines.append(f"Suite: {suite.get('name', '?')}, {len(runs)} runs, {env.get('jobs', '?')} processes, "
-                 f"wall time {_fmt(env.get('wall_time'), 1)} s, started {env.get('started', '?')}  ")
-    lines.append(f"Versions: mpc-gym {v.get('mpc-gym', '?')} (commit {v.get('mpc-gym commit', '?')}), gymnasium {v.get('gymnasium', '?')}, "
-                 f"casadi {v.get('casadi', '?')}, stable-baselines3 {v.get('stable-baselines3', '?')}, "
-                 f"highway-env {v.get('highway-env', '?')}, Python {v.get('python', '?')}; "
-                 f"{env.get('cores', '?')} cores ({env.get('platform', '')})  ")
-    lines.append(f"Car: mu {vehicle.get('mu')}, top speed {vehicle.get('top_speed')} m/s, max accel "
-                 f"{vehicle.get('max_accel')} m/s^2, max brake {vehicle.get('max_brake')} m/s^2, wheelbase "
-                 f"{vehicle.get('wheelbase')} m, mass {vehicle.get('mass')} kg  ")
+    lines = [f"Command: `{env.get('command', 'python benchmarks/run_benchmark.py')}`  ",
+             f"Suite: {suite.get('name', '?')}; {_n(len(runs), 'run')} of {suite.get('runs', len(runs))}, "
+             f"{env.get('jobs', '?')} processes, wall time {_fmt(env.get('wall_time'), 1)} s, started "
+             f"{env.get('started', '?')}  ",
+             f"Versions: mpc-gym {v.get('mpc-gym', '?')} (commit {v.get('mpc-gym commit', '?')}), gymnasium "
+             f"{v.get('gymnasium', '?')}, casadi {v.get('casadi', '?')}, stable-baselines3 "
+             f"{v.get('stable-baselines3', '?')}, highway-env {v.get('highway-env', '?')}, Python "
+             f"{v.get('python', '?')}; {env.get('cores', '?')} cores ({env.get('platform', '')}), load average "
+             f"{_load(env.get('load_average_at_start'))} at the start  ",
+             f"Car: mu {vehicle.get('mu')}, top speed {vehicle.get('top_speed')} m/s, max accel "
+             f"{vehicle.get('max_accel')} m/s^2, max brake {vehicle.get('max_brake')} m/s^2, wheelbase "
+             f"{vehicle.get('wheelbase')} m, mass {vehicle.get('mass')} kg  "]
+    solver = solver_line(document)
+    if solver:
+        lines.append(solver + "  ")
+    lines.append(_seeds_line(cells, suite) + "  ")
     laps = suite.get("laps", "?")
     start = ("1 lap from a standing start (its time includes the start)" if laps == 1
              else f"{laps} laps from a standing start (the best lap is a flying lap)")
-    lines.append(f"Episodes: {start}, "
-                 f"{suite.get('seeds', 1)} seed(s) of the start offset; 'vs ref' is the best lap over the "
-                 "quasi-steady-state centre-line lap of the same car (`mpc_gym.reference_lap_time`), "
-                 "'laps' counts laps completed (off@x%: left the track after x% of the distance; stalled@x%: no progress for 30 s).")
+    lines.append(f"Episodes: {start}. A run **finished** when it drove every lap without an error and without "
+                 "leaving the track; 'vs ref' is the best lap over the quasi-steady-state centre-line lap of the "
+                 "same car (`mpc_gym.reference_lap_time`); 'laps' counts laps completed (off@x%: left the track "
+                 "after x% of the distance; stalled@x%: no progress for 30 s).")
+    return lines
+
+
+def render_report(document: dict[str, Any], plots: list[str] | None = None) -> str:
+    """The whole ``report.md`` for a results document; ``plots`` are PNG names beside it (the
+    headline figure, when among them, comes right after the first paragraph)."""
+    runs = document.get("runs", [])
+    env = document.get("environment", {})
+    suite = document.get("suite", {})
+    plots = list(plots or [])
+    main = [r for r in runs if r.get("kind", "main") == "main"]
+    cells = aggregate(main)
+    agents = order_agents(r["agent"] for r in main)
+    tracks = list(dict.fromkeys(r["track"] for r in main))
+    lines = ["# mpc-gym benchmark report", "", headline_paragraph(document), ""]
+    if HEADLINE_PLOT in plots:
+        lines += [f"![lap time against cross-track error, per agent and track]({HEADLINE_PLOT})", "",
+                  "Lap time against cross-track error: a small marker per track the agent finished (x: did not "
+                  "finish, at the top, at the mean |cte| of its runs), a large one per agent at its mean over the "
+                  "tracks it finished with ± one standard deviation across them (hollow: it did not finish them "
+                  "all); the dashed line joins the Pareto front of the agents that finished every track.", ""]
+    lines += _header(document, cells)
     if env.get("interrupted"):
         lines += ["", f"**Interrupted** by {env['interrupted']} after {len(runs)} of {suite.get('runs', '?')} runs: "
                   "the tables hold the runs that finished. Finish the suite with "
                   "`python benchmarks/run_benchmark.py --resume <this folder>`."]
     for note in suite.get("notes", []) or []:
         lines += ["", f"Note: {note}"]
-    for plant in _order((r["plant"] for r in main), ("dynamic", "kinematic")):
+    for plant in list(dict.fromkeys(sorted((r["plant"] for r in main), key=lambda p: p != "dynamic"))):
         for delay in sorted({float(r["delay"]) for r in main if r["plant"] == plant}):
-            lines += ["", f"## {plant.capitalize()} plant, delay {delay:.2f} s", ""]
-            lines.append(summary_paragraph(cells, plant, delay, agents, tracks))
-            lines += ["", "Per track: best lap (over the reference lap) · mean / max |cte| · laps completed.", "",
-                      scorecard_table(cells, plant, delay, agents, tracks), "",
-                      "Per agent, over the tracks:", "", summary_table(cells, plant, delay, agents, tracks), "",
-                      "<details><summary>All figures, one row per track and agent</summary>", "",
-                      main_table(cells, plant, delay, agents, tracks), "", "</details>"]
+            base = baseline_agent(agents)
+            lines += ["", f"## {plant.capitalize()} plant, delay {delay:.2f} s", "",
+                      summary_paragraph(cells, plant, delay, agents, tracks), "",
+                      "Per agent, over the tracks **it finished** (best lap vs ref, mean and worst |cte| of "
+                      "those tracks only: mean ± standard deviation across them; laps over every track):", "",
+                      summary_table(cells, plant, delay, agents, tracks)]
+            table = comparison_table(cells, plant, delay, agents, tracks, base)
+            if table:
+                lines += ["", f"Against {base}, each agent on the tracks **both finished** (best lap: mean over "
+                          f"those tracks of the agent's over {base}'s; mean |cte|: means over those tracks):", "",
+                          table]
+            lines += ["", "Per track: best lap (vs ref) · mean / max |cte| of **every run, finished or not** · laps "
+                      "completed.", "", scorecard_table(cells, plant, delay, agents, tracks), "",
+                      "<details><summary>All figures, one row per track and agent (mean |cte| of every run)"
+                      "</summary>", "", main_table(cells, plant, delay, agents, tracks), "", "</details>"]
     sweep = [r for r in runs if r.get("kind") == "sweep"]
     if sweep:
         track = sweep[0]["track"]
-        sagents = _order((r["agent"] for r in sweep), preferred)
+        sagents = order_agents(r["agent"] for r in sweep)
         table = sweep_table(runs, sweep[0]["plant"], track, sagents)
         if table:
-            lines += ["", f"## Delay sweep on {track} ({sweep[0]['plant']} plant)", "",
-                      "Best lap (s) / mean |cte| (m) against the actuation delay.", "",
-                      sweep_paragraph(runs, sagents), "", table]
+            lines += ["", f"## Delay sweep on {track} ({sweep[0]['plant']} plant, {sweep[0].get('laps', '?')} laps)",
+                      "", "Best lap (s) / mean |cte| (m) of every run against the actuation delay "
+                      "(off@x% / stalled@x%: no lap).", "", sweep_paragraph(runs, sagents), "", table]
     solver = solver_table(runs)
     if solver:
         lines += ["", "## Solve times", "",
-                  "Wall time of each solve, measured by the agent around its solver call, over every run, "
-                  f"with {env.get('jobs', '?')} benchmark processes on {env.get('cores', '?')} cores (load average "
-                 f"{_load(env.get('load_average_at_start'))} at the start, {_load(env.get('load_average'))} at the end): "
-                 "when processes outnumber cores, p99 and max include preemption by the scheduler; the "
-                 "MPC's own speed benchmark (`benchmarks/mpc_speed.py`) gives the figures on a quiet core.",
-                  "", solver]
+                  (solver_line(document) or "") + ". Wall time of each solve, measured by the agent around its "
+                  f"solver call, over every run, with {env.get('jobs', '?')} benchmark processes on "
+                  f"{env.get('cores', '?')} cores (load average {_load(env.get('load_average_at_start'))} at the "
+                  f"start, {_load(env.get('load_average'))} at the end): when processes outnumber cores, p99 and "
+                  "max include preemption by the scheduler; the MPC's own speed benchmark "
+                  "(`benchmarks/mpc_speed.py`) gives the figures on a quiet core.", "", solver]
     checks = document.get("highway_check") or []
     lines += ["", "## External check: highway-env racetrack-v0", ""]
     if checks:
@@ -410,7 +565,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                      "centre error is highway-env's own `lane.local_coordinates` lateral offset from that lane.")
         lines += ["", highway_paragraph(checks), "", highway_table(checks)]
     else:
-        lines.append("Not run in this suite.")
+        lines.append("Not run in this suite (`--highway` adds it).")
     errors = [r for r in runs if r.get("error")]
     other = [(what, c) for what, cs in (("highway-env check", checks), ("GIF", document.get("media") or []))
              for c in cs if c.get("error")]
@@ -418,18 +573,21 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
         lines += ["", "## Failures", ""]
         seen: dict[str, list[str]] = defaultdict(list)
         for r in errors:
-            seen[r["error"]].append(f"{r['agent']}/{r['track']}/{r['delay']:.2f}s/seed {r.get('seed', 0)}")
+            seen[r["error"]].append(f"{r['agent']}/{r['track']}/{float(r['delay']):.2f}s/seed {r.get('seed', 0)}")
         for what, c in other:
             seen[c["error"]].append(f"{what} of {c.get('agent', '?')}")
         for err, where in seen.items():
             lines.append(f"- `{err[:300]}` in {len(where)} run(s): {', '.join(where[:6])}"
                          + (" ..." if len(where) > 6 else ""))
     media = [m for m in document.get("media") or [] if m.get("file")]
-    if plots or media:
+    rest = [p for p in plots if p != HEADLINE_PLOT]
+    if rest or media:
         lines += ["", "## Plots", ""]
-        for p in plots or []:
+        for p in rest:
             lines.append(f"![{p}]({p})")
         for m in media:
-            lines += ["", f"One lap of {m.get('agent', 'the MPC')} with its predicted path (green) and reference "
-                      "(yellow):", "", f"![{m['file']}]({m['file']})"]
+            lines += ["", f"One lap of {m.get('agent', 'the MPC')}" + (f" on {m['track']}" if m.get("track") else "")
+                      + ": the centre line ahead in yellow, the agent's predicted path in green and the path it "
+                      "tracks in orange (named in the legend at the bottom of the frame):", "",
+                      f"![{m['file']}]({m['file']})"]
     return "\n".join(lines) + "\n"

@@ -64,7 +64,11 @@ class Task:
         """A unique, file-name-safe id: the run's :attr:`RunSpec.run_id`, else kind and agent."""
         if self.kind == "run" and self.run is not None:
             return self.run.run_id
-        return f"{self.kind}__{self.agent}" + (f"__{self.track}" if self.kind == "gif" else "")
+        if self.kind != "gif":
+            return f"{self.kind}__{self.agent}"
+        from .spec import track_label
+
+        return f"gif__{self.agent}__" + track_label(self.track).replace(":", "-").replace("/", "-")
 
     @property
     def cost(self) -> float:
@@ -198,12 +202,14 @@ Result = dict[str, Any]
 
 def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = None, progress: bool = True,
               fn: Callable[[Task, str | None], Result] = execute,
-              on_result: Callable[[Task, Result], None] | None = None, done: int = 0) -> list[Result]:
+              on_result: Callable[[Task, Result], None] | None = None, done: int = 0,
+              desc: str = "benchmark") -> list[Result]:
     """Execute ``tasks`` with ``fn`` on ``jobs`` worker processes (in this process when ``jobs == 1``).
 
     Returns the results in the order of ``tasks``; the longest tasks are started first.
     ``on_result(task, result)`` is called in this process as each task finishes (the run log);
-    ``done`` tasks already finished earlier start the progress bar. A task whose worker dies gets
+    ``done`` tasks already finished earlier start the progress bar, labelled ``desc`` and counting
+    tasks (runs, checks, GIFs alike). A task whose worker dies gets
     a failed record (:data:`WORKER_DIED`). An interrupt (KeyboardInterrupt, or any exception
     raised by a signal handler) stops every worker and is re-raised.
     """
@@ -213,7 +219,7 @@ def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = Non
     order = sorted(range(len(items)), key=lambda i: -items[i].cost)
     results: list[Result | None] = [None] * len(items)
     out = str(out_dir) if out_dir is not None else None
-    bar = tqdm(total=len(items) + done, initial=done, desc="benchmark", unit="run", disable=not progress,
+    bar = tqdm(total=len(items) + done, initial=done, desc=desc, unit="task", disable=not progress,
                dynamic_ncols=True)
 
     def finish(i: int, result: Result) -> None:

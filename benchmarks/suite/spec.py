@@ -13,6 +13,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agents.registry import agent_names
 from mpc_gym.delay import PHYSICS_DT, delay_steps
 from mpc_gym.track_library import track_name
 
@@ -138,13 +139,14 @@ class Suite:
     sweep_laps: int = 2
     sweep_agents: tuple[str, ...] = SWEEP_AGENTS
     sweep_delays: tuple[float, ...] = SWEEP_DELAYS
-    highway_check: bool = True
-    """Run the external check on highway-env's racetrack-v0."""
+    highway_check: bool = False
+    """Run the external check on highway-env's racetrack-v0 (on in the default suite)."""
     highway_seconds: float = 60.0
     """Simulated time of the external check, s."""
     gif: bool = False
-    """Render a GIF of one MPC lap."""
+    """Render a GIF of one lap of the MPC (else the first agent) on the first track of the suite."""
     name: str = "custom"
+    """How the suite was asked for: "default", "quick", or "custom: <the options given>"."""
     notes: tuple[str, ...] = field(default_factory=tuple)
     """Remarks for the report (e.g. optional tracks that were skipped)."""
 
@@ -222,18 +224,23 @@ def check_tracks(suite: Suite) -> None:
             raise SuiteError(f"track {spec!r}: {first}" if repr(spec) not in first else first) from None
 
 
-ALL_AGENTS = ("mpc", "mpc_udacity", "mpc_nocomp", "ppo", "ppo_bc", "pure_pursuit")
+ALL_AGENTS: tuple[str, ...] = tuple(agent_names())
+"""Every agent the benchmark knows (:func:`agents.registry.agent_names`, in benchmark order)."""
 
 
 def default_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
     """The default: every agent, 3 laps, dynamic plant, 100 ms and 200 ms, on lakeside, technical,
     sweeper, oval and the shipped real circuits of :data:`REAL_TRACKS`, with the delay sweep on
-    lakeside (2 laps per point), the highway-env check and the MPC GIF."""
+    lakeside (2 laps per point), the highway-env check and the GIF of an MPC lap of lakeside.
+
+    The sweep, the check and the GIF belong to this suite: a suite of other tracks (``--tracks``)
+    or the quick one runs them only when asked (``--sweep-delay``, ``--highway``, ``--gif``)."""
     return Suite(agents=tuple(agents), tracks=("lakeside", "technical", "sweeper", "oval", *REAL_TRACKS),
-                 delays=(0.1, 0.2), sweep=True, gif=True, name="default")
+                 delays=(0.1, 0.2), sweep=True, highway_check=True, gif=True, name="default")
 
 
 def quick_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
-    """A smoke run under a minute: every agent, one lap of "circle", no sweep, a short check."""
-    return Suite(agents=tuple(agents), tracks=("circle",), laps=1, sweep=False,
+    """A smoke run under a minute: every agent, one lap of "circle" at 0.1 s; no sweep, no
+    highway-env check (8 s of it with ``--highway``), no GIF."""
+    return Suite(agents=tuple(agents), tracks=("circle",), laps=1, sweep=False, highway_check=False,
                  highway_seconds=8.0, gif=False, name="quick")
