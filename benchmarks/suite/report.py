@@ -46,6 +46,11 @@ def _n(count: int, noun: str, plural: str | None = None) -> str:
     return f"{count} {noun if count == 1 else plural or noun + 's'}"
 
 
+def _all(count: int) -> str:
+    """"all 7 tracks", "the one track"."""
+    return "the one track" if count == 1 else f"all {count} tracks"
+
+
 def _names(tracks: Iterable[str]) -> str:
     tracks = list(tracks)
     return ", ".join(tracks) if len(tracks) <= 8 else ", ".join(tracks[:8]) + ", ..."
@@ -204,12 +209,12 @@ def _front_sentence(cells: dict[tuple, Cell], plant: str, delay: float, agents: 
     if complete:
         front = pareto_front(complete)
         others = [a for a in complete if a not in front]
-        parts.append(f"Pareto front of lap time against mean |cte| among the agents that finished all "
-                     f"{_n(len(tracks), 'track')} (their means over them): **{', '.join(front)}**"
+        parts.append(f"Pareto front of lap time against mean |cte| among the agents that finished "
+                     f"{_all(len(tracks))} (their means over them): **{', '.join(front)}**"
                      + (f" (beaten on both by it: {', '.join(others)})" if others and len(front) == 1 else
                         f" (off the front: {', '.join(others)})" if others else "") + ".")
     else:
-        parts.append(f"No agent finished all {_n(len(tracks), 'track')}, so no front over all of them.")
+        parts.append(f"No agent finished {_all(len(tracks))}, so there is no front over all of them.")
     if counts:
         ranked = sorted(counts.items(), key=lambda kv: (-kv[1], agents.index(kv[0])))
         parts.append("On the front of each track (among the agents that finished it): "

@@ -189,7 +189,8 @@ def execute(task: Task, out_dir: str | None = None) -> dict[str, Any]:
 
             path = mpc_lap_gif(Path(out_dir or "."), task.track, agent=task.agent, plant=task.plant,
                                delay=task.delay)
-            return {"kind": "gif", "record": {"agent": task.agent, "file": path.name, "error": None}}
+            return {"kind": "gif", "record": {"agent": task.agent, "track": task.track, "file": path.name,
+                                              "error": None}}
         raise ValueError(f"unknown task kind {task.kind!r}")
     except Exception as exc:  # noqa: BLE001
         return {"kind": task.kind, "record": {"agent": task.agent, "error": f"{type(exc).__name__}: {exc}",
