@@ -281,12 +281,10 @@ def _load_legacy(folder: Path, config: Mapping[str, Any]) -> tuple[Any, Observat
 
 
 def _folder_of(path: str | Path) -> Path:
-    folder = Path(path)
-    if folder.suffix in (".zip", ".pt", ".npz", ".pkl", ".yaml"):
-        folder = folder.parent
-    if not folder.is_dir():
-        raise FileNotFoundError(f"policy folder {folder} does not exist; train one with `python -m agents.train_ppo`")
-    return folder
+    """The policy folder ``path`` names, from any working directory (:func:`agents.registry.resolve_policy`)."""
+    from .registry import resolve_policy
+
+    return resolve_policy(path)
 
 
 class PPOAgent:

@@ -18,11 +18,13 @@ the runs of that agent (with its error), not the benchmark.
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["AGENTS", "make_agent", "agent_names", "default_ppo_policy"]
+__all__ = ["AGENTS", "DESCRIPTIONS", "make_agent", "agent_names", "default_ppo_policy", "resolve_policy",
+           "shipped_policies"]
 
 
 def _mpc(env: Any) -> Any:
@@ -43,25 +45,83 @@ def _mpc_nocomp(env: Any) -> Any:
     return MPCAgent.for_env(env, replace(MPCConfig.default(), latency_compensation=False))
 
 
+POLICY_SUFFIXES = (".zip", ".pt", ".npz", ".pkl", ".yaml")
+"""A path ending so names a file of a policy folder, and stands for the folder."""
+
+
+RENAMED = {"ppo_dynamic": "ppo_bc"}
+"""Earlier names of shipped policies -> their names now (resolved, with a warning)."""
+
+
+def shipped_policies() -> list[str]:
+    """Names of the policies shipped in :data:`agents.ppo.POLICY_DIR` (``ppo``, ``ppo_bc``, ...)."""
+    from agents.ppo import POLICY_DIR
+
+    return sorted(p.name for p in POLICY_DIR.iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+
+
+def resolve_policy(path: str | Path) -> Path:
+    """The policy folder ``path`` names, from any working directory.
+
+    Tried in order: ``path`` as given (absolute, or relative to the working directory); relative
+    to the project root (the folder holding ``agents/``, so ``agents/policies/ppo`` works from
+    anywhere); the name of a shipped policy (a folder of :data:`agents.ppo.POLICY_DIR`, e.g.
+    ``"ppo"``, ``"ppo_bc"``). A file of a policy folder (``policy.pt``, ``model.zip``, ...) stands
+    for its folder. Only the folder's existence is checked here; :meth:`agents.ppo.PPOAgent.load`
+    checks its files.
+
+    Raises ``FileNotFoundError`` naming the places tried and the shipped policies.
+    """
+    from agents.ppo import POLICY_DIR
+
+    if isinstance(path, str) and not path.strip():
+        raise FileNotFoundError("empty policy path; give a folder or a shipped policy's name "
+                                f"({', '.join(shipped_policies())})")
+    given = Path(path).expanduser()
+    folder = given.parent if given.suffix in POLICY_SUFFIXES else given
+    root = POLICY_DIR.parents[1]
+    tried = [folder] if folder.is_absolute() else [Path.cwd() / folder, root / folder, POLICY_DIR / folder]
+    for candidate in tried:
+        if candidate.is_dir():
+            return candidate.resolve() if not folder.is_absolute() else candidate
+    if not folder.is_absolute() and str(folder) in RENAMED:
+        new = RENAMED[str(folder)]
+        warnings.warn(f"the shipped policy {folder} is now called {new}; loading {new}", FutureWarning, stacklevel=2)
+        return resolve_policy(new)
+    shipped = shipped_policies()
+    raise FileNotFoundError(
+        f"policy folder {str(path)!r} does not exist: looked in {', '.join(str(t) for t in dict.fromkeys(tried))}. "
+        f"The shipped policies are {', '.join(shipped)} (pass the name, from any folder); for your own, "
+        "train one (`python -m agents.train_ppo --task smoke` is a one-minute example) and export it with "
+        "`python -m agents.ppo export RUN DEST`")
+
+
 def default_ppo_policy() -> Path:
-    """The shipped PPO policy: ``$MPC_GYM_PPO_POLICY`` or :data:`agents.ppo.DEFAULT_POLICY`.
+    """The PPO policy of the ``ppo`` agent: ``$MPC_GYM_PPO_POLICY`` (a folder or a shipped name,
+    see :func:`resolve_policy`) or :data:`agents.ppo.DEFAULT_POLICY`.
 
     Raises ``FileNotFoundError`` naming the folder when it holds no policy.
     """
     from agents.ppo import DEFAULT_POLICY
 
     env_path = os.environ.get("MPC_GYM_PPO_POLICY")
-    return _policy_folder(Path(env_path) if env_path else DEFAULT_POLICY)
+    return _policy_folder(resolve_policy(env_path) if env_path else DEFAULT_POLICY)
 
 
 def _policy_folder(folder: Path) -> Path:
-    from agents.ppo import POLICY_FILE
+    """``folder`` if it holds a policy's weights; else a ``FileNotFoundError`` that, for a shipped
+    policy, says the checkout is incomplete (it ships: there is nothing to train)."""
+    from agents.ppo import POLICY_DIR, POLICY_FILE
 
-    if not (folder / POLICY_FILE).is_file():
-        raise FileNotFoundError(f"no PPO policy ({POLICY_FILE}) in {folder}; train one with "
-                                "`python -m agents.train_ppo`, export it with `python -m agents.ppo export RUN DEST` "
-                                "and set MPC_GYM_PPO_POLICY=DEST")
-    return folder
+    if (folder / POLICY_FILE).is_file():
+        return folder
+    if folder.resolve().parent == POLICY_DIR.resolve():
+        raise FileNotFoundError(f"the shipped policy {folder.name} lacks {POLICY_FILE} in {folder}: this copy of "
+                                f"mpc-gym is incomplete; restore the folder from the repository "
+                                f"(`git checkout -- agents/policies/{folder.name}`)")
+    raise FileNotFoundError(f"no PPO policy ({POLICY_FILE}) in {folder}; export a training run into it with "
+                            f"`python -m agents.ppo export RUN {folder}`, or point MPC_GYM_PPO_POLICY at a "
+                            f"policy folder or a shipped policy ({', '.join(shipped_policies())})")
 
 
 def _ppo(env: Any) -> Any:
@@ -91,6 +151,16 @@ AGENTS: dict[str, Callable[[Any], Any]] = {
     "pure_pursuit": _pure_pursuit,
 }
 """Agent name -> constructor taking the environment it will drive."""
+
+DESCRIPTIONS: dict[str, str] = {
+    "mpc": "default MPC",
+    "mpc_udacity": "the classic lake-track formulation, 35 mph",
+    "mpc_nocomp": "default MPC, latency compensation off",
+    "ppo": "shipped policy, learned from scratch",
+    "ppo_bc": "warm-started by cloning pure pursuit",
+    "pure_pursuit": "geometric baseline",
+}
+"""A few words per agent for tables (the README's); an agent without an entry is shown by name."""
 
 
 def agent_names() -> list[str]:

@@ -72,11 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
                     f"({len(d.runs()) - len(d.agents) * len(d.tracks) * len(d.delays) * d.seeds} runs), "
                     "the highway-env check and a GIF.")
     p.add_argument("--agents", type=_names, default=None,
-                   help=f"comma-separated subset of {_list(ALL_AGENTS)} (default: all)")
+                   help=f"comma-separated subset of {', '.join(ALL_AGENTS)} (default: all)")
     p.add_argument("--tracks", type=_names, default=None,
                    help="comma-separated track names (built-ins and shipped circuits, e.g. lakeside,Spielberg,lake; "
                         "see mpc_gym.list_tracks()), random:<seed> or CSV paths (a CSV's name is its stem). "
-                        f"Default: {_list(d.tracks)} (--quick: {_list(q.tracks)}). With --tracks only those tracks "
+                        f"Default: {', '.join(d.tracks)} (--quick: {', '.join(q.tracks)}). With --tracks only those tracks "
                         "run: no delay sweep, highway-env check or GIF unless asked")
     p.add_argument("--plant", choices=("dynamic", "kinematic"), default=None, help=f"plant (default {d.plant})")
     p.add_argument("--delays", type=_floats, default=None,

@@ -212,6 +212,7 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     todo = [t for t in tasks if t.id not in finished]
     started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
     load_start = machine()["load_average"]
+    at_start = versions()  # the commit the runs ran at, not the one checked out when they end
     t0 = time.perf_counter()
 
     def record(task: Task, result: dict[str, Any]) -> None:
@@ -235,7 +236,7 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     document: dict[str, Any] = {
         "version": 1,
         "vehicle": _vehicle(),
-        "environment": {"versions": versions(), **machine(), "load_average_at_start": load_start,
+        "environment": {"versions": at_start, **machine(), "load_average_at_start": load_start,
                         "jobs": jobs, "started": started,
                         "wall_time": wall, "command": command or " ".join(["python"] + sys.argv),
                         "resumed": resumed,

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["mpc_lap_gif", "set_agent_overlays"]
+__all__ = ["lap_gif", "set_agent_overlays"]
 
 
 
@@ -37,8 +37,8 @@ def set_agent_overlays(env: Any, agent: Any) -> None:
             base.set_overlay(name, np.asarray(pts), colour)
 
 
-def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plant: str = "dynamic",
-                delay: float = 0.1, every: int = 4, size: tuple[int, int] = (480, 360)) -> Path:
+def lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plant: str = "dynamic",
+            delay: float = 0.1, every: int = 4, size: tuple[int, int] = (480, 360)) -> Path:
     """Drive one lap of ``track`` with ``agent`` and write ``out_dir/<agent>_lap.gif``.
 
     One frame every ``every`` control steps (``task.control_dt`` each), played back in real time.
@@ -78,3 +78,6 @@ def mpc_lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plan
                    duration=int(1000 * control_dt * every), loop=0, optimize=True)
     os.replace(partial, out)
     return out
+
+
+mpc_lap_gif = lap_gif  # the name a benchmark started before the rename looks up (removed once it has finished)

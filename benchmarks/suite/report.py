@@ -151,7 +151,15 @@ def summary_table(cells: dict[tuple, Cell], plant: str, delay: float, agents: li
 def _change(c: Comparison) -> str:
     if c.lap_change is None:
         return "-"
+    if abs(c.lap_change) < 0.05:
+        return "as fast (within 0.1%)"
     return f"{abs(c.lap_change):.1f}% {'slower' if c.lap_change > 0 else 'faster'}"
+
+
+def _than(c: Comparison, base: str) -> str:
+    """"10.8% slower than mpc's", "as fast as mpc's (within 0.1%)"."""
+    text = _change(c)
+    return f"as fast as {base}'s (within 0.1%)" if text.startswith("as fast") else f"{text} than {base}'s"
 
 
 def comparison_table(cells: dict[tuple, Cell], plant: str, delay: float, agents: list[str],
@@ -296,7 +304,7 @@ def headline_paragraph(document: dict[str, Any]) -> str:
                         f"{len(s_ch.finished)} of {len(s_ch.tracks)}."]
         if c.tracks:
             lines.append(f"On the {_n(len(c.tracks), 'track')} both finished, {challenger}'s best lap is "
-                         f"{_change(c)} than {base}'s on average and its mean |cte| is {_fmt(c.cte_ratio, 1)} times "
+                         f"{_than(c, base)} on average and its mean |cte| is {_fmt(c.cte_ratio, 1)} times "
                          f"{base}'s ({_fmt(c.cte_a, 2)} m against {_fmt(c.cte_b, 2)} m)"
                          + (f"; {challenger} did not finish {_names(c.only_b)}" if c.only_b else "")
                          + (f"; {base} did not finish {_names(c.only_a)}" if c.only_a else "") + ".")
@@ -307,21 +315,26 @@ def headline_paragraph(document: dict[str, Any]) -> str:
 
 
 def readme_table(document: dict[str, Any], descriptions: dict[str, str] | None = None) -> str:
-    """The README's table: per agent at the first plant and delay, over the tracks it finished."""
+    """The README's table at the first plant and delay: per agent over the tracks it finished, and
+    against the baseline agent (``mpc``) on the tracks both finished."""
     main = [r for r in document.get("runs", []) if r.get("kind", "main") == "main"]
     cells = aggregate(main)
     agents = order_agents(r["agent"] for r in main)
     tracks = list(dict.fromkeys(r["track"] for r in main))
     plant, delay = main[0]["plant"], float(main[0]["delay"])
+    base = baseline_agent(agents)
     rows = []
     for a in agents:
         s = agent_summary(cells, plant, delay, a, tracks)
         note = (descriptions or {}).get(a)
+        c = compare(cells, plant, delay, a, base, tracks)
+        against = "-" if a == base else (
+            f"{_change(c)}, {_fmt(c.cte_ratio, 1)}x the \\|cte\\| ({len(c.tracks)})" if c.tracks else "no common track")
         rows.append([f"`{a}`" + (f" ({note})" if note else ""), f"{len(s.finished)}/{len(s.tracks)}",
                      _pm(s.over_reference, None, 1, "%", sign=True), _fmt(s.mean_abs_cte, 2),
-                     _fmt(s.worst_abs_cte, 2)])
-    return markdown_table(["agent", "tracks finished", "best lap vs ref", "mean \\|cte\\| (m)",
-                           "worst \\|cte\\| (m)"], rows)
+                     _fmt(s.worst_abs_cte, 2), against])
+    return markdown_table(["agent", "tracks finished", "best lap vs ref", "mean \\|cte\\| (m)", "worst \\|cte\\| (m)",
+                           f"against `{base}` on the tracks both finished (how many)"], rows)
 
 
 def _sweep_cell(c: Cell | None) -> str:
@@ -411,8 +424,10 @@ def solver_line(document: dict[str, Any]) -> str | None:
     info = document.get("solvers")
     if not info or not info.get("variants"):
         return None
-    variants = sorted({v for vs in info["variants"].values() for v in vs})
-    compiled = all(v.startswith("sqp_c") or v.startswith("ipopt") for v in variants)
+    variants = sorted({v for vs in info["variants"].values() for v in vs if v.startswith(("sqp", "ipopt"))})
+    if not variants:
+        return None
+    compiled = all(v.startswith(("sqp_c", "ipopt")) for v in variants)
     text = f"MPC solver: {', '.join(variants)} "
     if compiled:
         text += f"(the compiled fast path, C compiler `{info.get('compiler')}`)"

@@ -185,9 +185,9 @@ def execute(task: Task, out_dir: str | None = None) -> dict[str, Any]:
             return {"kind": "highway", "record": highway_check(task.agent, seconds=task.seconds, seed=task.seed,
                                                                delay=task.delay)}
         if task.kind == "gif":
-            from .media import mpc_lap_gif
+            from .media import lap_gif
 
-            path = mpc_lap_gif(Path(out_dir or "."), task.track, agent=task.agent, plant=task.plant,
+            path = lap_gif(Path(out_dir or "."), task.track, agent=task.agent, plant=task.plant,
                                delay=task.delay)
             return {"kind": "gif", "record": {"agent": task.agent, "track": task.track, "file": path.name,
                                               "error": None}}
