@@ -607,7 +607,8 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
             lines.append(f"![{p}]({p})")
         for m in media:
             lines += ["", f"One lap of {m.get('agent', 'the MPC')}" + (f" on {m['track']}" if m.get("track") else "")
-                      + ": the centre line ahead in yellow, the agent's predicted path in green and the path it "
-                      "tracks in orange (named in the legend at the bottom of the frame):", "",
+                      + ": the centre line ahead in yellow and, for an agent that plans (the MPC), its predicted "
+                      "path in green and the path it tracks in orange, each named in the legend at the bottom of "
+                      "the frame:", "",
                       f"![{m['file']}]({m['file']})"]
     return "\n".join(lines) + "\n"
