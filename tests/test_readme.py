@@ -71,6 +71,8 @@ def test_python_snippets_run_in_order_from_an_empty_folder(tmp_path):
                           timeout=880)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert proc.stdout.count("--- README line") == len(snippets)
+    assert list((work / "videos").glob("mpc-episode-0.mp4")), "the RecordVideo snippet wrote no video"
+    assert (work / "pure_pursuit_lap.gif").is_file() and (work / "my_track.csv").is_file()
 
 
 @pytest.mark.timeout(900)

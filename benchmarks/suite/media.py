@@ -78,6 +78,3 @@ def lap_gif(out_dir: Path, track: str = "lakeside", agent: str = "mpc", plant: s
                    duration=int(1000 * control_dt * every), loop=0, optimize=True)
     os.replace(partial, out)
     return out
-
-
-mpc_lap_gif = lap_gif  # the name a benchmark started before the rename looks up (removed once it has finished)
