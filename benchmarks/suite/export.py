@@ -62,17 +62,24 @@ def replace_region(text: str, name: str, body: str) -> str:
     return text[: i + len(start)] + "\n" + body.strip("\n") + "\n" + text[j:]
 
 
+def _loads(values) -> str:
+    return "/".join(f"{x:.1f}" for x in values) if values else "?"
+
+
 def _source(document: dict) -> str:
-    """Where the figures come from: command, suite, size, machine, commit."""
+    """Where the figures come from: command, suite, size, machine, commit (of the resumed part only
+    when the suite was resumed: results.json holds nothing of the earlier process)."""
     env = document.get("environment", {})
     suite = document.get("suite", {})
     v = env.get("versions", {})
-    load = env.get("load_average_at_start")
-    return (f"From `python benchmarks/run_benchmark.py` (suite {suite.get('name', '?')}: "
-            f"{len(document.get('runs', []))} runs in {env.get('wall_time', 0):.0f} s with {env.get('jobs', '?')} "
-            f"processes on {env.get('cores', '?')} cores, load average "
-            f"{'/'.join(f'{x:.1f}' for x in load) if load else '?'} at the start, at commit "
-            f"{v.get('mpc-gym commit', '?')}).")
+    text = (f"From `python benchmarks/run_benchmark.py` (suite {suite.get('name', '?')}: "
+            f"{len(document.get('runs', []))} runs, {env.get('jobs', '?')} processes on {env.get('cores', '?')} cores")
+    if env.get("resumed"):
+        return text + (f"; {env['resumed']} tasks ran in an earlier process, the rest, resumed, in "
+                       f"{env.get('wall_time', 0):.0f} s at commit {v.get('mpc-gym commit', '?')}, load average "
+                       f"{_loads(env.get('load_average_at_start'))} at its start).")
+    return text + (f", {env.get('wall_time', 0):.0f} s, load average {_loads(env.get('load_average_at_start'))} at "
+                   f"the start, at commit {v.get('mpc-gym commit', '?')}).")
 
 
 def solver_figures(document: dict) -> str:
@@ -91,11 +98,13 @@ def solver_figures(document: dict) -> str:
                         f"({', '.join(variants)})")
     if not rows:
         return ""
-    fmt = lambda v: "/".join(f"{x:.1f}" for x in v) if v else "?"  # noqa: E731
+    fmt = _loads
+    resumed = (f" (of the resumed part: {env['resumed']} tasks ran in an earlier process, under its own load)"
+               if env.get("resumed") else "")
     return ("Time per decision in the benchmark run above (the MPC's solve, the policy's forward pass; medians "
             f"over its runs of each run's median and p99, wall time around the call): {'; '.join(rows)}. Measured with {env.get('jobs', '?')} benchmark "
             f"processes on {env.get('cores', '?')} cores beside other work (load average {fmt(load[0])} at the start, "
-            f"{fmt(load[1])} at the end), so the p99 includes waiting for a core; `python benchmarks/mpc_speed.py` "
+            f"{fmt(load[1])} at the end{resumed}), so the p99 includes waiting for a core; `python benchmarks/mpc_speed.py` "
             "times every variant (`sqp_c`, `sqp`, `ipopt`) on the same recorded problems.")
 
 

@@ -492,7 +492,9 @@ def _header(document: dict[str, Any], cells: dict[tuple, Cell]) -> list[str]:
     lines = [f"Command: `{env.get('command', 'python benchmarks/run_benchmark.py')}`  ",
              f"Suite: {suite.get('name', '?')}; {_n(len(runs), 'run')} of {suite.get('runs', len(runs))}, "
              f"{env.get('jobs', '?')} processes, wall time {_fmt(env.get('wall_time'), 1)} s, started "
-             f"{env.get('started', '?')}  ",
+             f"{env.get('started', '?')}"
+             + (f" (resumed: {env['resumed']} tasks had finished in an earlier process, its wall time not counted)"
+                if env.get("resumed") else "") + "  ",
              f"Versions: mpc-gym {v.get('mpc-gym', '?')} (commit {v.get('mpc-gym commit', '?')}), gymnasium "
              f"{v.get('gymnasium', '?')}, casadi {v.get('casadi', '?')}, stable-baselines3 "
              f"{v.get('stable-baselines3', '?')}, highway-env {v.get('highway-env', '?')}, Python "
@@ -532,7 +534,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                   "Lap time against cross-track error: a small marker per track the agent finished (x: did not "
                   "finish, at the top, at the mean |cte| of its runs), a large one per agent at its mean over the "
                   "tracks it finished with ± one standard deviation across them (hollow: it did not finish them "
-                  "all); the dashed line joins the Pareto front of the agents that finished every track.", ""]
+                  "all); the dashed line (a ring, when it is one agent) marks the Pareto front of the agents that finished every track.", ""]
     lines += _header(document, cells)
     if env.get("interrupted"):
         lines += ["", f"**Interrupted** by {env['interrupted']} after {len(runs)} of {suite.get('runs', '?')} runs: "
