@@ -49,9 +49,9 @@ def test_the_readme_has_the_snippets_the_issue_asks_for():
         assert needle in code, needle
     shell = "\n".join(c for _, c in marked_shell_blocks(text))
     assert "--task smoke" in shell
-    assert "python -m agents.train_ppo --task scratch --seed 1" in text  # the shipped policy's command
-    assert (ROOT / "agents" / "policies" / "ppo" / "command.txt").read_text().startswith(
-        "python -m agents.train_ppo --task scratch --seed 1")
+    # the shipped policy's command, as its command.txt recorded it
+    shipped = (ROOT / "agents" / "policies" / "ppo" / "command.txt").read_text().split(" --out ")[0].strip()
+    assert shipped.startswith("python -m agents.train_ppo --task scratch --seed ") and shipped in text
     assert "C compiler" in text
 
 
