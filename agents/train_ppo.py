@@ -272,6 +272,8 @@ def _make_callbacks(cfg: dict[str, Any], run_dir: Path, venv: Any, total: int):
             self.bar.close()
 
         def evaluate(self) -> None:
+            if self.bar is not None:  # laps on every evaluation track: seconds without a step counted
+                self.bar.set_postfix_str(f"evaluating {len(tracks)} tracks, {run['eval_laps']} laps ...", refresh=True)
             agent = PPOAgent(self.model, venv.obs_rms, cfg, clip_obs=venv.clip_obs, epsilon=venv.epsilon,
                              batch=len(tracks))
             agent.set_delay(float(run["delay"]))
@@ -401,6 +403,10 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     if pre.get("enabled", False):
         from agents.ppo_pretrain import behaviour_clone, collect_demonstrations, make_freeze_callback
 
+        # A quiet phase before the progress bar starts: say what it does and how long it took.
+        print(f"behaviour cloning: {int(pre['steps'])} steps of demonstrations x {venv.num_envs} cars, "
+              f"{int(pre['epochs'])} epochs, {int(pre.get('dagger_iterations', 0))} DAgger rounds ...",
+              file=sys.stderr, flush=True)
         feats, acts = collect_demonstrations(venv, int(pre["steps"]), noise=float(pre["noise"]), seed=int(run["seed"]))
         loss = behaviour_clone(model, feats, acts, venv.obs_rms, epochs=int(pre["epochs"]),
                                batch_size=int(cfg["ppo"]["batch_size"]), lr=float(pre["lr"]),
@@ -413,6 +419,8 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
                                        epochs=int(pre["epochs"]), batch_size=int(cfg["ppo"]["batch_size"]),
                                        lr=float(pre["lr"]), clip_obs=venv.clip_obs, seed=int(run["seed"]))
         bc_info = {"bc_samples": int(len(acts)), "bc_loss": round(loss, 5), "bc_wall_s": round(time.time() - t_pre, 1)}
+        print(f"behaviour cloning: done in {bc_info['bc_wall_s']} s ({bc_info['bc_samples']} samples, loss "
+              f"{bc_info['bc_loss']})", file=sys.stderr, flush=True)
         callbacks.append(make_freeze_callback(int(pre["critic_updates"])))
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     (run_dir / "command.txt").write_text((command or "python -m agents.train_ppo") + "\n")

@@ -355,3 +355,13 @@ def test_resume_continues_a_finished_run(tmp_path):
     model = PPO.load(third / "final_model.zip", device="cpu")
     assert model.lr_schedule(1.0) == pytest.approx(1e-5)
     assert all(g["lr"] == pytest.approx(1e-5) for g in model.policy.optimizer.param_groups)
+
+
+def test_quiet_phases_of_training_say_what_they_do(tmp_path, capsys):
+    """Behaviour cloning and the evaluations show up on the terminal (no silent minutes)."""
+    from agents.train_ppo import main
+
+    main(["--task", "smoke", "--out", str(tmp_path / "run"), "--timesteps", "256"])
+    err = capsys.readouterr().err
+    assert "behaviour cloning: 8 steps of demonstrations x 8 cars" in err and "behaviour cloning: done in" in err
+    assert "evaluating 1 tracks, 1 laps" in err
