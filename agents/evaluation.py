@@ -201,7 +201,6 @@ class EpisodeBook:
         self.laps = int(laps)
         self.control_dt = float(control_dt)
         self._unmeasured = math.nan if self.n == 1 else np.full(self.n, math.nan)  # info without edge_margin
-        self.stall_steps = int(round(stall_time / control_dt)) if stall_time else 0
         self.alive = np.ones(self.n, dtype=bool)
         """Cars whose episode is still running."""
         self.off_track = np.zeros(self.n, dtype=bool)
@@ -210,7 +209,7 @@ class EpisodeBook:
         """Distance driven along the centre line so far, m."""
         self._half = 0.5 * self.length
         self._s = s0.copy()
-        self._stall = StallWatch(self.n, self.stall_steps) if self.stall_steps else None
+        self._stall = StallWatch.for_time(self.n, stall_time, control_dt) if stall_time else None
         self._steps: list[tuple[Any, ...]] = []  # per step: (live, cte, speed, lap, last lap time, time, edge margin)
 
     def update(self, info: Mapping[str, Any], terminated: Any, truncated: Any) -> np.ndarray:

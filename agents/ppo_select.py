@@ -36,12 +36,15 @@ def run_checkpoints(run_dir: Path) -> list[int]:
     return found
 
 
-def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: int,
+def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: int, ref: dict[str, float],
                         delay: float | None = None) -> dict[str, Any]:
-    """Drive checkpoint ``steps`` of ``run_dir`` on ``tracks``; its selection row (clean tracks, score, ...)."""
+    """Drive checkpoint ``steps`` of ``run_dir`` on ``tracks``; its selection row (clean tracks, score, ...).
+
+    ``ref``: the tracks' reference lap times, s (:func:`agents.train_ppo.reference_times`, computed once per run).
+    """
     from agents.evaluation import evaluate_batched
     from agents.ppo import PPOAgent
-    from agents.train_ppo import reference_times, eval_score
+    from agents.train_ppo import eval_score
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the allow_pickle warning: our own run, said above
@@ -50,14 +53,13 @@ def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: 
     delay = float(run["delay"] if delay is None else delay)
     agent.set_delay(delay)
     results = evaluate_batched(agent.act_batch, agent.reset, list(tracks), plant=run["plant"], delay=delay, laps=laps)
-    clean = [r["track"] for r in results if r["laps_completed"] >= laps]
     return {
         "steps": int(steps),
-        "clean_tracks": len(clean),
+        "clean_tracks": sum(r["laps_completed"] >= laps for r in results),
         "tracks": len(results),
         "off_track": sum(bool(r["off_track"]) for r in results),
         "stalled": sum(bool(r["stalled"]) for r in results),
-        "score": round(eval_score(results, reference_times(list(tracks))), 4),
+        "score": round(eval_score(results, ref), 4),
         "failed": " ".join(r["track"] for r in results if r["laps_completed"] < laps),
     }
 
@@ -70,10 +72,13 @@ def best_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 def select(run_dir: str | Path, tracks: Sequence[str], laps: int = 3, delay: float | None = None,
            progress: bool = True) -> dict[str, Any]:
     """Evaluate every checkpoint of ``run_dir``, write ``selection.csv`` there, return the chosen row."""
+    from agents.train_ppo import reference_times
+
     run_dir = Path(run_dir)
+    ref = reference_times(list(tracks))  # the same for every checkpoint
     rows = []
     for steps in run_checkpoints(run_dir):
-        rows.append(evaluate_checkpoint(run_dir, steps, tracks, laps, delay))
+        rows.append(evaluate_checkpoint(run_dir, steps, tracks, laps, ref, delay))
         if progress:
             r = rows[-1]
             print(f"  {run_dir.name} {steps:>10,}: {r['clean_tracks']}/{r['tracks']} clean, score {r['score']:.3f}"

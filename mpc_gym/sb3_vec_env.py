@@ -83,8 +83,8 @@ class BatchedSB3VecEnv(VecEnv):
         super().__init__(num_envs, obs_space, act_space)
         self._stall = None
         if stall_time is not None:
-            window = finite_number(stall_time, "stall_time", "s", positive=True) / self.sim.control_dt
-            self._stall = StallWatch(num_envs, max(1, int(round(window))))
+            stall_time = finite_number(stall_time, "stall_time", "s", positive=True)
+            self._stall = StallWatch.for_time(num_envs, stall_time, self.sim.control_dt)
         self._actions: np.ndarray | None = None
         self._steps = 0
         self.render_mode = None

@@ -32,6 +32,11 @@ class StallWatch:
         self._steps = np.zeros(int(num_cars), dtype=np.int64)    # steps since each car's reset
         self._cursor = 0
 
+    @classmethod
+    def for_time(cls, num_cars: int, stall_time: float, control_dt: float) -> "StallWatch":
+        """A watch over ``stall_time`` s of control steps of ``control_dt`` s (rounded, at least one)."""
+        return cls(num_cars, max(1, int(round(stall_time / control_dt))))
+
     def update(self, distance: np.ndarray) -> np.ndarray:
         """Book the distances (m, (num_cars,)) after one step; return the stalled mask."""
         distance = np.asarray(distance, dtype=float)
