@@ -61,8 +61,10 @@ def suite_tasks(suite: Suite) -> list[Task]:
         agents = [a for a in HIGHWAY_AGENTS if a in suite.agents] or [a for a in suite.agents if not is_external(a)][:1]
         tasks += [Task("highway", agent=a, seconds=suite.highway_seconds, delay=DEFAULT_DELAY) for a in agents]
     if suite.gif:
-        agent = "mpc" if "mpc" in suite.agents else suite.agents[0]
-        tasks.append(Task("gif", agent=agent, track=suite.tracks[0], plant=suite.plant, delay=float(suite.delays[0])))
+        local = [a for a in suite.agents if not is_external(a)]
+        agent = "mpc" if "mpc" in local else (local[0] if local else None)
+        if agent is not None:
+            tasks.append(Task("gif", agent=agent, track=suite.tracks[0], plant=suite.plant, delay=float(suite.delays[0])))
     return tasks
 
 

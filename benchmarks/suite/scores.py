@@ -163,7 +163,6 @@ class Comparison:
     """Tracks ``b`` finished and ``a`` did not."""
     only_a: tuple[str, ...]
     """Tracks ``a`` finished and ``b`` did not."""
-    neither: tuple[str, ...]
     lap_change: float | None
     """Mean over ``tracks`` of ``100 * (a's best lap / b's - 1)``, % (positive: ``a`` is slower)."""
     cte_a: float | None
@@ -190,7 +189,6 @@ def compare(cells: dict[tuple, Cell], plant: str, delay: float, a: str, b: str, 
         a=a, b=b, tracks=tuple(both),
         only_b=tuple(t for t in tracks if fin(t, b) and not fin(t, a)),
         only_a=tuple(t for t in tracks if fin(t, a) and not fin(t, b)),
-        neither=tuple(t for t in tracks if not fin(t, a) and not fin(t, b)),
         lap_change=_mean([100.0 * (ca.best_lap_time / cb.best_lap_time - 1.0) for ca, cb in pairs]),
         cte_a=_mean([ca.mean_abs_cte for ca, _ in pairs if ca.mean_abs_cte is not None]),
         cte_b=_mean([cb.mean_abs_cte for _, cb in pairs if cb.mean_abs_cte is not None]),
