@@ -47,6 +47,7 @@ def test_headings(psi, unity):
     assert psi_unity_from_psi(psi) == pytest.approx(unity)
     assert math.cos(psi_from_psi_unity(unity) - psi) == pytest.approx(1.0)
     assert 0.0 <= psi_to_sim(psi) < 2 * math.pi
+    assert math.cos(psi_to_sim(psi) - psi) == pytest.approx(1.0)  # the same heading, in [0, 2 pi)
 
 
 # Frames ------------------------------------------------------------------------------------------------

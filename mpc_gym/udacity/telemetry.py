@@ -15,6 +15,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from .conventions import psi_unity_from_psi
+
 __all__ = ["MessageError", "Telemetry", "SteerCommand"]
 
 MAX_POINTS = 1000
@@ -96,7 +98,7 @@ class Telemetry:
         what = "telemetry"
         data = _mapping(data, what)
         psi = _number(data, "psi", what)
-        psi_unity = _number(data, "psi_unity", what) if "psi_unity" in data else (0.5 * math.pi - psi) % (2 * math.pi)
+        psi_unity = _number(data, "psi_unity", what) if "psi_unity" in data else psi_unity_from_psi(psi)
         return cls(ptsx=_numbers(data, "ptsx", what), ptsy=_numbers(data, "ptsy", what),
                    x=_number(data, "x", what), y=_number(data, "y", what), psi=psi, psi_unity=psi_unity,
                    speed=_number(data, "speed", what), steering_angle=_number(data, "steering_angle", what),
