@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from mpc_gym.checks import finite_number
 from mpc_gym.raceline import racing_line
 from mpc_gym.reference import speed_profile
 from mpc_gym.task import TaskSpec
@@ -72,9 +73,7 @@ class ContouringWeights:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"ContouringWeights.{f.name} must be a finite number >= 0, got {value!r}")
+            finite_number(getattr(self, f.name), f"ContouringWeights.{f.name}", non_negative=True)
 
 
 @dataclass(frozen=True)
@@ -105,16 +104,12 @@ class MPCCConfig(MPCConfig):
         super().__post_init__()
         if not isinstance(self.contouring_weights, ContouringWeights):
             raise ValueError(f"MPCCConfig.contouring_weights must be a ContouringWeights, got {self.contouring_weights!r}")
-        if not (isinstance(self.grip_scale, (int, float)) and 0 < self.grip_scale <= 1):
+        if finite_number(self.grip_scale, "MPCCConfig.grip_scale", positive=True) > 1:
             raise ValueError(f"MPCCConfig.grip_scale must be in (0, 1], got {self.grip_scale!r}")
         for name in ("v_theta_max", "cap_scale"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"MPCCConfig.{name} must be a finite number > 0, got {v!r}")
+            finite_number(getattr(self, name), f"MPCCConfig.{name}", positive=True)
         for name in ("line_margin", "edge_clearance", "progress_boost"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"MPCCConfig.{name} must be a finite number >= 0, got {v!r}")
+            finite_number(getattr(self, name), f"MPCCConfig.{name}", non_negative=True)
         if self.target != "path":
             raise ValueError("MPCCConfig.target must be 'path': the contouring MPC follows its reference line")
 

@@ -56,7 +56,6 @@ class ContouringLayout:
     the last inputs sent (3), then each of :data:`STAGE_FIELDS` as a block of ``n``."""
 
     n: int
-    nx: int = NX
 
     @property
     def x0(self) -> slice:

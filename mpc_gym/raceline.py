@@ -15,8 +15,8 @@ The curvature at station ``i`` is the discrete one of :func:`mpc_gym.geometry.po
 second order, and, unlike the curvature linearised about the centre line, it falls as a line
 moves outwards on an arc (on a circle the result is the outer-edge arc). It is not quadratic in
 the offsets, so the problem is solved by Gauss-Newton: each iteration linearises the curvature
-about the current line (a banded Jacobian, from one CasADi stencil function mapped over the
-stations) and solves the bounded least-squares step as a sparse QP with CasADi's active-set
+about the current line (a banded Jacobian, computed analytically in NumPy,
+`_curvature_and_jacobian`) and solves the bounded least-squares step as a sparse QP with CasADi's active-set
 ``qrqp`` (through ``casadi.conic``, warm-started with the previous step's active bounds), damped Levenberg-Marquardt style, until the largest move is below 1 mm.
 
 The result is a :class:`Track` through the moved stations (interpolated, no smoothing), so

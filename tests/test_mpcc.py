@@ -94,7 +94,7 @@ def test_registry_builds_mpcc():
 
 @pytest.mark.slow
 @pytest.mark.xfail(reason="issue 12 is open: mpcc does not drive 3 clean laps yet (lakeside: 2 laps, then a stall)",
-                   strict=False)
+                   strict=True)
 @pytest.mark.parametrize("track", ["lakeside", "lake"])
 def test_three_clean_laps(track):
     """The target: 3 laps without a moment over the track limits, quicker than the centre-line reference."""
