@@ -303,15 +303,16 @@ class BatchedTrackSim:
         ds = arc_step(s_prev, self.s, self.track_length)
         self.lap_timer.advance(ds, t_prev, self.time)
 
-        off_track = self._off_track()
+        view = self._pool.view(self._cars)  # one width lookup per step for the off-track test and the edge margin
+        off_track = is_off_track(view, self.s, self.cte)
         rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
         reward = sum(rewards.values())
         terminated = off_track
         truncated = episode_truncated(self.lap_timer.laps, self.laps, self.time, self.max_time)
-        return self.observation(), reward, terminated, truncated, self.info(off_track, rewards)
+        return self.observation(), reward, terminated, truncated, self.info(off_track, rewards, view)
 
-    def info(self, off_track: np.ndarray | None = None,
-             rewards: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    def info(self, off_track: np.ndarray | None = None, rewards: dict[str, np.ndarray] | None = None,
+             view: Any = None) -> dict[str, np.ndarray]:
         """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
         last_lap_time (s, NaN before the first lap), off_track, time (s), edge_margin (m, the car body
         to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), one ``reward_<term>`` per term.
@@ -319,8 +320,9 @@ class BatchedTrackSim:
         Without ``off_track``/``rewards`` (just after a reset) they are computed from the state as
         the single env's reset info does: no progress and no change of command yet.
         """
+        view = self._pool.view(self._cars) if view is None else view  # the step's, when it has one
         if off_track is None:
-            off_track = self._off_track()
+            off_track = is_off_track(view, self.s, self.cte)
         if rewards is None:
             zero = np.zeros(self.num_envs)
             rewards = reward_terms(zero, self.cte, zero, zero, off_track, self.reward_weights)
@@ -329,7 +331,7 @@ class BatchedTrackSim:
             "s": self.s.copy(), "cte": self.cte.copy(), "epsi": wrap_angle(self.state[2] - self.track_heading),
             "speed": self.state[3].copy(), "lap": timer.laps.copy(), "last_lap_time": timer.last_lap_time.copy(),
             "off_track": off_track, "time": self.time.copy(),
-            "edge_margin": edge_margin(self._pool.view(self._cars), self.s, self.cte, 0.5 * self.vehicle.width),
+            "edge_margin": edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width),
             **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
         }
 
@@ -393,5 +395,3 @@ class BatchedTrackSim:
         on = self.track_index[rows]
         return [(self.tracks[t], on == t) for t in np.unique(on)]
 
-    def _off_track(self) -> np.ndarray:
-        return is_off_track(self._pool.view(self._cars), self.s, self.cte)

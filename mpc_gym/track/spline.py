@@ -384,7 +384,7 @@ class Track:
     def _project_many_global(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
         _, idx = self._tree.query(np.column_stack([x, y]))
         s, n, head, step = self._newton_many(x, y, self.table_s[idx], 8)
-        for k in np.flatnonzero(step > 1e-5):  # rare: finish those one by one
+        for k in np.flatnonzero(step > NEWTON_STOP):  # rare: finish those one by one
             s[k], n[k], head[k] = self._project_global(float(x[k]), float(y[k]))
         return s, n, head
 
