@@ -141,11 +141,14 @@ def test_compiled_track_queries_are_the_numpy_ones(pool_and_cars):
             p.project(cars, xy, guess)
 
 
+@needs_cc
 def test_compiled_and_numpy_simulations_agree_on_a_mixed_pool():
     """Whole rollouts with resets (starts drawn from one seed): the kernels change no episode."""
     def run(compiled: bool) -> list[np.ndarray]:
         sim = BatchedTrackSim(40, POOL, plant="dynamic", seed=4, resample_tracks=True, compiled=compiled,
                               delay_choices=[0.0, 0.1, 0.2])
+        # the two sides really are the two paths (a failed build would compare NumPy with NumPy)
+        assert (sim.physics.mode != "numpy") == compiled and (sim._pool._kernel is not None) == compiled
         obs, out = sim.reset(), []
         for k in range(150):
             actions = np.column_stack([0.3 * np.sin(0.1 * k + np.arange(40)), np.full(40, 0.6)])
