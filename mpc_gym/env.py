@@ -27,6 +27,13 @@ START_HEADING = 0.1
 """Random starts: heading within +- this of the track's, rad."""
 START_SPEED = 20.0
 """Random starts: speed drawn from [0, this), m/s."""
+RECOVERY_OFFSET = 0.9
+"""Recovery starts (`random_starts`): lateral offset within +- this share of the half width."""
+RECOVERY_HEADING = 0.3
+"""Recovery starts: heading within +- this of the track's, rad (the car can still turn away
+from the edge at full lock: a 5.8 m radius drifts R (1 - cos 0.3) = 0.26 m outward)."""
+RECOVERY_SPEED = 5.0
+"""Recovery starts: speed drawn from [0, this), m/s."""
 
 
 def is_off_track(track: Track, s: float | np.ndarray, n: float | np.ndarray) -> bool | np.ndarray:
@@ -51,17 +58,29 @@ def edge_margin(track: Track, s: float | np.ndarray, n: float | np.ndarray,
 
 
 def random_starts(rng: np.random.Generator, length: np.ndarray, half_width: Callable[[np.ndarray], np.ndarray],
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  recovery_share: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Draw random starts for ``len(length)`` cars: (s m, n m, heading rad relative to the track, speed m/s).
 
     Anywhere along the track (``length`` m per car), within a third of the half width at ``s``
     (``half_width(s)``, m) of the centre line, +-`START_HEADING`, speed in [0, `START_SPEED`).
+    With ``recovery_share`` in (0, 1], that share of the cars (each car a coin flip) instead
+    starts slowly anywhere across the road: within `RECOVERY_OFFSET` of the half width,
+    +-`RECOVERY_HEADING`, speed in [0, `RECOVERY_SPEED`) -- the states a learner reaches after
+    braking hard near an edge, and must learn to drive away from. With 0 the draws (and the
+    generator's stream) are exactly those without the argument.
     """
     k = length.shape[0]
     s = rng.uniform(0.0, 1.0, k) * length
-    n = rng.uniform(-1.0, 1.0, k) * half_width(s) / 3.0
+    road = half_width(s)
+    n = rng.uniform(-1.0, 1.0, k) * road / 3.0
     heading = rng.uniform(-START_HEADING, START_HEADING, k)
     speed = rng.uniform(0.0, START_SPEED, k)
+    if recovery_share > 0.0:
+        wide = rng.uniform(0.0, 1.0, k) < recovery_share
+        m = int(wide.sum())
+        n[wide] = rng.uniform(-1.0, 1.0, m) * road[wide] * RECOVERY_OFFSET
+        heading[wide] = rng.uniform(-RECOVERY_HEADING, RECOVERY_HEADING, m)
+        speed[wide] = rng.uniform(0.0, RECOVERY_SPEED, m)
     return s, n, heading, speed
 
 

@@ -35,7 +35,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .checks import real_array, whole_number
+from .checks import finite_number, real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .env import (START_OPTIONS, check_episode_args, check_start_on_track, default_max_time, episode_truncated,
                   edge_margin, is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
@@ -56,7 +56,9 @@ class BatchedTrackSim:
 
     Arguments mirror `TrackFollowEnv`; ``tracks`` is one track spec or a sequence of them (each
     car starts on ``tracks[i % len(tracks)]``), ``randomize_start`` draws start states as the
-    single env's ``reset(options={"randomize": True})`` does. Arguments are checked as the single
+    single env's ``reset(options={"randomize": True})`` does, and ``recovery_starts`` (a share in
+    [0, 1]) makes that share of them slow starts anywhere across the road
+    (`mpc_gym.env.random_starts`: training a policy to drive away from an edge). Arguments are checked as the single
     env's are (numbers are numbers, the control period and every delay, per-car and
     ``delay_choices`` included, fit in the shortest car's episode). ``compiled=False`` runs the
     physics in NumPy instead of the compiled kernel (`mpc_gym.kernels.PhysicsKernel`; the same
@@ -83,6 +85,7 @@ class BatchedTrackSim:
         resample_tracks: bool = False,
         seed: int | None = None,
         delay_choices: Sequence[float] | None = None,
+        recovery_starts: float = 0.0,
         compiled: bool = True,
     ) -> None:
         self.num_envs = whole_number(num_envs, "num_envs", 1)
@@ -136,6 +139,10 @@ class BatchedTrackSim:
             self._throttle_line = BatchDelayLine(lags, num_envs, capacity=capacity)
             self._delay_steps = lags.copy()
         self.randomize_start = bool(randomize_start)
+        self.recovery_starts = finite_number(recovery_starts, "recovery_starts")
+        if not 0.0 <= self.recovery_starts <= 1.0:
+            raise ValueError(f"recovery_starts is the share of random starts that are recovery starts, "
+                             f"a number in [0, 1]; got {recovery_starts!r}")
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
         """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
@@ -237,7 +244,7 @@ class BatchedTrackSim:
         cars = self._cars.subset(idx)
         length = cars.length
         if self.randomize_start if randomize is None else randomize:
-            drawn = random_starts(self.rng, length, lambda s: self._pool.half_width(cars, s))
+            drawn = random_starts(self.rng, length, lambda s: self._pool.half_width(cars, s), self.recovery_starts)
         else:
             drawn = (np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k))
         s0, n0, h0, v0 = (overrides.get(key, default) for key, default in zip(START_OPTIONS, drawn))

@@ -21,6 +21,9 @@ default:
     refresh_every: 40           # steps between replacing one procedural track (0: fixed pool)
     stall_time: null            # s: a car gaining < 1 m along the track in this long ends its episode with the
                                 # off-track penalty (batched VecEnv only; null: no stall rule)
+    recovery_starts: 0.0        # share of random starts that are slow (< 5 m/s) starts anywhere across the road,
+                                # up to 0.9 of the half width (mpc_gym.env.random_starts): learning to drive away
+                                # from an edge instead of standing there (batched VecEnv only)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
