@@ -87,6 +87,8 @@ scratch:
     train_tracks: [lakeside, oval, technical, sweeper, kidney, circle, lake, Austin, Catalunya, IMS,
                    MexicoCity, MoscowRaceway, Norisring, Nuerburgring, Oschersleben, SaoPaulo, Sepang,
                    Shanghai, Sochi]
+    procedural: 32              # 32 of the 51 tracks procedural: the policy meets a new corner far more often
+                                # than a known one (held-out + unseen procedural 17/18 with 32, 11/18 with 8)
     delay_choices: [0.0, 0.05, 0.1, 0.1, 0.15, 0.2, 0.25, 0.3]   # 0.1 s listed twice: twice the weight
     max_pending: 6
     balance_tracks: true        # every track keeps its share of the cars, however early its episodes end
