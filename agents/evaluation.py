@@ -104,6 +104,11 @@ class EpisodeRecord(TypedDict):
     """Solver fallbacks and failed solves (0 without a solver)."""
     solver: dict[str, Any] | None
     """The agent's raw solver statistics (None without a solver)."""
+    added_delay: dict[str, float] | None
+    """Under a jitter or realtime scenario (`mpc_gym.scenarios`): the extra delay the commands got,
+    ``{"mean_ms", "max_ms"}`` (from ``info["added_delay"]``), and in realtime mode the agent's
+    measured compute time per step, ``"compute_mean_ms"``, ``"compute_max_ms"``, and the steps it
+    added, ``"compute_mean_steps"``; None otherwise."""
 
 
 RECORD_FIELDS: tuple[str, ...] = tuple(EpisodeRecord.__annotations__)
@@ -281,6 +286,7 @@ class EpisodeBook:
                 solve_ms=solve_ms,
                 failures=int(failures),
                 solver=raw,
+                added_delay=None,
             ))
         return out
 
@@ -328,8 +334,14 @@ def run_episode(
     options: dict[str, Any] | None = None,
     on_step: Callable[[Any, Any, dict, dict], None] | None = None,
     stall_time: float | None = STALL_TIME,
+    realtime: bool | None = None,
 ) -> tuple[EpisodeRecord, dict[str, np.ndarray]]:
     """Drive ``agent`` on ``env`` for one episode; return ``(record, trace)``.
+
+    ``realtime`` (None: as the env's scenario says, ``env.unwrapped.scenario.realtime``) measures
+    the wall-clock time of each ``agent.predict`` and adds it to that command's delay
+    (``env.unwrapped.add_compute_time``, rounded up to physics steps); the record's
+    ``added_delay`` says what it cost.
 
     ``agent.reset()`` and ``agent.reset_stats()`` when it has them, then
     ``env.reset(seed=seed, options=options or start_options(seed))``, then ``agent.predict``
@@ -340,6 +352,14 @@ def run_episode(
     :data:`TRACE_FIELDS`, one row per step plus the state at reset.
     """
     base = env.unwrapped
+    scenario = getattr(base, "scenario", None)
+    if realtime is None:
+        realtime = bool(scenario is not None and scenario.realtime)
+    if realtime and not (scenario is not None and scenario.realtime):
+        raise ValueError("run_episode(realtime=True) needs an env built with a realtime scenario "
+                         "(gymnasium.make(..., scenario='realtime'))")
+    compute: list[float] = []  # s per step, realtime mode
+    added: list[float] = []  # s per step, info["added_delay"]
     if hasattr(agent, "reset"):
         agent.reset()
     if hasattr(agent, "reset_stats"):
@@ -356,7 +376,12 @@ def run_episode(
                      float(np.asarray(o["throttle"]).ravel()[0])))
 
     def policy(o: Any, first: bool) -> np.ndarray:
+        t0 = time.perf_counter()
         action, _ = agent.predict(o, state=None, episode_start=np.array([first]), deterministic=True)
+        if realtime:
+            spent = time.perf_counter() - t0
+            compute.append(spent)
+            base.add_compute_time(spent)
         return np.asarray(action)
 
     def step(actions: np.ndarray) -> tuple[Any, bool, bool, dict]:
@@ -364,6 +389,7 @@ def run_episode(
         return o, terminated, truncated or stop_reason(agent) is not None, inf
 
     def after_step(o: Any, inf: Mapping[str, Any]) -> None:
+        added.append(float(inf.get("added_delay", 0.0)))
         record_row(o, inf)
         if on_step is not None:
             on_step(env, agent, o, inf)
@@ -372,8 +398,21 @@ def run_episode(
     wall = drive(policy, step, obs, book, after_step=after_step)
     name = base.track.name
     (record,) = book.records([name], wall, solve_summary(agent))
+    if scenario is not None and scenario.variable_delay and added:
+        record["added_delay"] = _added_delay_summary(added, compute, base.physics_dt)
     trace = {field: np.asarray(col, dtype=float) for field, col in zip(TRACE_FIELDS, zip(*rows))}
     return record, trace
+
+
+def _added_delay_summary(added: Sequence[float], compute: Sequence[float], physics_dt: float) -> dict[str, float]:
+    """The record's ``added_delay``: extra delays (s) and compute times (s) per step, in ms."""
+    out = {"mean_ms": 1e3 * float(np.mean(added)), "max_ms": 1e3 * float(np.max(added))}
+    if compute:
+        from mpc_gym.delay import compute_steps
+
+        out.update(compute_mean_ms=1e3 * float(np.mean(compute)), compute_max_ms=1e3 * float(np.max(compute)),
+                   compute_mean_steps=float(np.mean([compute_steps(t, physics_dt) for t in compute])))
+    return out
 
 
 # The batched simulation ----------------------------------------------------------------------------

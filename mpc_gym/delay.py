@@ -4,18 +4,24 @@ A command issued at time ``t`` acts on the car from ``t + delay`` on. The line h
 values that were issued but have not reached the actuator yet; at reset it is filled with the
 neutral command (0: straight ahead, no throttle). Commands are held over a control period, so the
 line is fed a whole period at a time and hands back the value applied at each physics step.
+
+`VariableDelayLine` is the same line when each command has a delay of its own (the jitter and
+realtime scenarios of `mpc_gym.scenarios`): a command acts from its arrival until the next one
+arrives, and arrivals keep the order the commands were issued in (no command overtakes another).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from .checks import is_real
 
-__all__ = ["PHYSICS_DT", "Timing", "resolve_timing", "delay_steps", "DelayLine", "BatchDelayLine"]
+__all__ = ["PHYSICS_DT", "Timing", "resolve_timing", "delay_steps", "compute_steps", "DelayLine",
+           "VariableDelayLine", "BatchDelayLine"]
 
 PHYSICS_DT = 0.01
 """Physics step, s. Delays and the control period are multiples of it."""
@@ -40,6 +46,20 @@ def delay_steps(delay: float, physics_dt: float, name: str = "delay") -> int:
             f"(0, {physics_dt:g}, {2 * physics_dt:g}, ..., e.g. 0.1), got {delay!r}"
         )
     return int(steps)
+
+
+def compute_steps(seconds: float, physics_dt: float = PHYSICS_DT) -> int:
+    """``seconds`` (s, >= 0) rounded UP to whole physics steps: 0 -> 0, 3 ms -> 1, 10 ms -> 1, 10.5 ms -> 2.
+
+    A float quotient a hair above a whole number (0.07 / 0.01 = 7.000000000000001) counts as that
+    number. ValueError for a negative or non-finite time.
+
+    >>> compute_steps(0.0031, 0.01), compute_steps(0.07, 0.01)
+    (1, 7)
+    """
+    if not is_real(seconds) or not math.isfinite(float(seconds)) or float(seconds) < 0.0:
+        raise ValueError(f"a compute time must be a finite number of seconds >= 0, got {seconds!r}")
+    return int(math.ceil(float(seconds) / physics_dt - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -102,6 +122,52 @@ class DelayLine:
     def pending(self) -> list[float]:
         """Issued values not applied yet, oldest first (length ``steps``)."""
         return list(self._pending)
+
+
+class VariableDelayLine:
+    """Delay line of one scalar channel whose delay may differ per command (plain floats).
+
+    The command fed at physics step ``t`` with ``extra`` steps arrives at ``t + steps + extra``,
+    but never before the previous command's arrival: arrivals are non-decreasing, so commands act
+    in the order they were issued (one that would overtake is held back to arrive with its
+    predecessor, which it then replaces). A command acts from its arrival until the next
+    arrival; before the first one the neutral value acts. With ``extra = 0`` throughout this is
+    exactly :class:`DelayLine` of ``steps``.
+    """
+
+    def __init__(self, steps: int, neutral: float = 0.0) -> None:
+        self.steps = int(steps)
+        self.neutral = float(neutral)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every command: the neutral value acts, nothing is on its way."""
+        self._now = 0  # physics steps fed since reset
+        self._acting = self.neutral
+        self._queue: deque[tuple[int, float]] = deque()  # (arrival step, value), in issue order
+        self._last_arrival = 0
+
+    def feed(self, value: float, repeat: int, extra: int = 0) -> list[float]:
+        """Issue ``value`` now with ``extra`` (>= 0) physics steps on top of ``steps``; return the
+        ``repeat`` values applied over the next ``repeat`` physics steps."""
+        if extra < 0:
+            raise ValueError(f"extra delay must be >= 0 physics steps, got {extra!r}")
+        arrival = max(self._now + self.steps + int(extra), self._last_arrival)
+        self._last_arrival = arrival
+        queue = self._queue
+        queue.append((arrival, float(value)))
+        applied = []
+        for t in range(self._now, self._now + repeat):
+            while queue and queue[0][0] <= t:
+                self._acting = queue.popleft()[1]
+            applied.append(self._acting)
+        self._now += repeat
+        return applied
+
+    @property
+    def arrivals(self) -> list[int]:
+        """Arrival steps (since reset) of the commands on their way, oldest first."""
+        return [a for a, _ in self._queue]
 
 
 class BatchDelayLine:

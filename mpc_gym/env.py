@@ -10,10 +10,11 @@ import numpy as np
 from gymnasium import spaces
 
 from .checks import finite_number, real_array, whole_number
-from .delay import PHYSICS_DT, DelayLine, resolve_timing
+from .delay import PHYSICS_DT, DelayLine, VariableDelayLine, compute_steps, resolve_timing
 from .geometry import wrap_angle
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
+from .scenarios import Scenario, get_scenario
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
 from .track_library import make_track
@@ -255,6 +256,19 @@ class TrackFollowEnv(gym.Env):
     observation's `steering`/`throttle` show what acts now, so the commands still in the pipeline
     are known only to the agent that sent them.
 
+    ## Scenarios
+    `scenario` (a name of `mpc_gym.scenarios.SCENARIOS` or a `Scenario`; default "nominal") breaks
+    one assumption of the nominal task while `task` (what agents are built from) stays nominal:
+    "jitter" adds to each command's delay a draw of {0, ..., 4} physics steps (0-40 ms, mean
+    20 ms; commands never overtake each other); "mismatch" makes the plant's delay 50 ms longer
+    than `task`'s; "wet" sets the plant's `mu` to 0.7, "puddle" to 0.5 on 45-55 % of the lap,
+    "heavy" raises its mass and yaw inertia by 20 %; "noise" adds Gaussian noise to the
+    observation (std: x, y 0.1 m each, heading 0.01 rad, speed 0.1 m/s, each waypoint coordinate
+    0.05 m); "realtime" adds the agent's compute time, given through `add_compute_time` before
+    each `step()` (rounded up to physics steps), to that command's delay. Draws come from
+    `self.np_random`. `vehicle`, `delay`, `steer_delay`, `throttle_delay` are the plant's (the
+    truth); `info` reports the truth, never the noisy observation.
+
     ## Rewards
     Named terms in `info["rewards"]` with weights from `RewardWeights`: `progress` (per metre along
     the centre line), `cte` (minus the squared cross-track error), `action_rate` (minus the
@@ -279,7 +293,8 @@ class TrackFollowEnv(gym.Env):
     `lap_times` (s, from the first start-line crossing, interpolated within the step),
     `off_track` (bool), `edge_margin` (m, from the car body, half its width either side of the
     reference point, to the nearer track edge; negative when part of the car is over it: see
-    `edge_margin`), `time` (s), `rewards` (dict).
+    `edge_margin`), `time` (s), `added_delay` (s, the extra delay of this step's command under
+    jitter/realtime, else 0), `rewards` (dict).
 
     ## Arguments
     `track` (built-in name, CSV path, "random:<seed>" or `Track`; default "lakeside"),
@@ -287,7 +302,8 @@ class TrackFollowEnv(gym.Env):
     (None, "human", "rgb_array"), `control_dt` (s, `mpc_gym.task.CONTROL_DT` = 0.05),
     `steer_delay`/`throttle_delay` (s, default `delay`), `vehicle` (`VehicleParams`),
     `reward_weights` (`RewardWeights`), `max_time` (s), `waypoint_count`, `waypoint_spacing` (m), `render_size` (px), `camera`, `render_hud`
-    (True, "compact" for small frames such as GIFs, or False; see `mpc_gym.render.TrackRenderer`).
+    (True, "compact" for small frames such as GIFs, or False; see `mpc_gym.render.TrackRenderer`),
+    `scenario` (see Scenarios).
 
     Numbers must be numbers (a bool or a string is a `ValueError`, see `mpc_gym.checks`):
     `max_time` and `waypoint_spacing` finite and positive, `laps` and `waypoint_count` integers,
@@ -316,6 +332,7 @@ class TrackFollowEnv(gym.Env):
         render_size: tuple[int, int] = (800, 600),
         camera: str = "follow",
         render_hud: bool | str = True,
+        scenario: str | Scenario | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -327,16 +344,29 @@ class TrackFollowEnv(gym.Env):
         self.vehicle, self.reward_weights = args.vehicle, args.reward_weights
         self.physics_dt = PHYSICS_DT
         timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
+        self.scenario: Scenario = get_scenario(scenario)
+        """The robustness scenario (`mpc_gym.scenarios`): how the plant differs from ``task``."""
+        sc = self.scenario
+        nominal_vehicle = self.vehicle
+        self.vehicle = sc.plant_vehicle(nominal_vehicle)
+        self._patch_vehicle = sc.patch_vehicle(self.vehicle)
+        plant_timing = resolve_timing(control_dt, sc.plant_delay(timing.delay), sc.plant_delay(timing.steer_delay),
+                                      sc.plant_delay(timing.throttle_delay), PHYSICS_DT)
 
         self.track: Track = make_track(track)
         self.plant = plant
         self.max_time = float(max_time if max_time is not None else default_max_time(self.laps, self.track.length))
-        check_episode_timing(timing.control_dt, {"delay": timing.delay, "steer_delay": timing.steer_delay,
-                                                 "throttle_delay": timing.throttle_delay}, self.max_time)
+        check_episode_timing(timing.control_dt, {"delay": plant_timing.delay, "steer_delay": plant_timing.steer_delay,
+                                                 "throttle_delay": plant_timing.throttle_delay}, self.max_time)
         self.control_dt, self.substeps = timing.control_dt, timing.substeps
-        self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
-        self._steer_line = DelayLine(timing.steer_steps)
-        self._throttle_line = DelayLine(timing.throttle_steps)
+        # The plant's delays (the truth); the agent is told ``task``'s (they differ under "mismatch").
+        self.delay, self.steer_delay = plant_timing.delay, plant_timing.steer_delay
+        self.throttle_delay = plant_timing.throttle_delay
+        line = VariableDelayLine if sc.variable_delay else DelayLine
+        self._steer_line = line(plant_timing.steer_steps)
+        self._throttle_line = line(plant_timing.throttle_steps)
+        self._compute_steps = 0
+        self._added_delay = 0.0
         self.render_mode = render_mode
         self._render_size = tuple(render_size)
         self._camera = camera
@@ -347,11 +377,12 @@ class TrackFollowEnv(gym.Env):
         self._render_hud = render_hud
         self._renderer: Any = None
         self._step_fn = PLANTS[plant]
-        self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
-                             steer_delay=self.steer_delay, throttle_delay=self.throttle_delay,
+        self.task = TaskSpec(plant=plant, vehicle=nominal_vehicle, control_dt=self.control_dt,
+                             steer_delay=timing.steer_delay, throttle_delay=timing.throttle_delay,
                              waypoint_count=self.waypoint_count, waypoint_spacing=self.waypoint_spacing,
                              physics_dt=self.physics_dt)
-        """What an agent may know about this task (`mpc_gym.task.TaskSpec`); agents are built from it."""
+        """What an agent may know about this task (`mpc_gym.task.TaskSpec`); agents are built from it.
+        Always the nominal task: the car and delays a scenario changes are the plant's (``vehicle``, ``delay``)."""
 
         self.action_space = action_space()
         self.observation_space = observation_space(self.task)
@@ -386,6 +417,8 @@ class TrackFollowEnv(gym.Env):
         self._state = (x, y, psi, v) if self.plant == "kinematic" else (x, y, psi, v, 0.0, 0.0)
         self._steer_line.reset()
         self._throttle_line.reset()
+        self._compute_steps = 0
+        self._added_delay = 0.0
         self._command = (0.0, 0.0)
         self._applied = (0.0, 0.0)
         self._time = 0.0
@@ -404,10 +437,23 @@ class TrackFollowEnv(gym.Env):
         d_throttle = throttle_cmd - self._command[1]
         self._command = (steer_cmd, throttle_cmd)
 
-        steers = self._steer_line.feed(steer_cmd, self.substeps)
-        throttles = self._throttle_line.feed(throttle_cmd, self.substeps)
+        if self.scenario.variable_delay:
+            # One draw per command: steering and throttle travel together.
+            extra = self._compute_steps
+            if self.scenario.jitter_steps:
+                extra += int(self.np_random.integers(0, self.scenario.jitter_steps + 1))
+            self._compute_steps = 0
+            self._added_delay = extra * self.physics_dt
+            steers = self._steer_line.feed(steer_cmd, self.substeps, extra)
+            throttles = self._throttle_line.feed(throttle_cmd, self.substeps, extra)
+        else:
+            steers = self._steer_line.feed(steer_cmd, self.substeps)
+            throttles = self._throttle_line.feed(throttle_cmd, self.substeps)
         state = self._state
         step_fn, p, dt, max_steer = self._step_fn, self.vehicle, self.physics_dt, self.vehicle.max_steer
+        patch = self.scenario.grip_patch
+        if patch is not None and patch.contains(self._s, self.track.length):
+            p = self._patch_vehicle  # the grip of the station the step starts at (0.05 s: metres)
         for steer, throttle in zip(steers, throttles):
             state = step_fn(state, steer * max_steer, throttle, dt, p, SCALAR_OPS)
         self._state = state
@@ -454,6 +500,21 @@ class TrackFollowEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    # Realtime evaluation ---------------------------------------------------------------------
+    def add_compute_time(self, seconds: float) -> int:
+        """Add an agent's compute time for the next command (s, wall clock) to that command's delay.
+
+        The time is rounded UP to physics steps (`mpc_gym.delay.compute_steps`: 3 ms -> 10 ms) and
+        acts on the next ``step()`` only; returns the steps added. Only under a realtime scenario
+        (``scenario="realtime"``, or any `Scenario` with ``realtime=True``): ValueError otherwise,
+        so a compute time is never silently dropped.
+        """
+        if not self.scenario.realtime:
+            raise ValueError(f"add_compute_time needs a realtime scenario (scenario='realtime'); this env runs "
+                             f"{self.scenario.name!r}")
+        self._compute_steps += compute_steps(seconds, self.physics_dt)
+        return self._compute_steps
 
     # Overlays for agents ---------------------------------------------------------------------
     def set_overlay(self, name: str, points: np.ndarray, color: tuple[int, int, int] | None = None) -> None:
@@ -515,13 +576,22 @@ class TrackFollowEnv(gym.Env):
 
     def _observation(self) -> dict[str, np.ndarray]:
         x, y, psi = self._state[0], self._state[1], self._state[2]
-        return {
+        obs = {
             "waypoints": self.track.waypoints_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
             "pose": np.array((x, y, psi)),
             "speed": np.array((self._state[3],)),
             "steering": np.array((self._applied[0],)),
             "throttle": np.array((self._applied[1],)),
         }
+        noise = self.scenario.noise
+        if noise.active:
+            rng = self.np_random
+            pose = obs["pose"]
+            pose[:2] += rng.normal(0.0, noise.position, 2)
+            pose[2] = wrap_angle(pose[2] + rng.normal(0.0, noise.heading))
+            obs["speed"] = np.clip(obs["speed"] + rng.normal(0.0, noise.speed, 1), 0.0, speed_bound(self.task.vehicle))
+            obs["waypoints"] = obs["waypoints"] + rng.normal(0.0, noise.waypoints, obs["waypoints"].shape)
+        return obs
 
     def _info(self, off_track: bool, rewards: dict[str, float]) -> dict[str, Any]:
         return {
@@ -534,6 +604,7 @@ class TrackFollowEnv(gym.Env):
             "off_track": off_track,
             "edge_margin": edge_margin(self.track, self._s, self._n, 0.5 * self.vehicle.width),
             "time": self._time,
+            "added_delay": self._added_delay,
             "rewards": rewards,
         }
 

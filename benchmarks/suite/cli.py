@@ -20,14 +20,14 @@ from typing import NoReturn
 
 from agents.registry import external_url, is_external
 
-from .spec import ALL_AGENTS, Suite, SuiteError, default_suite, quick_suite
+from .spec import ALL_AGENTS, Suite, SuiteError, default_suite, quick_suite, robustness_suite
 
 __all__ = ["build_parser", "suite_from_args", "main", "SUITE_OPTIONS"]
 
 PROG = "run_benchmark.py"
 
 SUITE_OPTIONS = ("quick", "agents", "tracks", "plant", "delays", "laps", "seeds", "sweep_delay", "no_sweep",
-                 "sweep_track", "highway", "no_highway", "gif", "no_gif")
+                 "sweep_track", "highway", "no_highway", "gif", "no_gif", "scenarios")
 """Options that define the suite (``--resume`` takes the suite from the folder instead)."""
 
 
@@ -113,6 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-gif", action="store_true", help="leave the GIF out of the default suite")
     p.add_argument("--quick", action="store_true", help=f"a smoke suite under a minute: {q.laps} lap of {_list(q.tracks)} per agent at "
                                                f"{_list(q.delays)} s")
+    from mpc_gym.scenarios import SCENARIOS
+
+    r = robustness_suite(ALL_AGENTS)
+    p.add_argument("--scenarios", type=_names, default=None,
+                   help=f"comma-separated robustness scenarios of the main grid, from {', '.join(SCENARIOS)} "
+                        "(see mpc_gym.scenarios; default nominal), or 'robustness' for the robustness suite: "
+                        f"every agent, {r.laps} laps of {', '.join(r.tracks)} at {_list(r.delays)} s in every "
+                        "scenario (--agents and the other options narrow it)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -137,6 +145,8 @@ def suite_name(args: argparse.Namespace) -> str:
         return "default"
     if given == ["--quick"]:
         return "quick"
+    if given == ["--scenarios robustness"]:
+        return "robustness"
     return "custom: " + " ".join(given)
 
 
@@ -166,8 +176,13 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
     for on, off in (("sweep_delay", "no_sweep"), ("highway", "no_highway"), ("gif", "no_gif")):
         if getattr(args, on) and getattr(args, off):
             raise SuiteError(f"--{on.replace('_', '-')} and --{off.replace('_', '-')} exclude each other")
-    suite = quick_suite(agents) if args.quick else default_suite(agents)
-    extras = not args.quick and not args.tracks  # the default suite's sweep, check and GIF
+    robust = args.scenarios == ("robustness",)
+    if args.scenarios and "robustness" in args.scenarios and not robust:
+        raise SuiteError("--scenarios robustness stands for the robustness suite; give it alone")
+    if robust and args.quick:
+        raise SuiteError("--quick and --scenarios robustness exclude each other")
+    suite = robustness_suite(agents) if robust else quick_suite(agents) if args.quick else default_suite(agents)
+    extras = not args.quick and not args.tracks and not robust  # the default suite's sweep, check and GIF
     changes: dict = {"name": suite_name(args), "sweep": extras and not args.no_sweep or args.sweep_delay,
                      "highway_check": extras and not args.no_highway or args.highway,
                      "gif": extras and not args.no_gif or args.gif}
@@ -181,6 +196,8 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
         changes["laps"] = args.laps
     if args.seeds is not None:
         changes["seeds"] = args.seeds
+    if args.scenarios and not robust:
+        changes["scenarios"] = args.scenarios
     if args.sweep_track:
         changes["sweep_track"] = args.sweep_track
     sweep_agents = tuple(a for a in suite.sweep_agents if a in agents) or tuple(agents)

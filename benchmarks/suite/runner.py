@@ -42,6 +42,7 @@ RUN_FIELDS = (
     "best_lap_time", "reference_lap_time", "best_lap_ratio", "mean_speed", "mean_abs_cte", "rms_cte",
     "max_abs_cte", "off_track", "racing_reference_lap_time", "track_limit_time", "min_edge_margin", "stalled", "completion", "distance", "sim_time", "steps", "wall_time",
     "solve_ms", "failures", "error", "track_spec", "track_length", "trace_file", "solver",
+    "scenario", "scenario_params", "added_delay",
 )
 """Fields of a run record, in order (the first ones are those issue 5 names)."""
 
@@ -122,12 +123,20 @@ def racing_reference_time(track: str, vehicle_key: tuple) -> float | None:
         return None
 
 
+def scenario_fields(spec: RunSpec) -> dict[str, Any]:
+    """The record's ``scenario`` and ``scenario_params`` (:meth:`mpc_gym.scenarios.Scenario.params`)."""
+    from mpc_gym.scenarios import SCENARIOS
+
+    known = SCENARIOS.get(spec.scenario)
+    return {"scenario": spec.scenario, "scenario_params": known.params() if known is not None else None}
+
+
 def failed_record(spec: RunSpec, error: str, **extra: Any) -> dict[str, Any]:
     """A run record with every metric empty and ``error`` set."""
     rec: dict[str, Any] = {name: None for name in RUN_FIELDS}
     rec.update(agent=spec.agent, track=spec.label, plant=spec.plant, delay=spec.delay, seed=spec.seed,
                laps=spec.laps, kind=spec.kind, track_spec=spec.track, laps_completed=0, lap_times=[],
-               off_track=None, failures=0, error=error)
+               off_track=None, failures=0, error=error, **scenario_fields(spec))
     rec.update(extra)
     return rec
 
@@ -158,7 +167,7 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
     known: dict[str, Any] = {}
     try:
         env = gym.make("mpc_gym/TrackFollow-v0", track=spec.track, plant=spec.plant, delay=spec.delay,
-                       laps=spec.laps, **(env_options or {}))
+                       laps=spec.laps, **{"scenario": spec.scenario, **(env_options or {})})
         vehicle = env.unwrapped.task.vehicle
         vehicle_key = tuple((f.name, getattr(vehicle, f.name)) for f in fields(vehicle))
         ref, length = reference_time(spec.track, vehicle_key)
@@ -183,7 +192,7 @@ def run_one(spec: RunSpec, out_dir: str | Path | None = None,
                laps=spec.laps, kind=spec.kind, track_spec=spec.track, track_length=length,
                reference_lap_time=ref, best_lap_ratio=(best / ref if best is not None else None),
                error=None if stopped is None else f"AgentStopped: {stopped}",
-               racing_reference_lap_time=known["racing_reference_lap_time"])
+               racing_reference_lap_time=known["racing_reference_lap_time"], **scenario_fields(spec))
     if out_dir is not None:
         folder = Path(out_dir) / "traces"
         folder.mkdir(parents=True, exist_ok=True)

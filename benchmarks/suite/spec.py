@@ -16,6 +16,7 @@ from pathlib import Path
 
 from agents.registry import agent_names
 from mpc_gym.delay import PHYSICS_DT, delay_steps
+from mpc_gym.scenarios import ROBUSTNESS_SCENARIOS, SCENARIOS
 from mpc_gym.track_library import track_name
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "track_label",
     "default_suite",
     "quick_suite",
+    "robustness_suite",
     "SWEEP_AGENTS",
     "SWEEP_DELAYS",
     "REAL_TRACKS",
@@ -111,6 +113,8 @@ class RunSpec:
     """"main" (the table grid) or "sweep" (the delay sweep)."""
     name: str | None = None
     """The track's name in results when the suite had to tell two tracks apart (see :func:`track_labels`)."""
+    scenario: str = "nominal"
+    """The robustness scenario, a name of :data:`mpc_gym.scenarios.SCENARIOS`."""
 
     @property
     def label(self) -> str:
@@ -122,7 +126,9 @@ class RunSpec:
         """A file-name-safe unique id of the run."""
         safe = self.label.replace(":", "-").replace("/", "-")
         agent = re.sub(r"[^A-Za-z0-9_.-]+", "-", self.agent)  # external=ws://host:port names too
-        return f"{agent}__{safe}__{self.plant}__d{int(round(self.delay * 1000)):03d}ms__s{self.seed}__{self.kind}"
+        scenario = "" if self.scenario == "nominal" else f"__{self.scenario}"  # nominal ids as before: --resume
+        return (f"{agent}__{safe}__{self.plant}__d{int(round(self.delay * 1000)):03d}ms__s{self.seed}__{self.kind}"
+                f"{scenario}")
 
 
 @dataclass(frozen=True)
@@ -147,8 +153,10 @@ class Suite:
     """Simulated time of the external check, s."""
     gif: bool = False
     """Render a GIF of one lap of the MPC (else the first agent) on the first track of the suite."""
+    scenarios: tuple[str, ...] = ("nominal",)
+    """Robustness scenarios of the main grid (:data:`mpc_gym.scenarios.SCENARIOS`); the sweep is nominal."""
     name: str = "custom"
-    """How the suite was asked for: "default", "quick", or "custom: <the options given>"."""
+    """How the suite was asked for: "default", "quick", "robustness", or "custom: <the options given>"."""
     notes: tuple[str, ...] = field(default_factory=tuple)
     """Remarks for the report (e.g. optional tracks that were skipped)."""
 
@@ -156,7 +164,8 @@ class Suite:
         """Check everything that needs no file: a :class:`SuiteError` (a ``ValueError``) names the problem."""
         if self.plant not in ("dynamic", "kinematic"):
             raise SuiteError(f"plant must be 'dynamic' or 'kinematic', got {self.plant!r}")
-        for what, values in (("agent", self.agents), ("track", self.tracks), ("delay", self.delays)):
+        for what, values in (("agent", self.agents), ("track", self.tracks), ("delay", self.delays),
+                             ("scenario", self.scenarios)):
             if not values:
                 raise SuiteError(f"at least one {what} is needed")
         if self.laps < 1 or self.seeds < 1 or self.sweep_laps < 1:
@@ -166,6 +175,10 @@ class Suite:
                 delay_steps(d, PHYSICS_DT)
             except ValueError as exc:
                 raise SuiteError(str(exc)) from None
+        unknown = [s for s in self.scenarios if s not in SCENARIOS]
+        if unknown:
+            raise SuiteError(f"unknown scenario(s) {', '.join(map(str, unknown))}; choose from {', '.join(SCENARIOS)}")
+        _no_duplicates("scenario", self.scenarios, str)
         _no_duplicates("agent", self.agents, str)
         _no_duplicates("track", self.tracks, _track_key)
         _no_duplicates("delay", self.delays, lambda d: delay_steps(d, PHYSICS_DT))
@@ -192,8 +205,9 @@ class Suite:
         def name(track: str) -> str | None:
             return labels[track] if labels[track] != track_label(track) else None
 
-        out = [RunSpec(a, t, self.plant, float(d), s, self.laps, "main", name(t))
-               for d in self.delays for t in self.tracks for a in self.agents for s in range(self.seeds)]
+        out = [RunSpec(a, t, self.plant, float(d), s, self.laps, "main", name(t), scenario=sc)
+               for sc in self.scenarios for d in self.delays for t in self.tracks for a in self.agents
+               for s in range(self.seeds)]
         if self.sweep:
             out += [RunSpec(a, sweep_track, self.plant, float(d), s, self.sweep_laps, "sweep", name(sweep_track))
                     for a in self.sweep_agents for d in self.sweep_delays for s in range(self.seeds)]
@@ -246,3 +260,10 @@ def quick_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
     highway-env check (8 s of it with ``--highway``), no GIF."""
     return Suite(agents=tuple(agents), tracks=("circle",), laps=1, sweep=False, highway_check=False,
                  highway_seconds=8.0, gif=False, name="quick")
+
+
+def robustness_suite(agents: tuple[str, ...] = ALL_AGENTS) -> Suite:
+    """The robustness suite: every agent, 2 laps at 0.1 s on the real circuits of :data:`REAL_TRACKS`
+    in every scenario of :data:`mpc_gym.scenarios.ROBUSTNESS_SCENARIOS`; no sweep, check or GIF."""
+    return Suite(agents=tuple(agents), tracks=REAL_TRACKS, laps=2, scenarios=ROBUSTNESS_SCENARIOS, sweep=False,
+                 highway_check=False, gif=False, name="robustness")
