@@ -15,7 +15,12 @@ adds, each behind its own switch:
   (:func:`mpc_gym.vehicle.longitudinal_accel`) instead of ``v' = throttle``;
 * ``small_angle=False``: ``psi' = v tan(delta) / L`` exactly as the plant;
 * the pose is converted to the rear axle the kinematic model is written for
-  (``pose_offset``, set from the plant by :meth:`MPCAgent.from_task`).
+  (``pose_offset``, set from the plant by :meth:`MPCAgent.from_task`);
+* ``adapt_delay=True``: the delay predicted through is learned online from the commands seen
+  acting (:class:`agents.adaptation.DelayEstimator`; the told delay while it explains them);
+* ``adapt_grip=True``: the grip limits (``a_lat_ref``, ``a_brake_ref``, ``a_lat_max``) are scaled
+  by a grip estimate learned online from the yaw rate the steering achieves
+  (:class:`agents.adaptation.GripEstimator`; 1 on the nominal car).
 
 The agent is built from the task contract (:class:`mpc_gym.task.TaskSpec`: vehicle, plant,
 control and physics periods, steering and throttle delays): ``MPCAgent.from_task(task)``, or
@@ -48,6 +53,7 @@ from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import VehicleParams
 from mpc_gym.wrappers import CommandHistory
 
+from .adaptation import DelayEstimator, GripEstimator
 from .geometry import (Path, along_heading, braking_speed_profile, clean_polyline, fit_poly3, rear_axle_offset, to_car_frame,
                        to_world_frame)
 from .mpc_model import NU, build_problem, make_rhs, slip_model
@@ -188,6 +194,12 @@ class MPCConfig:
     min_waypoints: int = 3
     """Fewest distinct waypoints an observation must carry to be solved on; with fewer (or with
     any NaN/inf) the agent does not solve but falls back (shifted plan, then braking)."""
+    adapt_delay: bool = True
+    """Learn the plant's delay online from the commands seen acting (the observation's steering
+    and throttle) and predict through it (:class:`agents.adaptation.DelayEstimator`)."""
+    adapt_grip: bool = True
+    """Scale the grip limits by a grip estimate learned online from the yaw rate the steering
+    achieves (:class:`agents.adaptation.GripEstimator`)."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -259,7 +271,7 @@ class MPCConfig:
 
 
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
-                      poly_fit_distance=1.0, min_waypoints=2)
+                      poly_fit_distance=1.0, min_waypoints=2, adapt_delay=True, adapt_grip=True)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}  # the config's class tells the builders apart
 
@@ -369,6 +381,10 @@ class MPCAgent:
         self._v_apply = 0.0
         self._kappa_apply = 0.0
         self._env: Any = None
+        self.delay_estimate = DelayEstimator(self.task) if cfg.adapt_delay and self.task.equal_delays else None
+        """The online delay estimate (None when ``adapt_delay`` is off or the channels' delays differ)."""
+        self.grip_estimate = GripEstimator(self.task) if cfg.adapt_grip and self.task.plant == "dynamic" else None
+        """The online grip estimate (None when ``adapt_grip`` is off or the plant is kinematic: no tyres)."""
         self.reset()
 
     @classmethod
@@ -395,7 +411,9 @@ class MPCAgent:
     # Episode state ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the episode: command history, warm start, plan; keeps the solve statistics."""
-        self.history = CommandHistory(1, max(self.task.pending_slots, 1))
+        est = getattr(self, "delay_estimate", None)
+        slots = self.task.pending_slots if est is None else est.max_lag + 1  # room for the longest estimate
+        self.history = CommandHistory(1, max(slots, 1))
         """Model inputs of the commands sent, oldest first (normalised kinematic steering, throttle);
         equal to the commands themselves unless ``tyre_slip`` adds the understeer angle."""
         self._plan: np.ndarray | None = None
@@ -406,6 +424,9 @@ class MPCAgent:
         self.last_status = "reset"
         """What the last :meth:`predict` did: the solver's status ("ok", or "max_iter" for a usable
         unconverged solve) when it drove a fresh plan, else "fallback (<why>)"."""
+        for estimator in (getattr(self, "delay_estimate", None), getattr(self, "grip_estimate", None)):
+            if estimator is not None:
+                estimator.reset()
         if not hasattr(self, "_times"):
             self.reset_stats()
 
@@ -464,6 +485,7 @@ class MPCAgent:
         obs, batched = _one_car(observation)
         try:
             pose, speed, waypoints = read_observation(obs, self.config.min_waypoints)
+            self._learn(obs, pose, speed)
         except BadObservation as exc:
             self._statuses.append("bad_observation")
             model_u = self._fallback(str(exc))
@@ -476,14 +498,38 @@ class MPCAgent:
         model_u = np.clip(np.nan_to_num(np.asarray(model_u, dtype=np.float64), nan=0.0), -1.0, 1.0)
         action = model_u.copy()
         if self._slip is not None:
-            # Feedforward: the understeer angle for the target path's lateral acceleration.
+            # Feedforward: the understeer angle for the target path's lateral acceleration, on the
+            # grip estimated online (more understeer on less grip) when there is an estimate.
+            slip = self._slip if self.grip_estimate is None else self.grip_estimate.slip
             a_y = self._v_apply ** 2 * self._kappa_apply
-            a_y = max(-self._slip.a_max, min(self._slip.a_max, a_y))
-            action[0] = model_u[0] + self._slip.understeer(a_y) / self.vehicle.max_steer
+            a_y = max(-slip.a_max, min(slip.a_max, a_y))
+            action[0] = model_u[0] + slip.understeer(a_y) / self.vehicle.max_steer
         action = np.clip(np.nan_to_num(action, nan=0.0), -1.0, 1.0)
         self.history.push(model_u[None, :])
         out = action.astype(np.float32)
+        if self.delay_estimate is not None:
+            self.delay_estimate.sent(out)
         return (out[None, :] if batched else out), state
+
+    def _learn(self, obs: Mapping[str, Any], pose: tuple[float, float, float], speed: float) -> None:
+        """Feed the online estimates the commands seen acting and the car's heading and speed."""
+        if self.delay_estimate is None and self.grip_estimate is None:
+            return
+        try:
+            acting = np.array([float(np.ravel(obs["steering"])[0]), float(np.ravel(obs["throttle"])[0])])
+        except (KeyError, IndexError, TypeError, ValueError):
+            return  # an observation without the actuators: nothing to learn from
+        if not np.all(np.isfinite(acting)):
+            return
+        if self.delay_estimate is not None:
+            self.delay_estimate.observe(acting)
+        if self.grip_estimate is not None:
+            self.grip_estimate.observe(pose[2], speed, acting[0])
+
+    @property
+    def grip_scale(self) -> float:
+        """The factor on the configured grip limits: the online estimate, or 1 without it."""
+        return 1.0 if self.grip_estimate is None else self.grip_estimate.scale
 
     def _act(self, pose: tuple[float, float, float], v: float, wps: np.ndarray) -> np.ndarray:
         """Solve on a checked observation: pose (x, y, psi) m/rad, speed m/s, waypoints (M, 2) m."""
@@ -511,13 +557,14 @@ class MPCAgent:
             p[lay.poly] = fit_poly3(near if len(near) >= 2 else local)
         px, py, ph = path.sample(s_stage)
         p[lay.xr], p[lay.yr], p[lay.psir] = px, py, ph
+        scale = self.grip_scale  # 1 on the nominal car
         if cfg.lateral_accel_limit:
             kappa = np.abs(kappa_stage)
-            p[lay.vmax] = np.minimum(np.sqrt(cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
+            p[lay.vmax] = np.minimum(np.sqrt(scale * cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
         if cfg.speed_profile:
-            grip = cfg.a_lat_max if (cfg.friction_circle and cfg.lateral_accel_limit) else None
-            prof = braking_speed_profile(path.s, path.curvature(), cfg.ref_v, cfg.a_lat_ref, cfg.a_brake_ref,
-                                         a_grip=grip)
+            grip = scale * cfg.a_lat_max if (cfg.friction_circle and cfg.lateral_accel_limit) else None
+            prof = braking_speed_profile(path.s, path.curvature(), cfg.ref_v, scale * cfg.a_lat_ref,
+                                         scale * cfg.a_brake_ref, a_grip=grip)
             p[lay.vref] = np.interp(s_stage, path.s, prof)
         else:
             p[lay.vref] = cfg.ref_v
@@ -550,11 +597,12 @@ class MPCAgent:
         """
         cfg = self.config
         state = np.array([[0.0, 0.0, 0.0, v]])
-        if not cfg.latency_compensation or self.task.delay <= 0:
+        delays = None if self.delay_estimate is None else self.delay_estimate.delay
+        if not cfg.latency_compensation or (self.task.delay if delays is None else delays) <= 0:
             return state[0]
         steer_model = (lambda d, ops: ops.atan(d)) if cfg.small_angle else None  # tan(atan(d)) = d: v d / L
         return predict_through_delay(state, self.history.commands, self.task, rhs=make_rhs(cfg, self.vehicle, kappa),
-                                     steer_model=steer_model)[0]
+                                     steer_model=steer_model, delays=delays)[0]
 
     def _stage_progress(self, path: Path, x0: np.ndarray) -> np.ndarray:
         """Arc length along ``path`` of each stage's predicted pose point (N,), m."""

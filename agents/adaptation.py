@@ -1,0 +1,202 @@
+"""Online estimates of what the task contract may have wrong: the delay and the grip.
+
+An agent is told the delay and the car (`mpc_gym.task.TaskSpec`); the robustness scenarios of
+`mpc_gym.scenarios` make the plant differ. Two estimators learn the truth from what the car does:
+
+* :class:`DelayEstimator`: the observation's ``steering``/``throttle`` are the commands acting
+  on the car now, so matching them against the commands sent tells how many control periods
+  ago the acting one was sent (the lag). A lag the told delay cannot produce moves the estimate to
+  the nearest delay that produces it; while the told delay explains what is seen it is kept.
+* :class:`GripEstimator`: which friction coefficient explains the steering it takes to corner as
+  the car does (speed times the yaw rate fitted to the observed headings): each candidate ``mu``
+  has the nominal car's steady-state understeer with that grip, and the candidate whose
+  understeer fits the recent hard cornering best is the estimate (the nominal one until the car
+  says otherwise).
+
+Units: seconds, radians, m/s, m/s^2; commands normalised as the environment's actions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from mpc_gym.geometry import wrap_angle
+from mpc_gym.task import TaskSpec
+
+from .mpc_model import SlipModel, slip_model
+
+__all__ = ["DelayEstimator", "GripEstimator"]
+
+
+class DelayEstimator:
+    """The plant's actuation delay, from the commands sent and the commands seen acting.
+
+    ``task`` is the contract (its delay is the prior; both channels are assumed to share one lag
+    error); lags up to ``max_extra`` control periods beyond the told one are considered; a lag is
+    believed once it explains at least ``votes`` of the last ``window`` steps on which the
+    candidate lags disagree (a constant command tells nothing) and more of them than the told one.
+    """
+
+    def __init__(self, task: TaskSpec, max_extra: int = 4, window: int = 40, votes: int = 5) -> None:
+        self.task = task
+        self.substeps = task.substeps
+        self.told_lag = self.lag_of(task.steer_steps)
+        self.max_lag = self.told_lag + int(max_extra)
+        self.window, self.votes = int(window), int(votes)
+        self.reset()
+
+    def lag_of(self, steps: int) -> int:
+        """Control periods ago the command acting at the end of a period was sent, for a delay of ``steps``."""
+        return max(0, -(-(steps - self.substeps + 1) // self.substeps))
+
+    def reset(self) -> None:
+        """Forget the episode (the estimate goes back to the told delay)."""
+        self._sent: deque[np.ndarray] = deque(maxlen=self.max_lag + 1)
+        self._hits: deque[np.ndarray] = deque(maxlen=self.window)
+        self.lag = self.told_lag
+
+    def sent(self, action: np.ndarray) -> None:
+        """Record the command just sent (normalised, as the env receives it)."""
+        self._sent.append(np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0))
+
+    def observe(self, acting: np.ndarray) -> None:
+        """The commands acting now (the observation's steering, throttle), seen after the last send."""
+        sent = self._sent
+        if len(sent) < self.max_lag + 1:
+            return
+        acting = np.asarray(acting, dtype=float).reshape(2)
+        # sent[-1] is the command of the step just taken: lag L means sent[-1 - L] acts now.
+        hit = np.array([np.all(np.abs(sent[-1 - lag] - acting) < 1e-5) for lag in range(self.max_lag + 1)])
+        if hit.any() and not hit.all():  # only steps on which the lags disagree say something
+            self._hits.append(hit)
+        if not self._hits:
+            return
+        score = np.sum(self._hits, axis=0)
+        best = int(np.argmax(score))
+        if score[best] >= self.votes and score[best] > score[self.told_lag]:
+            self.lag = best
+        elif score[self.told_lag] >= score[best]:
+            self.lag = self.told_lag
+
+    @property
+    def steps(self) -> int:
+        """The delay estimate, physics steps: the told one while it explains the lag seen, else the
+        nearest delay with the lag seen (a lag L covers delays of L * substeps to L * substeps + substeps - 1)."""
+        told = self.task.steer_steps
+        if self.lag == self.told_lag:
+            return told
+        s = self.substeps
+        return self.lag * s if self.lag > self.told_lag else self.lag * s + s - 1
+
+    @property
+    def delay(self) -> float:
+        """The delay estimate, s."""
+        return self.steps * self.task.physics_dt
+
+
+class GripEstimator:
+    """The plant's friction coefficient ``mu``, from the steering it takes to corner (a grid filter).
+
+    Candidates ``mu`` = ``grid`` (default 0.4, 0.45, ..., the nominal car's); each has the nominal
+    car's steady-state understeer with that friction (:func:`agents.mpc_model.slip_model`). Per
+    observation the lateral acceleration achieved, ``a`` = speed x the yaw rate (least-squares slope
+    of the last ``window`` headings, which averages heading noise), is compared with what the
+    steering acting (mean over the same window) gives on each candidate: the steering candidate
+    ``mu`` needs for ``a``, ``atan(L a / v^2) + understeer_mu(a)``, against the one acting; a
+    candidate that cannot reach ``a`` at all (``a`` above 0.97 ``mu g``) is penalised as far off.
+    Only steps with ``|a| >= min_accel`` m/s^2 and a speed of at least ``min_speed`` m/s count (at
+    gentle cornering every candidate fits; in slow hairpins the yaw transients dominate).
+    Each candidate's squared error over ``sigma`` (rad) is summed with forgetting ``forget`` per
+    step (a 0.05 s step: 0.98 forgets in about 2.5 s); the best candidate, ties (within ``tie``)
+    going to the higher grip, is the step's measurement (the nominal grip without evidence).
+    Losing grip is dangerous and finding it is not, so the estimate drops at once to a
+    measurement below it that held for ``persist`` informative steps in a row, and climbs towards
+    a higher measurement by at most ``recovery`` per informative step (default 0: within an
+    episode grip once lost stays lost). :attr:`scale`, what a planner should use, is the estimate
+    less ``margin`` (once below the nominal: the estimate is a candidate that fits, and the
+    grid's spacing and the forgetting bias it high) over the nominal ``mu``; :attr:`slip` the
+    steady-state slip of the car with the estimated grip (for an understeer feedforward).
+    """
+
+    def __init__(self, task: TaskSpec, grid: tuple[float, ...] | None = None, window: int = 8,
+                 min_accel: float = 3.0, sigma: float = 0.01, forget: float = 0.98, tie: float = 2.0,
+                 persist: int = 4, recovery: float = 0.0, margin: float = 0.1, min_speed: float = 15.0) -> None:
+        from dataclasses import replace
+
+
+        self.vehicle = task.vehicle
+        self.control_dt = task.control_dt
+        mu0 = self.vehicle.mu
+        if grid is None:
+            grid = tuple(float(m) for m in np.round(np.arange(0.4, mu0 + 1e-9, 0.05), 4)) or (mu0,)
+        self.grid = np.array(sorted(grid))
+        self._slips = [slip_model(replace(self.vehicle, mu=float(m))) for m in self.grid]
+        self.window, self.min_accel, self.sigma = int(window), float(min_accel), float(sigma)
+        self.forget, self.tie = float(forget), float(tie)
+        self.persist, self.recovery, self.min_speed = int(persist), float(recovery), float(min_speed)
+        self.margin = float(margin)
+        t = np.arange(self.window) * self.control_dt
+        self._t = t - t.mean()
+        self._den = float(np.sum(self._t ** 2))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode; the estimate goes back to the nominal car's grip."""
+        self._psi: deque[float] = deque(maxlen=self.window)
+        self._v: deque[float] = deque(maxlen=self.window)
+        self._steer: deque[float] = deque(maxlen=self.window)
+        self._cost = np.zeros(len(self.grid))
+        self._measured: deque[float] = deque(maxlen=self.persist)
+        self.mu = float(self.vehicle.mu)
+        """The estimate of the plant's friction coefficient."""
+        self.achieved = 0.0
+        """The last achieved lateral acceleration, m/s^2."""
+
+    @property
+    def scale(self) -> float:
+        """The estimate, less ``margin`` once below the nominal, over the nominal car's ``mu`` (1 without evidence)."""
+        mu0 = self.vehicle.mu
+        return 1.0 if self.mu >= mu0 else max(self.mu - self.margin, self.grid[0]) / mu0
+
+    @property
+    def slip(self) -> "SlipModel":
+        """The steady-state slip of the nominal car with the highest candidate grip at or below the estimate."""
+        i = max(int(np.searchsorted(self.grid, self.mu + 1e-9)) - 1, 0)
+        return self._slips[i]
+
+    def observe(self, psi: float, v: float, steering: float) -> float:
+        """One observation: heading (rad), speed (m/s), steering acting (normalised); returns :attr:`scale`."""
+        if self._psi:  # unwrap the heading onto the previous one
+            psi = self._psi[-1] + wrap_angle(psi - self._psi[-1])
+        self._psi.append(float(psi))
+        self._v.append(max(float(v), 0.0))
+        self._steer.append(float(steering))
+        if len(self._psi) < self.window:
+            return self.scale
+        v_mean = float(np.mean(self._v))
+        a = v_mean * float(np.dot(self._t, np.asarray(self._psi))) / self._den
+        self.achieved = a
+        if abs(a) < self.min_accel or v_mean < self.min_speed:
+            return self.scale
+        veh = self.vehicle
+        delta = float(np.mean(self._steer)) * veh.max_steer
+        kinematic = math.atan(veh.wheelbase * a / v_mean ** 2)
+        err = np.empty(len(self.grid))
+        for i, slip in enumerate(self._slips):
+            if abs(a) > slip.a_max:
+                err[i] = 10.0  # this grip cannot corner that hard: far off
+            else:
+                err[i] = min((delta - kinematic - float(slip.understeer(a))) / self.sigma, 10.0)
+        self._cost = self.forget * self._cost + err ** 2
+        best = float(np.min(self._cost))
+        measured = float(self.grid[np.flatnonzero(self._cost <= best + self.tie)[-1]])
+        self._measured.append(measured)
+        held = max(self._measured)  # the highest of the last ``persist``: below mu only if all were
+        if len(self._measured) == self.persist and held < self.mu:
+            self.mu = held
+        elif measured > self.mu:
+            self.mu = min(measured, self.mu + self.recovery)
+        return self.scale
