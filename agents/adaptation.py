@@ -107,8 +107,10 @@ class GripEstimator:
     steering acting (mean over the same window) gives on each candidate: the steering candidate
     ``mu`` needs for ``a``, ``atan(L a / v^2) + understeer_mu(a)``, against the one acting; a
     candidate that cannot reach ``a`` at all (``a`` above 0.97 ``mu g``) is penalised as far off.
-    Only steps with ``|a| >= min_accel`` m/s^2 and a speed of at least ``min_speed`` m/s count (at
-    gentle cornering every candidate fits; in slow hairpins the yaw transients dominate).
+    Only steps with ``|a| >= min_accel`` m/s^2, a speed of at least ``min_speed`` m/s and a
+    longitudinal acceleration (slope of the speeds) within ``max_long_accel`` m/s^2 count (at gentle
+    cornering every candidate fits; in slow hairpins yaw transients dominate; braking or driving
+    takes grip from cornering, the friction ellipse, which the steady-state model leaves out).
     Each candidate's squared error over ``sigma`` (rad) is summed with forgetting ``forget`` per
     step (a 0.05 s step: 0.98 forgets in about 2.5 s); the best candidate, ties (within ``tie``)
     going to the higher grip, is the step's measurement (the nominal grip without evidence).
@@ -123,7 +125,8 @@ class GripEstimator:
 
     def __init__(self, task: TaskSpec, grid: tuple[float, ...] | None = None, window: int = 8,
                  min_accel: float = 3.0, sigma: float = 0.01, forget: float = 0.98, tie: float = 2.0,
-                 persist: int = 4, recovery: float = 0.0, margin: float = 0.1, min_speed: float = 15.0) -> None:
+                 persist: int = 4, recovery: float = 0.0, margin: float = 0.1, min_speed: float = 17.0,
+                 max_long_accel: float = 1.5) -> None:
         from dataclasses import replace
 
 
@@ -137,7 +140,7 @@ class GripEstimator:
         self.window, self.min_accel, self.sigma = int(window), float(min_accel), float(sigma)
         self.forget, self.tie = float(forget), float(tie)
         self.persist, self.recovery, self.min_speed = int(persist), float(recovery), float(min_speed)
-        self.margin = float(margin)
+        self.margin, self.max_long_accel = float(margin), float(max_long_accel)
         t = np.arange(self.window) * self.control_dt
         self._t = t - t.mean()
         self._den = float(np.sum(self._t ** 2))
@@ -179,7 +182,8 @@ class GripEstimator:
         v_mean = float(np.mean(self._v))
         a = v_mean * float(np.dot(self._t, np.asarray(self._psi))) / self._den
         self.achieved = a
-        if abs(a) < self.min_accel or v_mean < self.min_speed:
+        a_x = float(np.dot(self._t, np.asarray(self._v))) / self._den
+        if abs(a) < self.min_accel or v_mean < self.min_speed or abs(a_x) > self.max_long_accel:
             return self.scale
         veh = self.vehicle
         delta = float(np.mean(self._steer)) * veh.max_steer

@@ -72,7 +72,9 @@ def _trace(folder: Path, run: dict[str, Any]) -> dict[str, np.ndarray] | None:
 
 def _grid(runs: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], str | None, float | None]:
     """The main grid's runs at its first plant and delay, and those two."""
-    grid = [r for r in runs if r.get("kind", "main") == "main"]
+    from .robustness import scenario_runs
+
+    grid = scenario_runs(r for r in runs if r.get("kind", "main") == "main")  # robustness runs: their own figure
     if not grid:
         return [], None, None
     plant, delay = grid[0]["plant"], float(grid[0]["delay"])
@@ -441,6 +443,9 @@ def make_plots(document: dict[str, Any], folder: str | Path, progress: bool = Fa
         jobs.append(lambda rs=rs, label=label: plot_paths(folder, rs[0]["track_spec"], label, rs))
         jobs.append(lambda rs=rs, label=label: plot_cte_speed(folder, label, rs))
     jobs.append(lambda: plot_delay_sweep(folder, runs))
+    from .robustness import plot_robustness
+
+    jobs.append(lambda: plot_robustness(folder, runs))
     written = []
     for job in tqdm(jobs, desc="plots", unit="plot", disable=not progress, dynamic_ncols=True):
         written.append(job())

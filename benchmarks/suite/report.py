@@ -14,6 +14,7 @@ import math
 from collections import defaultdict
 from typing import Any, Iterable
 
+from .robustness import ROBUSTNESS_PLOT, robustness_section, scenario_runs
 from .scores import (Cell, Comparison, agent_summary, aggregate, baseline_agent, compare, order_agents,
                      pareto_front, track_fronts)
 
@@ -280,7 +281,7 @@ def summary_paragraph(cells: dict[tuple, Cell], plant: str, delay: float, agents
 def headline_paragraph(document: dict[str, Any]) -> str:
     """The report's first paragraph: the MPC against the learned policy, lap speed and cte, at the
     suite's first plant and delay, over the tracks both finished."""
-    main = [r for r in document.get("runs", []) if r.get("kind", "main") == "main"]
+    main = scenario_runs(r for r in document.get("runs", []) if r.get("kind", "main") == "main")
     if not main:
         return "No run of the main grid finished, so there is nothing to compare yet."
     cells = aggregate(main)
@@ -317,7 +318,7 @@ def headline_paragraph(document: dict[str, Any]) -> str:
 def readme_table(document: dict[str, Any], descriptions: dict[str, str] | None = None) -> str:
     """The README's table at the first plant and delay: per agent over the tracks it finished, and
     against the baseline agent (``mpc``) on the tracks both finished."""
-    main = [r for r in document.get("runs", []) if r.get("kind", "main") == "main"]
+    main = scenario_runs(r for r in document.get("runs", []) if r.get("kind", "main") == "main")
     cells = aggregate(main)
     agents = order_agents(r["agent"] for r in main)
     tracks = list(dict.fromkeys(r["track"] for r in main))
@@ -548,7 +549,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
     env = document.get("environment", {})
     suite = document.get("suite", {})
     plots = list(plots or [])
-    main = [r for r in runs if r.get("kind", "main") == "main"]
+    main = scenario_runs(r for r in runs if r.get("kind", "main") == "main")  # robustness runs: their own section
     cells = aggregate(main)
     agents = order_agents(r["agent"] for r in main)
     tracks = list(dict.fromkeys(r["track"] for r in main))
@@ -601,6 +602,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                   f"start, {_load(env.get('load_average'))} at the end): when processes outnumber cores, p99 and "
                   "max include preemption by the scheduler; the MPC's own speed benchmark "
                   "(`benchmarks/mpc_speed.py`) gives the figures on a quiet core.", "", solver]
+    lines += robustness_section(document, plots)
     external = external_paragraph(runs)
     if external:
         lines += ["", "## External controllers", "", external]
@@ -629,7 +631,7 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
             lines.append(f"- `{err[:300]}` in {len(where)} run(s): {', '.join(where[:6])}"
                          + (" ..." if len(where) > 6 else ""))
     media = [m for m in document.get("media") or [] if m.get("file")]
-    rest = [p for p in plots if p != HEADLINE_PLOT]
+    rest = [p for p in plots if p not in (HEADLINE_PLOT, ROBUSTNESS_PLOT)]
     if rest or media:
         lines += ["", "## Plots", ""]
         for p in rest:

@@ -1,0 +1,247 @@
+"""The robustness section of the report: each agent in each scenario against its own nominal run.
+
+Runs carry ``scenario`` (:mod:`mpc_gym.scenarios`; a run without one is nominal). Per agent and
+scenario, over the tracks of the main grid (first plant and delay, seed 0 and up pooled):
+
+* **finished**: tracks on which every run of the agent completed its laps (no error, no off-track);
+* **best lap** and **mean |cte|** relative to the same agent's nominal run on the same track
+  (the mean over the tracks where both finished of the ratio scenario / nominal: 1.00 is no
+  change, 1.10 is 10 % slower or 10 % more error);
+* **crash rate**: the fraction of runs that left the track.
+
+:func:`robustness_section` writes the table and names, per scenario, the agent that degrades
+least; :func:`plot_robustness` draws the figure. The main tables of the report keep to the
+nominal runs (:func:`scenario_runs`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+__all__ = ["NOMINAL", "scenario_of", "scenario_runs", "RobustCell", "robustness_cells", "robustness_table",
+           "least_degraded", "robustness_section", "plot_robustness", "ROBUSTNESS_PLOT"]
+
+NOMINAL = "nominal"
+ROBUSTNESS_PLOT = "robustness.png"
+
+
+def scenario_of(run: dict[str, Any]) -> str:
+    """The scenario of a run record (``"nominal"`` for records written before scenarios existed)."""
+    return run.get("scenario") or NOMINAL
+
+
+def scenario_runs(runs: Iterable[dict[str, Any]], scenario: str | None = None) -> list[dict[str, Any]]:
+    """The runs of one scenario: ``scenario``, else nominal, else the first scenario of ``runs``
+    (so a suite of wet runs only still fills the main tables)."""
+    runs = list(runs)
+    names = list(dict.fromkeys(scenario_of(r) for r in runs))
+    if scenario is None:
+        scenario = NOMINAL if NOMINAL in names or not names else names[0]
+    return [r for r in runs if scenario_of(r) == scenario]
+
+
+@dataclass(frozen=True)
+class RobustCell:
+    """One agent in one scenario over the tracks of the grid."""
+
+    agent: str
+    scenario: str
+    tracks: int
+    """Tracks with a run of this agent in this scenario."""
+    finished: int
+    """Tracks on which every run completed its laps."""
+    lap_ratio: float | None
+    """Mean over tracks finished here and in nominal of best lap / nominal best lap (None: no such track)."""
+    cte_ratio: float | None
+    """The same for mean |cte|."""
+    crash_rate: float
+    """Fraction of runs that left the track."""
+    errors: int
+    """Runs that ended with an error."""
+
+
+def _finished(run: dict[str, Any]) -> bool:
+    return run.get("error") is None and not run.get("off_track") and \
+        int(run.get("laps_completed") or 0) >= int(run.get("laps") or 1)
+
+
+def _grid(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    main = [r for r in runs if r.get("kind", "main") == "main"]
+    if not main:
+        return []
+    plant, delay = main[0]["plant"], float(main[0]["delay"])
+    return [r for r in main if r["plant"] == plant and float(r["delay"]) == delay]
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def robustness_cells(runs: list[dict[str, Any]]) -> list[RobustCell]:
+    """Every (agent, scenario) cell of the main grid, agents and scenarios in the order of ``runs``."""
+    grid = _grid(runs)
+    by: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for r in grid:
+        by.setdefault((r["agent"], scenario_of(r), r["track"]), []).append(r)
+
+    def summary(rs: list[dict[str, Any]]) -> tuple[bool, float | None, float | None]:
+        done = all(_finished(r) for r in rs)
+        laps = [r["best_lap_time"] for r in rs if r.get("best_lap_time") is not None]
+        ctes = [r["mean_abs_cte"] for r in rs if r.get("mean_abs_cte") is not None]
+        return done, _mean(laps), _mean(ctes)
+
+    agents = list(dict.fromkeys(r["agent"] for r in grid))
+    scenarios = list(dict.fromkeys(scenario_of(r) for r in grid))
+    tracks = list(dict.fromkeys(r["track"] for r in grid))
+    out = []
+    for a in agents:
+        for sc in scenarios:
+            here = [t for t in tracks if (a, sc, t) in by]
+            if not here:
+                continue
+            lap_r, cte_r, finished = [], [], 0
+            for t in here:
+                done, lap, cte = summary(by[(a, sc, t)])
+                finished += done
+                if (a, NOMINAL, t) in by:
+                    n_done, n_lap, n_cte = summary(by[(a, NOMINAL, t)])
+                    if done and n_done and lap and n_lap:
+                        lap_r.append(lap / n_lap)
+                        if cte is not None and n_cte:
+                            cte_r.append(cte / n_cte)
+            rs = [r for t in here for r in by[(a, sc, t)]]
+            out.append(RobustCell(a, sc, len(here), finished, _mean(lap_r), _mean(cte_r),
+                                  sum(1 for r in rs if r.get("off_track")) / len(rs),
+                                  sum(1 for r in rs if r.get("error"))))
+    return out
+
+
+def _ratio(x: float | None) -> str:
+    return "–" if x is None else f"{x:.2f}"
+
+
+def robustness_table(cells: list[RobustCell]) -> str:
+    """A markdown table: one row per agent, one column per scenario; a cell is
+    ``finished/tracks · lap ratio · cte ratio · crash %``."""
+    from .report import markdown_table
+
+    agents = list(dict.fromkeys(c.agent for c in cells))
+    scenarios = list(dict.fromkeys(c.scenario for c in cells))
+    at = {(c.agent, c.scenario): c for c in cells}
+    rows = []
+    for a in agents:
+        row = [a]
+        for sc in scenarios:
+            c = at.get((a, sc))
+            if c is None:
+                row.append("")
+                continue
+            text = f"{c.finished}/{c.tracks} · {_ratio(c.lap_ratio)} · {_ratio(c.cte_ratio)} · {100 * c.crash_rate:.0f}%"
+            row.append(text + (f" ({c.errors} err)" if c.errors else ""))
+        rows.append(row)
+    return markdown_table(["agent", *scenarios], rows)
+
+
+def least_degraded(cells: list[RobustCell], scenario: str) -> RobustCell | None:
+    """The agent that degrades least in ``scenario``: most tracks finished, then the fewest crashes,
+    then the smallest lap-time ratio, then the smallest |cte| ratio (None without a cell)."""
+    here = [c for c in cells if c.scenario == scenario]
+    if not here:
+        return None
+
+    def key(c: RobustCell) -> tuple:
+        return (-c.finished / max(c.tracks, 1), c.crash_rate, c.lap_ratio if c.lap_ratio is not None else math.inf,
+                c.cte_ratio if c.cte_ratio is not None else math.inf)
+
+    return min(here, key=key)
+
+
+def robustness_section(document: dict[str, Any], plots: list[str] | None = None) -> list[str]:
+    """The report's lines for the robustness section (empty unless some run is not nominal)."""
+    from mpc_gym.scenarios import SCENARIOS
+
+    runs = document.get("runs", [])
+    if all(scenario_of(r) == NOMINAL for r in runs):
+        return []
+    cells = robustness_cells(runs)
+    scenarios = list(dict.fromkeys(c.scenario for c in cells))
+    grid = _grid(runs)
+    lines = ["", "## Robustness scenarios", "",
+             f"Each agent in each scenario against its own nominal run ({grid[0]['plant']} plant, delay "
+             f"{float(grid[0]['delay']):.2f} s, {len({r['track'] for r in grid})} tracks): tracks finished / tracks · "
+             "best lap relative to nominal · mean |cte| relative to nominal (both over the tracks finished in the "
+             "scenario and in nominal) · crash (off-track) rate. The scenarios (`mpc_gym.scenarios`):", ""]
+    for sc in scenarios:
+        lines.append(f"- **{sc}**: {SCENARIOS[sc].description if sc in SCENARIOS else 'unknown scenario'}")
+    lines += ["", robustness_table(cells), ""]
+    said = []
+    for sc in scenarios:
+        if sc == NOMINAL:
+            continue
+        best = least_degraded(cells, sc)
+        if best is None:
+            continue
+        lap = f", best lap x{best.lap_ratio:.2f}" if best.lap_ratio is not None else ""
+        said.append(f"in **{sc}** {best.agent} ({best.finished}/{best.tracks} finished{lap})")
+    if said:
+        lines += ["Least degraded (most tracks finished, fewest crashes, then the smallest lap-time ratio): "
+                  + "; ".join(said) + "."]
+    realtime = [r for r in runs if scenario_of(r) == "realtime" and (r.get("added_delay") or {}).get("compute_mean_ms")]
+    if realtime:
+        parts = []
+        for a in dict.fromkeys(r["agent"] for r in realtime):
+            rs = [r for r in realtime if r["agent"] == a]
+            ms = _mean([r["added_delay"]["compute_mean_ms"] for r in rs])
+            steps = _mean([r["added_delay"]["compute_mean_steps"] for r in rs])
+            parts.append(f"{a} {ms:.1f} ms ({steps:.1f} physics steps)")
+        env = document.get("environment", {})
+        lines += ["", "Realtime: mean measured compute time per step, and the delay it added: " + ", ".join(parts)
+                  + f" (wall clock, {env.get('jobs', '?')} benchmark processes on {env.get('cores', '?')} cores, "
+                  f"load average {env.get('load_average_at_start', '?')} at the start: on a loaded machine "
+                  "the wall clock includes waiting for a core)."]
+    if ROBUSTNESS_PLOT in (plots or []):
+        lines += ["", f"![robustness per agent and scenario]({ROBUSTNESS_PLOT})", "",
+                  "Left: best lap relative to the agent's nominal run (mean over tracks finished in both); "
+                  "right: tracks finished out of those driven. Blank: nothing to compare."]
+    return lines
+
+
+def plot_robustness(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
+    """Two heat maps, agents x scenarios: lap-time ratio to nominal and share of tracks finished."""
+    if all(scenario_of(r) == NOMINAL for r in runs):
+        return None
+    import numpy as np
+
+    from .plots import _plt
+
+    cells = robustness_cells(runs)
+    if not cells:
+        return None
+    agents = list(dict.fromkeys(c.agent for c in cells))
+    scenarios = list(dict.fromkeys(c.scenario for c in cells))
+    lap = np.full((len(agents), len(scenarios)), np.nan)
+    done = np.full_like(lap, np.nan)
+    for c in cells:
+        i, j = agents.index(c.agent), scenarios.index(c.scenario)
+        lap[i, j] = np.nan if c.lap_ratio is None else c.lap_ratio
+        done[i, j] = c.finished / max(c.tracks, 1)
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.6 * len(scenarios), 1.2 + 0.5 * len(agents)), squeeze=False)
+    for ax, data, title, fmt, cmap, lim in ((axes[0, 0], lap, "best lap / nominal", "{:.2f}", "RdYlGn_r", (0.9, 1.3)),
+                                            (axes[0, 1], done, "tracks finished", "{:.0%}", "RdYlGn", (0.0, 1.0))):
+        ax.imshow(np.ma.masked_invalid(data), cmap=cmap, vmin=lim[0], vmax=lim[1], aspect="auto")
+        ax.set_xticks(range(len(scenarios)), scenarios, rotation=30, ha="right")
+        ax.set_yticks(range(len(agents)), agents)
+        ax.set_title(title)
+        for i in range(len(agents)):
+            for j in range(len(scenarios)):
+                if np.isfinite(data[i, j]):
+                    ax.text(j, i, fmt.format(data[i, j]), ha="center", va="center", fontsize=8)
+    fig.tight_layout()
+    path = Path(folder) / ROBUSTNESS_PLOT
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
