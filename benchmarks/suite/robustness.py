@@ -11,7 +11,8 @@ scenario, over the tracks of the main grid (first plant and delay, seed 0 and up
 
 :func:`robustness_section` writes the table and names, per scenario, the agent that degrades
 least; :func:`plot_robustness` draws the figure. The main tables of the report keep to the
-nominal runs (:func:`scenario_runs`).
+nominal runs (:func:`scenario_runs`). ``python -m benchmarks.suite.robustness`` runs the ablation
+of the default MPC's online delay and grip estimates (:func:`ablation_records`): with and without.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 __all__ = ["NOMINAL", "scenario_of", "scenario_runs", "RobustCell", "robustness_cells", "robustness_table",
-           "least_degraded", "robustness_section", "plot_robustness", "ROBUSTNESS_PLOT"]
+           "least_degraded", "robustness_section", "plot_robustness", "ROBUSTNESS_PLOT", "ABLATION_VARIANTS",
+           "ablation_records", "ablation_table", "main"]
 
 NOMINAL = "nominal"
 ROBUSTNESS_PLOT = "robustness.png"
@@ -245,3 +247,86 @@ def plot_robustness(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# The ablation of the MPC's online estimates ----------------------------------------------------------------
+ABLATION_VARIANTS: dict[str, dict[str, bool]] = {
+    "adaptive": {"adapt_delay": True, "adapt_grip": True},
+    "fixed": {"adapt_delay": False, "adapt_grip": False},
+}
+"""The default MPC with its online delay and grip estimates (as shipped) and without them."""
+
+
+def ablation_records(tracks: Iterable[str], scenarios: Iterable[str], laps: int = 2,
+                     variants: dict[str, dict[str, bool]] = ABLATION_VARIANTS) -> list[dict[str, Any]]:
+    """Run the default MPC in each variant (:data:`ABLATION_VARIANTS`) on each track and scenario;
+    return the run records (:func:`benchmarks.suite.runner.run_one`) with ``variant`` added."""
+    from agents.mpc import MPCAgent, MPCConfig
+
+    from .runner import run_one
+    from .spec import RunSpec
+
+    out = []
+    for sc in scenarios:
+        for track in tracks:
+            for name, fields in variants.items():
+                def factory(agent: str, env: Any, fields: dict[str, bool] = fields) -> Any:
+                    return MPCAgent.for_env(env, MPCConfig.default(**fields))
+
+                rec = run_one(RunSpec("mpc", track, laps=laps, scenario=sc), make_agent=factory)
+                out.append({**rec, "variant": name})
+    return out
+
+
+def ablation_table(records: list[dict[str, Any]]) -> str:
+    """Markdown: per scenario and track, laps completed · best lap (s) · mean |cte| (m) per variant."""
+    from .report import markdown_table
+
+    variants = list(dict.fromkeys(r["variant"] for r in records))
+    keys = list(dict.fromkeys((scenario_of(r), r["track"]) for r in records))
+    at = {(scenario_of(r), r["track"], r["variant"]): r for r in records}
+
+    def cell(r: dict[str, Any] | None) -> str:
+        if r is None:
+            return ""
+        if r.get("error"):
+            return "error"
+        lap = "–" if r.get("best_lap_time") is None else f"{r['best_lap_time']:.2f}"
+        end = " off" if r.get("off_track") else ""
+        return f"{r['laps_completed']}/{r['laps']} · {lap} · {r['mean_abs_cte']:.3f}{end}"
+
+    return markdown_table(["scenario", "track", *variants], [[sc, t, *(cell(at.get((sc, t, v))) for v in variants)]
+                                                             for sc, t in keys])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m benchmarks.suite.robustness [--tracks lake] [--scenarios wet,...] [--laps 2] [--out F.json]``:
+    the ablation of the MPC's online estimates, as a markdown table (laps · best lap s · mean |cte| m)."""
+    import argparse
+    import json
+
+    from mpc_gym.scenarios import ROBUSTNESS_SCENARIOS
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.suite.robustness", description=main.__doc__)
+    p.add_argument("--tracks", default="lake", help="comma-separated tracks (default lake)")
+    p.add_argument("--scenarios", default=",".join(ROBUSTNESS_SCENARIOS), help="comma-separated scenarios")
+    p.add_argument("--laps", type=int, default=2)
+    p.add_argument("--out", type=Path, default=None, help="also write the records to this JSON file")
+    args = p.parse_args(argv)
+    from mpc_gym.scenarios import get_scenario
+
+    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    for s in scenarios:
+        try:
+            get_scenario(s)
+        except ValueError as exc:
+            p.error(str(exc))
+    records = ablation_records([t.strip() for t in args.tracks.split(",") if t.strip()], scenarios, args.laps)
+    if args.out is not None:
+        args.out.write_text(json.dumps(records, indent=1, default=str) + "\n")
+    print(ablation_table(records))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
