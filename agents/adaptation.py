@@ -110,7 +110,10 @@ class GripEstimator:
     Only steps with ``|a| >= min_accel`` m/s^2, a speed of at least ``min_speed`` m/s and a
     longitudinal acceleration (slope of the speeds) within ``max_long_accel`` m/s^2 count (at gentle
     cornering every candidate fits; in slow hairpins yaw transients dominate; braking or driving
-    takes grip from cornering, the friction ellipse, which the steady-state model leaves out).
+    takes grip from cornering, the friction ellipse, which the steady-state model leaves out), and
+    a steering that held within ``max_steer_spread`` (std, normalised) over the window (a weaving
+    steering, e.g. a controller reacting to sensor noise, gets less from the tyres on average
+    than its mean asks: it would read as less grip).
     Each candidate's squared error over ``sigma`` (rad) is summed with forgetting ``forget`` per
     step (a 0.05 s step: 0.98 forgets in about 2.5 s); the best candidate, ties (within ``tie``)
     going to the higher grip, is the step's measurement (the nominal grip without evidence).
@@ -123,10 +126,10 @@ class GripEstimator:
     steady-state slip of the car with the estimated grip (for an understeer feedforward).
     """
 
-    def __init__(self, task: TaskSpec, grid: tuple[float, ...] | None = None, window: int = 8,
+    def __init__(self, task: TaskSpec, grid: tuple[float, ...] | None = None, window: int = 12,
                  min_accel: float = 3.0, sigma: float = 0.01, forget: float = 0.98, tie: float = 2.0,
-                 persist: int = 4, recovery: float = 0.0, margin: float = 0.1, min_speed: float = 17.0,
-                 max_long_accel: float = 1.5) -> None:
+                 persist: int = 6, recovery: float = 0.0, margin: float = 0.1, min_speed: float = 17.0,
+                 max_long_accel: float = 1.5, max_steer_spread: float = 0.03) -> None:
         from dataclasses import replace
 
 
@@ -141,6 +144,7 @@ class GripEstimator:
         self.forget, self.tie = float(forget), float(tie)
         self.persist, self.recovery, self.min_speed = int(persist), float(recovery), float(min_speed)
         self.margin, self.max_long_accel = float(margin), float(max_long_accel)
+        self.max_steer_spread = float(max_steer_spread)
         t = np.arange(self.window) * self.control_dt
         self._t = t - t.mean()
         self._den = float(np.sum(self._t ** 2))
@@ -183,7 +187,8 @@ class GripEstimator:
         a = v_mean * float(np.dot(self._t, np.asarray(self._psi))) / self._den
         self.achieved = a
         a_x = float(np.dot(self._t, np.asarray(self._v))) / self._den
-        if abs(a) < self.min_accel or v_mean < self.min_speed or abs(a_x) > self.max_long_accel:
+        if (abs(a) < self.min_accel or v_mean < self.min_speed or abs(a_x) > self.max_long_accel
+                or float(np.std(self._steer)) > self.max_steer_spread):
             return self.scale
         veh = self.vehicle
         delta = float(np.mean(self._steer)) * veh.max_steer

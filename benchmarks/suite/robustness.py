@@ -121,6 +121,14 @@ def robustness_cells(runs: list[dict[str, Any]]) -> list[RobustCell]:
     return out
 
 
+def _load(values: Any) -> str:
+    """A load average triple as "1.2, 3.4, 5.6" (or "?")."""
+    try:
+        return ", ".join(f"{float(v):.1f}" for v in values)
+    except (TypeError, ValueError):
+        return "?"
+
+
 def _ratio(x: float | None) -> str:
     return "–" if x is None else f"{x:.2f}"
 
@@ -186,6 +194,9 @@ def robustness_section(document: dict[str, Any], plots: list[str] | None = None)
         best = least_degraded(cells, sc)
         if best is None:
             continue
+        if best.finished == 0:
+            said.append(f"in **{sc}** no agent finished a track")
+            continue
         lap = f", best lap x{best.lap_ratio:.2f}" if best.lap_ratio is not None else ""
         said.append(f"in **{sc}** {best.agent} ({best.finished}/{best.tracks} finished{lap})")
     if said:
@@ -201,8 +212,8 @@ def robustness_section(document: dict[str, Any], plots: list[str] | None = None)
             parts.append(f"{a} {ms:.1f} ms ({steps:.1f} physics steps)")
         env = document.get("environment", {})
         lines += ["", "Realtime: mean measured compute time per step, and the delay it added: " + ", ".join(parts)
-                  + f" (wall clock, {env.get('jobs', '?')} benchmark processes on {env.get('cores', '?')} cores, "
-                  f"load average {env.get('load_average_at_start', '?')} at the start: on a loaded machine "
+                  + f" (wall clock, --jobs {env.get('jobs', '?')} on {env.get('cores', '?')} cores, load average "
+                  f"{_load(env.get('load_average_at_start'))} at the start: on a loaded machine "
                   "the wall clock includes waiting for a core)."]
     if ROBUSTNESS_PLOT in (plots or []):
         lines += ["", f"![robustness per agent and scenario]({ROBUSTNESS_PLOT})", "",
@@ -231,7 +242,7 @@ def plot_robustness(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
         lap[i, j] = np.nan if c.lap_ratio is None else c.lap_ratio
         done[i, j] = c.finished / max(c.tracks, 1)
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.6 * len(scenarios), 1.2 + 0.5 * len(agents)), squeeze=False)
+    fig, axes = plt.subplots(1, 2, figsize=(4 + 1.6 * len(scenarios), 2.0 + 0.5 * len(agents)), squeeze=False)
     for ax, data, title, fmt, cmap, lim in ((axes[0, 0], lap, "best lap / nominal", "{:.2f}", "RdYlGn_r", (0.9, 1.3)),
                                             (axes[0, 1], done, "tracks finished", "{:.0%}", "RdYlGn", (0.0, 1.0))):
         ax.imshow(np.ma.masked_invalid(data), cmap=cmap, vmin=lim[0], vmax=lim[1], aspect="auto")
