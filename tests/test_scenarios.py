@@ -265,3 +265,20 @@ def test_robustness_table_is_relative_to_the_agents_own_nominal(tmp_path) -> Non
     doc = {"runs": runs, "environment": {}, "suite": {}}
     text = render_report(doc, ["robustness.png"])
     assert "## Robustness scenarios" in text and "in **wet** b (2/2 finished" in text
+
+
+def test_delay_estimator_learns_the_plant_delay_from_the_acting_commands() -> None:
+    from agents.adaptation import DelayEstimator
+
+    rng = np.random.default_rng(0)
+    for scenario, truth in (("nominal", 0.10), ("mismatch", 0.15)):
+        env = TrackFollowEnv("circle", scenario=scenario)
+        est = DelayEstimator(env.task)
+        assert est.delay == pytest.approx(0.10)  # the told delay first
+        obs, _ = env.reset(seed=0)
+        for _ in range(60):
+            action = rng.uniform(-0.3, 0.3, 2).astype(np.float32)
+            est.sent(action)
+            obs = env.step(action)[0]
+            est.observe(np.array([obs["steering"][0], obs["throttle"][0]]))
+        assert est.delay == pytest.approx(truth)
