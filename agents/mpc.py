@@ -51,6 +51,7 @@ from mpc_gym.wrappers import CommandHistory
 from .geometry import (Path, along_heading, braking_speed_profile, clean_polyline, fit_poly3, rear_axle_offset, to_car_frame,
                        to_world_frame)
 from .mpc_model import NU, build_problem, make_rhs, slip_model
+from .mpc_plan import shift_plan, stages_elapsed
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
 from .pipeline import predict_through_delay
 
@@ -521,25 +522,36 @@ class MPCAgent:
             p[lay.vref] = np.interp(s_stage, path.s, prof)
         else:
             p[lay.vref] = cfg.ref_v
-        u_init = self._warm_start()
-        t0 = time.perf_counter()
-        result = self.solver.solve(p, u_init)
-        self._times.append(time.perf_counter() - t0)
-        self._iters.append(result.iterations)
-        self._statuses.append(result.status)
-        self.last_result = result
-        if not result.success or not np.all(np.abs(result.u) <= 1.0 + 1e-6):
-            return self._fallback(f"solver: {result.status}, step {result.step_norm:.3g}")
-        self.last_status = result.status
-        self._plan = np.clip(result.u, -1.0, 1.0)
-        self._plan_age = 0
-        self._plan_states = result.states
-        self._update_overlays(result.states, path, local, xr, yr, psi)
+        failed = self._solve(p)
+        if failed:
+            return self._fallback(failed)
+        self._update_overlays(self._plan_states, path, local, xr, yr, psi)
         env = self._env
         if env is not None and env.render_mode:
             for name, (points, colour) in self.overlays().items():
                 env.set_overlay(name, points, colour)
         return self._plan[0].copy()
+
+    def _solve(self, p: np.ndarray) -> str | None:
+        """Solve on parameters ``p`` from :meth:`_warm_start`, timed and counted; adopt the plan
+        (:meth:`_plan_from`) and return None, or return why it is not usable (for :meth:`_fallback`)."""
+        t0 = time.perf_counter()
+        result = self.solver.solve(p, self._warm_start())
+        self._times.append(time.perf_counter() - t0)
+        self._iters.append(result.iterations)
+        self._statuses.append(result.status)
+        self.last_result = result
+        if not result.success or not np.all(np.abs(result.u[:, :NU]) <= 1.0 + 1e-6):
+            return f"solver: {result.status}, step {result.step_norm:.3g}"
+        self.last_status = result.status
+        self._plan = self._plan_from(result.u)
+        self._plan_age = 0
+        self._plan_states = result.states
+        return None
+
+    def _plan_from(self, u: np.ndarray) -> np.ndarray:
+        """The plan kept from a usable solve's inputs ``u`` (N, nu): the commands within [-1, 1]."""
+        return np.clip(u, -1.0, 1.0)
 
     def _latency_state(self, v: float, kappa: float = 0.0) -> np.ndarray:
         """Car-frame state (rear axle, (x, y, psi, v)) when the next command takes effect.
@@ -562,25 +574,18 @@ class MPCAgent:
         s0 = path.project(*along_heading(x0[0], x0[1], x0[2], cfg.pose_offset))
         speeds = None
         if self._plan_states is not None:
-            prev_v = self._plan_states[:, 3]
-            shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
-            grid = np.arange(cfg.N + 1) + shift
-            speeds = np.interp(grid, np.arange(len(prev_v)), prev_v)
+            speeds = shift_plan(self._plan_states[:, 3], stages_elapsed(self.task.control_dt, self._plan_age, cfg.dt))
         if speeds is None:
             speeds = np.full(cfg.N + 1, x0[3])
         dist = np.cumsum(0.5 * (speeds[:-1] + speeds[1:]) * cfg.dt)
         return s0 + dist
 
     def _warm_start(self) -> np.ndarray:
-        """The previous plan shifted by the time elapsed (one control period), (2N,)."""
+        """The previous plan shifted by the time elapsed (one control period), (nu N,)."""
         cfg = self.config
         if self._plan is None:
             return np.zeros(self.problem.nu * cfg.N)
-        shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
-        grid = np.arange(cfg.N) + shift
-        idx = np.arange(cfg.N)
-        u = np.column_stack([np.interp(grid, idx, self._plan[:, j]) for j in range(self._plan.shape[1])])
-        return u.ravel()
+        return shift_plan(self._plan, stages_elapsed(self.task.control_dt, self._plan_age, cfg.dt)).ravel()
 
     def _fallback(self, reason: str) -> np.ndarray:
         """The command when there is no fresh plan (``reason`` says why, in :attr:`last_status`).

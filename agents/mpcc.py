@@ -25,7 +25,6 @@ Usage::
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -34,11 +33,13 @@ import numpy as np
 from mpc_gym.checks import finite_number
 from mpc_gym.raceline import racing_line
 from mpc_gym.reference import speed_profile
+from mpc_gym.render import RACING_LINE_COLOUR
 from mpc_gym.task import TaskSpec
 from mpc_gym.track import Track
 
 from .geometry import Path, along_heading, rear_axle_offset, to_car_frame
 from .mpc import MPCAgent, MPCConfig
+from .mpc_plan import shift_plan, stages_elapsed
 from .mpcc_model import NU, build_contouring_problem
 
 __all__ = ["ContouringWeights", "MPCCConfig", "MPCCAgent"]
@@ -158,6 +159,21 @@ class MPCCAgent(MPCAgent):
         super().reset()
         self._theta: float | None = None
         self._v_theta = 0.0
+        self._line_ahead: tuple[float, float] | None = None  # (progress m, speed m/s) of the last solve
+
+    def _plan_from(self, u: np.ndarray) -> np.ndarray:
+        """The plan kept: steering and throttle within [-1, 1], the progress speed not below 0."""
+        return np.column_stack([np.clip(u[:, :NU - 1], -1.0, 1.0), np.clip(u[:, NU - 1], 0.0, None)])
+
+    def overlays(self) -> dict[str, tuple[np.ndarray, tuple[int, int, int]]]:
+        """The MPC's overlays (prediction, the racing line the plan tracks) and the racing line
+        ahead of the car over the next few seconds (:data:`mpc_gym.render.RACING_LINE_COLOUR`)."""
+        out = super().overlays()
+        if self._line_ahead is not None:
+            theta0, v = self._line_ahead
+            out["racing_line"] = (self.line.position(theta0 + np.linspace(0.0, max(60.0, 4.0 * v), 60)),
+                                  RACING_LINE_COLOUR)
+        return out
 
     def _cap(self, theta: np.ndarray) -> np.ndarray:
         """Speed cap at arc lengths ``theta`` of the line (m), m/s."""
@@ -177,10 +193,10 @@ class MPCCAgent(MPCAgent):
         ax, ay = along_heading(x0[0], x0[1], x0[2], cfg.pose_offset)
         theta0, _, _ = line.project(xr + c * ax - s_ * ay, yr + s_ * ax + c * ay, s_now)
         self._theta = s_now
+        shift = stages_elapsed(self.task.control_dt, self._plan_age, cfg.dt)
         speeds = np.full(cfg.N, max(x0[3], 1.0))
         if self._plan is not None:
-            shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
-            speeds = np.maximum(np.interp(np.arange(cfg.N) + shift, np.arange(cfg.N), self._plan[:, 2]), 1.0)
+            speeds = np.maximum(shift_plan(self._plan[:, 2], shift), 1.0)
         theta_hat = np.cumsum(speeds * cfg.dt)  # relative to theta0, m
         s_abs = theta0 + theta_hat
         ref = to_car_frame(line.position(s_abs), xr, yr, psi)
@@ -202,28 +218,18 @@ class MPCCAgent(MPCAgent):
         # The curvature the car drives: the previous plan's steering (the line's before a plan).
         L, steer = self.vehicle.wheelbase, self.vehicle.max_steer
         if self._plan is not None:
-            shift = self.task.control_dt * (self._plan_age + 1) / cfg.dt
-            delta = np.interp(np.arange(cfg.N) + shift, np.arange(cfg.N), self._plan[:, 0]) * steer
-            p[lay.field("kappa_car")] = np.tan(delta) / L
+            p[lay.field("kappa_car")] = np.tan(shift_plan(self._plan[:, 0], shift) * steer) / L
         else:
             p[lay.field("kappa_car")] = kappa
         self._v_apply = float(x0[3])
-        t0 = time.perf_counter()
-        result = self.solver.solve(p, self._warm_start())
-        self._times.append(time.perf_counter() - t0)
-        self._iters.append(result.iterations)
-        self._statuses.append(result.status)
-        self.last_result = result
-        if not result.success or not np.all(np.abs(result.u[:, :2]) <= 1.0 + 1e-6):
-            return self._fallback(f"solver: {result.status}, step {result.step_norm:.3g}")
-        self.last_status = result.status
-        self._plan = np.column_stack([np.clip(result.u[:, :2], -1.0, 1.0), np.clip(result.u[:, 2], 0.0, None)])
-        self._plan_age = 0
-        self._plan_states = result.states
+        failed = self._solve(p)
+        if failed:
+            return self._fallback(failed)
         self._v_theta = float(self._plan[0, 2])
         self._kappa_apply = math.tan(self._plan[0, 0] * steer) / L  # the understeer feedforward's
         ahead = np.vstack([to_car_frame(line.position(theta0 + np.arange(0.0, 1.0, 0.5)), xr, yr, psi), ref])
-        self._update_overlays(result.states, Path(ahead), ahead, xr, yr, psi)
+        self._update_overlays(self._plan_states, Path(ahead), ahead, xr, yr, psi)
+        self._line_ahead = (theta0, x0[3])
         env = self._env
         if env is not None and env.render_mode:
             for name, (points, colour) in self.overlays().items():

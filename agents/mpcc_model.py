@@ -21,7 +21,8 @@ Morari, "Optimization-based autonomous racing of 1:43 scale RC cars", 2015):
   line), the tyres' friction ellipse ``sqrt(a_x^2 + a_y^2) <= grip_scale mu g`` with the model's
   longitudinal acceleration and ``a_y = v^2 tan(delta) / L``, and a speed cap ``v <= v_cap_k``
   (the quasi-steady-state speed of the line at ``theta_hat_k``: what the car can still brake from
-  beyond the horizon); inputs are boxed.
+  beyond the horizon), and a floor ``v >= 0`` (the model's brakes would drive it backwards
+  through zero, the plant's stop there); inputs are boxed.
 
 Units: metres, seconds, radians, m/s. Parameter layout: :class:`ContouringLayout`.
 """
@@ -142,6 +143,9 @@ def build_contouring_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
             sq(w.edge) * _soft_excess(-e_con, stage["right"][k], 0.1),
             sq(w.tyre) * _soft_excess(a_tot, cfg.grip_scale * vehicle.max_lateral_accel, 0.5),
             sq(w.speed_cap) * _soft_excess(car[3], stage["v_cap"][k], 0.5),
+            # The model brakes through zero into reverse (the plant stops): a floor at 0 m/s keeps
+            # the plan out of that branch, and gives the throttle a gradient when the car stands.
+            sq(w.speed_cap) * _soft_excess(-car[3], 0.0, 0.5),
         ]
         x = ca.vertcat(car, theta)
         prev = uk

@@ -66,6 +66,8 @@ PREDICTION_COLOUR: RGB = (0, 230, 64)
 """An agent's predicted path (e.g. the MPC's): green."""
 TARGET_COLOUR: RGB = (255, 140, 30)
 """The path an agent tracks (e.g. the MPC's fitted cubic or waypoint path): orange."""
+RACING_LINE_COLOUR: RGB = (235, 80, 235)
+"""The racing line ahead (:func:`mpc_gym.racing_line`), drawn when an agent races on it: magenta."""
 TRAIL_COLOUR: RGB = (120, 190, 255)
 CAR_BODY: RGB = (34, 110, 230)
 CAR_OUTLINE: RGB = (12, 30, 70)

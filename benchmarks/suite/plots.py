@@ -4,8 +4,9 @@
   a point per agent and track, an aggregate per agent with its spread, the Pareto front;
 * ``overview.png``: per track and agent, best lap over the reference (%, symmetric log scale, so
   no single slow agent sets it) and mean |cte| (m, log);
-* ``paths_<track>.png``: the track's edges with every agent's driven path, where each left the
-  track (x) or stalled (o), and a zoom on the tightest corner;
+* ``paths_<track>.png``: the track's edges, its centre line and racing line
+  (:func:`mpc_gym.racing_line`) with every agent's driven path, where each left the track (x) or
+  stalled (o), and a zoom on the tightest corner;
 * ``cte_speed_<track>.png``: cross-track error and speed along s (m) over each agent's last
   completed lap (a run without one: its partial lap, labelled so);
 * ``delay_sweep.png``: best lap (s) and mean |cte| (m) against the actuation delay (s).
@@ -223,8 +224,9 @@ def zoom_half_width(radius: float, extent: float) -> float:
 
 
 def plot_paths(folder: Path, track_spec: str, label: str, runs: list[dict[str, Any]]) -> Path | None:
-    """Track edges and every agent's path on one track, with where a run left the track (x) or
-    stalled (o); beside it, a zoom on the tightest corner (see :func:`zoom_half_width`)."""
+    """Track edges, centre line, racing line and every agent's path on one track, with where a run
+    left the track (x) or stalled (o); beside it, a zoom on the tightest corner (see :func:`zoom_half_width`)."""
+    from mpc_gym.raceline import racing_line
     from mpc_gym.track_library import make_track
 
     plt = _plt()
@@ -236,6 +238,8 @@ def plot_paths(folder: Path, track_spec: str, label: str, runs: list[dict[str, A
     styles = agent_styles(order_agents(r["agent"] for r, _ in traces))
     left, right = track.edges(spacing=max(track.length / 4000.0, 0.25))
     centre = track.position(np.linspace(0, track.length, 2000))
+    line = racing_line(track)  # the line the racing agents aim for (cached per track)
+    racing = line.position(np.linspace(0, line.length, 2000))
     s_grid = np.linspace(0.0, track.length, 4000, endpoint=False)
     s_tight = float(s_grid[np.argmax(np.abs(track.curvature(s_grid)))])
     radius = 1.0 / max(abs(float(track.curvature(s_tight))), 1e-6)
@@ -249,6 +253,8 @@ def plot_paths(folder: Path, track_spec: str, label: str, runs: list[dict[str, A
         axis.plot(right[:, 0], right[:, 1], color="0.35", lw=1.0)
         axis.plot(centre[:, 0], centre[:, 1], color="0.7", lw=0.6, ls="--",
                   label="centre line" if axis is ax else None)
+        axis.plot(racing[:, 0], racing[:, 1], color="0.15", lw=0.8, ls=":",
+                  label="racing line" if axis is ax else None)
         for r, tr in traces:
             colour = styles[r["agent"]][0]
             ending = _ending(r)

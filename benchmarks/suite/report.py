@@ -583,6 +583,9 @@ def render_report(document: dict[str, Any], plots: list[str] | None = None) -> s
                       "completed.", "", scorecard_table(cells, plant, delay, agents, tracks), "",
                       "<details><summary>All figures, one row per track and agent (mean |cte| of every run)"
                       "</summary>", "", main_table(cells, plant, delay, agents, tracks), "", "</details>"]
+            from .racing import racing_section  # the racing table beside the tracking one (imports this module)
+
+            lines += racing_section(main, plant, delay)
     sweep = [r for r in runs if r.get("kind") == "sweep"]
     if sweep:
         track = sweep[0]["track"]
