@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from mpc_gym.checks import finite_number
+from mpc_gym.geometry import wrap_angle
 from mpc_gym.raceline import racing_line
 from mpc_gym.reference import speed_profile
 from mpc_gym.render import RACING_LINE_COLOUR
@@ -84,6 +85,14 @@ class MPCCConfig(MPCConfig):
 
     N: int = 10
     """Horizon length, stages."""
+    max_iter: int = 6
+    """SQP iterations at most per solve: warm-started from the previous plan, a few Gauss-Newton
+    steps track the optimum as it moves (a real-time-iteration scheme), and the bound caps the
+    solve time (its p99)."""
+    accept_tol: float = 1e3
+    """Every SQP iterate is a plan within the input bounds (the only hard constraints; edges,
+    grip and speed cap are soft), so the last iterate is used even when its step is not below
+    ``tol`` (counted as "not_converged"); only a non-finite solve falls back."""
     contouring_weights: ContouringWeights = field(default_factory=ContouringWeights)
     """Weights of the contouring objective."""
     grip_scale: float = 0.9
@@ -205,7 +214,10 @@ class MPCCAgent(MPCAgent):
         p[lay.x0] = (*x0, 0.0)
         p[lay.u_prev] = (*self.history.last[0], self._v_theta)
         p[lay.field("xr")], p[lay.field("yr")] = ref[:, 0], ref[:, 1]
-        p[lay.field("psir")] = np.unwrap(np.asarray(line.heading(s_abs)) - psi)
+        # Relative to the car, within (-pi, pi] at the first stage: the observed heading keeps the
+        # turns it made (it grows by 2 pi a lap), the line's does not.
+        rel = np.unwrap(np.asarray(line.heading(s_abs)) - psi)
+        p[lay.field("psir")] = rel - (rel[0] - wrap_angle(rel[0]))
         kappa = np.asarray(line.curvature(s_abs), dtype=float)
         p[lay.field("kappa")] = kappa
         p[lay.field("theta_hat")] = theta_hat

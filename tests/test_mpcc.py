@@ -103,3 +103,18 @@ def test_three_clean_laps(track):
     env.close()
     assert record["laps_completed"] == 3 and record["track_limit_time"] == 0.0
     assert record["best_lap_time"] < reference_lap_time(env.unwrapped.track)
+
+
+def test_the_heading_that_keeps_its_turns_drives_the_same():
+    """The observed heading grows by 2 pi a lap; the agent must act on it as on the wrapped one
+    (it once read a third lap's 4 pi as a heading error and braked to a stop)."""
+    env = _env()
+    a, b = MPCCAgent.for_env(env, FAST), MPCCAgent.for_env(env, FAST)
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        act_a, _ = a.predict(obs)
+        turned = {**obs, "pose": np.asarray(obs["pose"]) + np.array([0.0, 0.0, 4.0 * np.pi])}
+        act_b, _ = b.predict(turned)
+        np.testing.assert_allclose(act_b, act_a, atol=1e-5)
+        obs, *_ = env.step(act_a)
+    env.close()
