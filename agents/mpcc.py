@@ -227,18 +227,17 @@ class MPCCAgent(MPCAgent):
         cap = self._cap(s_abs)
         p[lay.field("v_cap")] = cap
         p[lay.field("v_target")] = cap + cfg.progress_boost
-        # The curvature the car drives: the previous plan's steering (the line's before a plan).
-        L, steer = self.vehicle.wheelbase, self.vehicle.max_steer
-        if self._plan is not None:
-            p[lay.field("kappa_car")] = np.tan(shift_plan(self._plan[:, 0], shift) * steer) / L
-        else:
-            p[lay.field("kappa_car")] = kappa
+        # The tyre slip and the understeer feedforward on the line's curvature, as the MPC takes
+        # its target path's: taken from the plan's own steering they fed back on themselves (the
+        # feedforward adds steering in proportion to the steering planned), a weave that grew above
+        # 30 m/s on the straights of the oval and the lake track.
+        p[lay.field("kappa_car")] = kappa
         self._v_apply = float(x0[3])
         failed = self._solve(p)
         if failed:
             return self._fallback(failed)
         self._v_theta = float(self._plan[0, 2])
-        self._kappa_apply = math.tan(self._plan[0, 0] * steer) / L  # the understeer feedforward's
+        self._kappa_apply = float(line.curvature(theta0))  # where the command acts
         ahead = np.vstack([to_car_frame(line.position(theta0 + np.arange(0.0, 1.0, 0.5)), xr, yr, psi), ref])
         self._update_overlays(self._plan_states, Path(ahead), ahead, xr, yr, psi)
         self._line_ahead = (theta0, x0[3])

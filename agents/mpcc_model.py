@@ -47,8 +47,8 @@ NU = 3
 STAGE_FIELDS = ("xr", "yr", "psir", "kappa", "theta_hat", "left", "right", "v_cap", "v_target", "kappa_car")
 """Per-stage parameters: reference point (m) and heading (rad) at ``theta_hat``, its curvature (1/m),
 ``theta_hat`` (m), room to the left and right of the line (m), the speed cap and the progress
-target (m/s), and the curvature the car is expected to drive there (1/m, from the previous plan's
-steering: the tyre-slip correction's lateral acceleration ``v^2 kappa_car``)."""
+target (m/s), and the curvature the car is expected to drive there (1/m, the line's: the tyre-slip
+correction's lateral acceleration ``v^2 kappa_car``)."""
 
 
 @dataclass(frozen=True)
