@@ -8,7 +8,10 @@ The problems are the ones the agent solves while driving: the default configurat
 dynamic plant around the lakeside track with the compiled solver, and every ``--record``-th
 parameter vector and warm start is kept. Each variant then re-solves exactly those problems;
 wall time is measured from Python around the solver call, and the first control is compared
-with a tight-tolerance IPOPT solution (tol 1e-10) of the same problem.
+with a tight-tolerance IPOPT solution (tol 1e-10) of the same problem. The contouring MPC
+(``--agent mpcc``) runs real-time iterations (at most ``MPCCConfig.max_iter`` SQP steps from the
+shifted previous plan, the last iterate used), so its first control is not IPOPT's converged one:
+the deviation column measures what stopping early costs.
 """
 
 from __future__ import annotations
