@@ -101,3 +101,26 @@ def test_three_clean_laps(track):
     env.close()
     assert record["laps_completed"] == 3 and record["track_limit_time"] == 0.0
     assert record["best_lap_time"] < reference_lap_time(env.unwrapped.track)
+
+
+def test_overlays_draw_the_racing_line_ahead():
+    """The rendering shows the racing line the agent races on: points on the line, ahead of the car."""
+    from mpc_gym.render import RACING_LINE_COLOUR
+
+    env = _env("lakeside", render_mode="rgb_array")
+    agent = MPCCAgent.for_env(env, FAST)
+    obs, _ = env.reset(seed=0)
+    assert "racing_line" not in agent.overlays()  # nothing before a solve
+    for _ in range(3):
+        action, _ = agent.predict(obs)
+        obs, *_ = env.step(action)
+    points, colour = agent.overlays()["racing_line"]
+    assert colour == RACING_LINE_COLOUR and len(points) >= 10
+    s, n, _ = agent.line.project_many(points)
+    assert np.max(np.abs(n)) < 0.05  # on the line
+    s_car, _, _ = agent.line.project(*obs["pose"][:2])
+    ahead = np.mod(s - s_car, agent.line.length)
+    assert np.all(ahead < 0.5 * agent.line.length) and np.max(ahead) > 50.0  # ahead of the car, tens of m
+    frame = env.render()
+    assert frame.ndim == 3
+    env.close()
