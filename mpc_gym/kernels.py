@@ -26,9 +26,10 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .codegen import build, c_statements, vector_math_declarations
+from .track.kernel import track_source
 from .vehicle import CASADI_OPS, NUMPY_OPS, PLANTS, STATE_NAMES, VehicleParams
 
-__all__ = ["substep", "PhysicsKernel"]
+__all__ = ["substep", "PhysicsKernel", "StepKernel"]
 
 
 def substep(plant: str, state: Sequence[Any], steer: Any, throttle: Any, dt: float, p: VehicleParams,
@@ -145,3 +146,102 @@ def _compiled(plant: str, vehicle: VehicleParams, dt: float) -> tuple[Callable[.
             fn.restype = None
         _compiled_cache[key] = (fn, mode)
     return _compiled_cache[key]
+
+
+def _step_source(plant: str, p: VehicleParams, dt: float) -> str:
+    """C of ``sim_step``: `_physics_source` and `mpc_gym.track.kernel.track_source` in one library, called
+    in sequence (the glue adds no arithmetic of its own but the projection's warm start)."""
+    return f"""{_physics_source(plant, p, dt)}
+{track_source()}
+/* One control period of every car, the numeric part of mpc_gym.vector.BatchedTrackSim.step: the physics
+   substeps on a copy of state_in (d, n) into state, the projection of the new positions warm-started at
+   s_prev + speed * control_dt (proj (11, n) as `project`'s out), then, when no car needs a global search,
+   the widths (2, n; skipped when want_widths is 0) and the waypoints (n, count, 2) at the new s.
+   Returns `project`'s count of points to redo globally (widths and waypoints then not computed), or -1. */
+i64 sim_step(i64 n, i64 d, i64 substeps, const double* restrict state_in, double* restrict state,
+             const double* steer, i64 steer_k, i64 steer_i, const double* throttle, i64 throttle_k, i64 throttle_i,
+             const double* restrict coef, const double* restrict cars, const double* restrict wtable,
+             i64 want_widths, const double* restrict s_prev, double control_dt, i64 max_iter, i64 count,
+             double spacing, double* restrict guess, double* restrict proj, double* restrict width_out,
+             double* restrict wp) {{
+    for (i64 i = 0; i < d * n; ++i) state[i] = state_in[i];
+    physics(n, substeps, state, steer, steer_k, steer_i, throttle, throttle_k, throttle_i);
+    for (i64 i = 0; i < n; ++i) guess[i] = s_prev[i] + state[3 * n + i] * control_dt;  /* component 3: speed */
+    const i64 bad = project(n, coef, cars, state, guess, max_iter, proj);
+    if (bad != 0) return bad;
+    if (want_widths) widths(n, wtable, cars, proj, width_out);
+    waypoints(n, count, spacing, coef, cars, proj, wp);
+    return 0;
+}}
+"""
+
+
+class StepKernel:
+    """The numeric part of a control period of every car in one compiled call (``sim_step``): the
+    physics (`PhysicsKernel`'s C), the projection, widths and waypoints (`mpc_gym.track.kernel`'s C).
+
+    One call instead of four, with one output block per step and no intermediate arrays: at a few
+    hundred cars the Python around each call costs as much as its arithmetic. ``available`` is False
+    without a working compiler (the simulation then calls the kernels one by one, or NumPy).
+    """
+
+    def __init__(self, plant: str, vehicle: VehicleParams, dt: float) -> None:
+        if plant not in PLANTS:
+            raise ValueError(f"unknown plant {plant!r}; choose one of {sorted(PLANTS)}")
+        self.dim = len(STATE_NAMES[plant])
+        key = ("step", plant, vehicle, float(dt))
+        if key not in _compiled_cache:
+            lib, mode = build(_step_source(plant, vehicle, float(dt)), f"sim_step_{plant}", "the step kernel",
+                              "the kernels one by one")
+            fn = None
+            if lib is not None:
+                fn = lib.sim_step
+                i64, ptr, d = ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double
+                fn.argtypes = [i64, i64, i64, ptr, ptr, ptr, i64, i64, ptr, i64, i64, ptr, ptr, ptr, i64, ptr, d, i64,
+                               i64, d, ptr, ptr, ptr, ptr]
+                fn.restype = i64
+            _compiled_cache[key] = (fn, mode)
+        self._fn, self.mode = _compiled_cache[key]
+        self.available = self._fn is not None
+        self._last: list[tuple[np.ndarray, int]] = []
+
+    def __call__(self, state: np.ndarray, commands: np.ndarray, coef: int, cars: int,
+                 wtable: int, want_widths: bool, s_prev: np.ndarray, control_dt: float, max_iter: int, count: int,
+                 spacing: float) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(bad, new state (d, n), projection (11, n): s, n, heading, bad, ..., widths (2, n), waypoints
+        (n, count, 2)) after ``len(commands)`` physics steps with the normalised commands ``commands``
+        (substeps, 2 n): steering of car i in column i, throttle in column n + i (`mpc_gym.vector.CommandLine`). ``coef``, ``cars``, ``wtable`` are addresses
+        (C-contiguous float64 tables kept alive by the caller). ``bad`` > 0: that many points need a
+        global search and the widths and waypoints are not filled; -1: a position is not finite.
+
+        The outputs are views of one new block, so an observation may hold them after the next step.
+        """
+        d, n = state.shape
+        # One block: state | projection (11 rows) | widths (2) | waypoints (2 count) | guess (scratch).
+        rows = d + 13 + 2 * count + 1
+        block = np.empty(rows * n)
+        base = block.ctypes.data
+        at = [base + 8 * n * r for r in (d, d + 11, d + 13, rows - 1)]
+        commands = _doubles(commands)
+        ck, ci = _strides(commands)
+        state_in, s_prev = self._address(state), self._address(s_prev)
+        steer_at = commands.ctypes.data
+        throttle_at = steer_at + 8 * ci * n
+        bad = self._fn(n, d, commands.shape[0], state_in, base, steer_at, ck, ci, throttle_at, ck, ci, coef, cars, wtable,
+                       int(want_widths), s_prev, control_dt, max_iter, count, spacing, at[3], at[0], at[1], at[2])
+        new_state = block[:d * n].reshape(d, n)
+        proj = block[d * n:(d + 11) * n].reshape(11, n)
+        # The next step passes this state and s back: their addresses are known.
+        self._last = [(new_state, base), (proj[0], at[0])]
+        return (bad, new_state, proj, block[(d + 11) * n:(d + 13) * n].reshape(2, n),
+                block[(d + 13) * n:(rows - 1) * n].reshape(n, count, 2))
+
+    def _address(self, a: np.ndarray) -> int:
+        """The data address of the C-contiguous float64 array ``a`` (known without asking for the outputs of
+        the last call, which the simulation hands back; ``ndarray.ctypes`` costs microseconds)."""
+        for kept, address in self._last:
+            if kept is a:
+                return address
+        if a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise ValueError("StepKernel: state and s must be C-contiguous float64 arrays")
+        return a.ctypes.data

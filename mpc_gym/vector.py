@@ -39,16 +39,53 @@ from .checks import real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .env import (START_OPTIONS, check_episode_args, check_start_on_track, default_max_time, episode_truncated,
                   edge_margin, is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
-from .kernels import PhysicsKernel
+from .kernels import PhysicsKernel, StepKernel
 from .laps import LapTimer, arc_step
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
-from .track.pool import TrackPool
+from .track.pool import PROJECT_ITERATIONS, TrackPool
 from .track_library import make_track
 from .vehicle import STATE_NAMES, VehicleParams
 
-__all__ = ["BatchedTrackSim"]
+__all__ = ["BatchedTrackSim", "CommandLine"]
+
+
+class CommandLine:
+    """The steering and throttle delay lines of ``num_envs`` cars as one `BatchDelayLine` of ``2 num_envs``
+    channels (rows ``[0, n)`` steering, ``[n, 2n)`` throttle): one feed per step instead of two.
+
+    ``steer_steps``/``throttle_steps`` are lags in physics steps, one int each or per-car int arrays
+    (with ``capacity`` the largest lag any car may get, as `BatchDelayLine`'s).
+    """
+
+    def __init__(self, steer_steps: int | np.ndarray, throttle_steps: int | np.ndarray, num_envs: int,
+                 capacity: int | None = None) -> None:
+        self.num_envs = n = int(num_envs)
+        if np.ndim(steer_steps) == 0 and np.ndim(throttle_steps) == 0 and steer_steps == throttle_steps:
+            self.line = BatchDelayLine(int(steer_steps), 2 * n, capacity=capacity)
+        else:  # per channel and car: the line's per-car lags
+            lags = np.concatenate([np.broadcast_to(steer_steps, (n,)), np.broadcast_to(throttle_steps, (n,))])
+            self.line = BatchDelayLine(lags, 2 * n, capacity=int(lags.max()) if capacity is None else capacity)
+        self._both = np.arange(2 * n).reshape(2, n)
+
+    def feed(self, actions: np.ndarray, repeat: int) -> np.ndarray:
+        """Issue ``actions`` (n, 2) for ``repeat`` physics steps: the applied commands (repeat, 2 n), steering
+        of car i in column i, throttle in column n + i."""
+        return self.line.feed(actions.T.reshape(-1), repeat)
+
+    def set_steps(self, lags: np.ndarray, rows: np.ndarray) -> None:
+        """Both channels of the cars ``rows`` (indices) get the lags ``lags`` (physics steps)."""
+        self.line.set_steps(np.concatenate([lags, lags]), self._both[:, rows].reshape(-1))
+
+    def reset(self, rows: np.ndarray) -> None:
+        """Refill both channels of the cars ``rows`` (indices) with the neutral command."""
+        self.line.reset(self._both[:, rows].reshape(-1))
+
+    @property
+    def pending(self) -> np.ndarray:
+        """`BatchDelayLine.pending` of the 2 n channels (steering rows first)."""
+        return self.line.pending
 
 
 class BatchedTrackSim:
@@ -106,8 +143,7 @@ class BatchedTrackSim:
                                                            "throttle_delay": timing.throttle_delay}, self.tracks)
             self.control_dt, self.substeps = timing.control_dt, timing.substeps
             self.delay, self.steer_delay, self.throttle_delay = timing.delay, timing.steer_delay, timing.throttle_delay
-            self._steer_line = BatchDelayLine(timing.steer_steps, num_envs)
-            self._throttle_line = BatchDelayLine(timing.throttle_steps, num_envs)
+            self._line = CommandLine(timing.steer_steps, timing.throttle_steps, num_envs)
             self.delay_choices: np.ndarray | None = None
             self._delay_steps = np.full(num_envs, timing.steer_steps if timing.steer_steps == timing.throttle_steps else -1)
         else:
@@ -132,8 +168,7 @@ class BatchedTrackSim:
             capacity = int(self._choice_steps.max())
             self.delay = self.steer_delay = self.throttle_delay = capacity * PHYSICS_DT
             lags = np.array([delay_steps(d, PHYSICS_DT) for d in cars], dtype=np.int64)
-            self._steer_line = BatchDelayLine(lags, num_envs, capacity=capacity)
-            self._throttle_line = BatchDelayLine(lags, num_envs, capacity=capacity)
+            self._line = CommandLine(lags, lags, num_envs, capacity=capacity)
             self._delay_steps = lags.copy()
         self.randomize_start = bool(randomize_start)
         self.resample_tracks = bool(resample_tracks)
@@ -141,6 +176,9 @@ class BatchedTrackSim:
         """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
         self.physics = PhysicsKernel(plant, self.vehicle, PHYSICS_DT, compiled=compiled)
         """The physics of every car over a control period (`mpc_gym.kernels`, generated from the vehicle model)."""
+        fused = StepKernel(plant, self.vehicle, PHYSICS_DT) if compiled and self._pool._kernel is not None else None
+        self._step_kernel = fused if fused is not None and fused.available else None
+        """Physics, projection, widths and waypoints in one compiled call (None: the kernels one by one, or NumPy)."""
         # With per-car delays the contract carries the largest one; `delays` holds each car's.
         self.task = TaskSpec(plant=plant, vehicle=self.vehicle, control_dt=self.control_dt,
                              steer_delay=self.steer_delay, throttle_delay=self.throttle_delay,
@@ -253,8 +291,7 @@ class BatchedTrackSim:
         if self.delay_choices is not None:
             lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
             self._delay_steps[idx] = lags
-            self._steer_line.set_steps(lags, idx)
-            self._throttle_line.set_steps(lags, idx)
+            self._line.set_steps(lags, idx)
         x0, y0, heading0 = self._pool.position(cars, s0, n0)
         # Every step makes a new state array (observations hold copies), so writing in place is safe.
         state = self._state
@@ -262,8 +299,7 @@ class BatchedTrackSim:
         state[4:, idx] = 0.0
         # The start is on the line's normal at s0: its projection is known exactly.
         self.s[idx], self.cte[idx], self.track_heading[idx] = s0, n0, heading0
-        self._steer_line.reset(idx)
-        self._throttle_line.reset(idx)
+        self._line.reset(idx)
         self.command[idx] = 0.0
         self.applied[idx] = 0.0
         self.time[idx] = 0.0
@@ -286,30 +322,31 @@ class BatchedTrackSim:
         a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip for finite values, without its wrapper
         delta_cmd = a - self.command
         self.command = a
-        steers = self._steer_line.feed(a[:, 0], self.substeps)
-        throttles = self._throttle_line.feed(a[:, 1], self.substeps)
-        self._set_state(self.physics(self._state, steers, throttles))
-        state = self.state
+        commands = self._line.feed(a, self.substeps)
+        steers, throttles = commands[:, :self.num_envs], commands[:, self.num_envs:]
         applied = np.empty((self.num_envs, 2))
         applied[:, 0], applied[:, 1] = steers[-1], throttles[-1]
         self.applied = applied
-
+        s_prev = self.s
+        if self._step_kernel is not None:
+            view = self._fused_step(commands, s_prev)
+        else:
+            self._set_state(self.physics(self._state, steers, throttles))
+            # Guess where the car went along the line: Newton then converges in one or two steps.
+            self.s, self.cte, self.track_heading = self._pool.project(self._cars, self._state[:2],
+                                                                      s_prev + self._state[3] * self.control_dt)
+            view = self._pool.view(self._cars)  # one width lookup per step for the off-track test and the edge margin
         t_prev = self.time
         self.time = t_prev + self.control_dt
-        s_prev = self.s
-        # Guess where the car went along the line: Newton then converges in one or two steps.
-        self.s, self.cte, self.track_heading = self._pool.project(self._cars, self._state[:2],
-                                                                  s_prev + state[3] * self.control_dt)
         ds = arc_step(s_prev, self.s, self.track_length)
         self.lap_timer.advance(ds, t_prev, self.time)
-
-        view = self._pool.view(self._cars)  # one width lookup per step for the off-track test and the edge margin
         off_track = is_off_track(view, self.s, self.cte)
         rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
         reward = sum(rewards.values())
         terminated = off_track
         truncated = episode_truncated(self.lap_timer.laps, self.laps, self.time, self.max_time)
-        return self.observation(), reward, terminated, truncated, self.info(off_track, rewards, view)
+        obs = self.observation(fresh=self._step_kernel is not None)  # the kernel computed the waypoints
+        return obs, reward, terminated, truncated, self.info(off_track, rewards, view)
 
     def info(self, off_track: np.ndarray | None = None, rewards: dict[str, np.ndarray] | None = None,
              view: Any = None) -> dict[str, np.ndarray]:
@@ -335,15 +372,18 @@ class BatchedTrackSim:
             **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
         }
 
-    def observation(self, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def observation(self, rows: np.ndarray | None = None, *, fresh: bool = False) -> dict[str, np.ndarray]:
         """The single env's observation dictionary with a leading batch axis.
 
         With ``rows`` (indices), only those cars' waypoints are recomputed and the others are
         taken from the last observation: a reset of a few cars then costs a few cars' work.
+        ``fresh``: the last waypoints were computed at the current s (by the step kernel) and are used as they are.
         """
         st = self.state
         count, spacing = self.waypoint_count, self.waypoint_spacing
-        if rows is None or self._last_waypoints is None:
+        if fresh:
+            waypoints = self._last_waypoints
+        elif rows is None or self._last_waypoints is None:
             waypoints = self._pool.waypoints_ahead(self._cars, self.s, count, spacing)
         else:
             waypoints = self._last_waypoints.copy()
@@ -385,9 +425,33 @@ class BatchedTrackSim:
         car i's pending commands are its last ``delays[i] / physics_dt`` rows, the older rows
         left-padded with the neutral command (0, 0).
         """
-        return np.stack([self._steer_line.pending, self._throttle_line.pending], axis=2)
+        pending = self._line.pending
+        return np.stack([pending[:self.num_envs], pending[self.num_envs:]], axis=2)
 
     # Internals ---------------------------------------------------------------------------------
+    def _fused_step(self, commands: np.ndarray, s_prev: np.ndarray) -> Any:
+        """Physics, projection, widths and waypoints of the step in one compiled call (`StepKernel`); sets
+        the state, s, cte, track heading and the step's waypoints, returns the widths' view for the rules."""
+        pool, kernel = self._pool, self._pool._kernel
+        cars = self._cars.table
+        bad, state, proj, widths, waypoints = self._step_kernel(
+            self._state, commands, kernel._address(pool.coef), kernel._address(cars),
+            kernel._address(pool.width_table), not pool.constant_widths, s_prev, self.control_dt,
+            PROJECT_ITERATIONS, self.waypoint_count, self.waypoint_spacing)
+        if bad < 0:
+            raise ValueError("cannot project non-finite points onto the track")
+        self._set_state(state)
+        self.s, self.cte, self.track_heading = proj[0], proj[1], proj[2]
+        if bad > 0:  # a car far from its guess (off the road, a shortcut): the global search, then the rest
+            pool.project_globally(self._cars, state[:2], proj[3] != 0.0, proj[0], proj[1], proj[2])
+            self._last_waypoints = pool.waypoints_ahead(self._cars, self.s, self.waypoint_count,
+                                                        self.waypoint_spacing)
+            return pool.view(self._cars)
+        self._last_waypoints = waypoints
+        if pool.constant_widths:
+            return pool.view(self._cars)
+        return pool.view(self._cars, self.s, (widths[0], widths[1]))
+
     def _split(self, rows: np.ndarray) -> list[tuple[Track, Any]]:
         """(track, selector into ``rows``) for each track the cars ``rows`` drive on."""
         if len(self.tracks) == 1:

@@ -26,7 +26,7 @@ CAR_COLUMNS = ("track", "offset", "m", "ds", "inv_ds", "length", "clearance", "m
                "width_right", "w_offset", "w_count")
 """The columns of `mpc_gym.track.pool.CarTables.table`, in order (the compiled loops read them by position)."""
 
-__all__ = ["TrackKernel"]
+__all__ = ["TrackKernel", "track_source"]
 
 COLUMNS = 14
 """Rows of a `Track`'s ``_coef_t`` (x0..x3, y0..y3, 2 x2, 2 y2, 3 x3, 3 y3, 6 x3, 6 y3)."""
@@ -52,7 +52,9 @@ def _casadi_math() -> SimpleNamespace:
                            any_of=lambda *masks: functools.reduce(ca.logic_or, masks))
 
 
-def _source() -> str:
+@functools.lru_cache(maxsize=None)
+def track_source() -> str:
+    """C of the ``waypoints``, ``widths`` and ``project`` loops (also compiled into `mpc_gym.kernels.StepKernel`)."""
     import casadi as ca
 
     ops = _casadi_math()
@@ -206,7 +208,7 @@ class TrackKernel:
 
     def __init__(self) -> None:
         if TrackKernel._mode is None:
-            TrackKernel._lib, TrackKernel._mode = build(_source(), "track_pool", "the track kernel",
+            TrackKernel._lib, TrackKernel._mode = build(track_source(), "track_pool", "the track kernel",
                                                         "the NumPy track queries")
             if TrackKernel._lib is not None:
                 p, i64, d = ctypes.c_void_p, ctypes.c_longlong, ctypes.c_double

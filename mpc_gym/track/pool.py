@@ -23,7 +23,10 @@ import numpy as np
 from .kernel import CAR_COLUMNS, COLUMNS, ROW, TrackKernel
 from .spline import SegmentRows, Track, cubic_frames, cubic_points, interp_linear, needs_global_search, newton_many
 
-__all__ = ["TrackPool", "CarTables", "CarsOnPool", "CAR_COLUMNS"]
+__all__ = ["TrackPool", "CarTables", "CarsOnPool", "CAR_COLUMNS", "PROJECT_ITERATIONS"]
+
+PROJECT_ITERATIONS = 4
+"""Newton iterations of a warm-started projection before a point falls back to the global search."""
 
 
 class CarTables:
@@ -194,17 +197,23 @@ class TrackPool:
             length = cars.length
             s0 = np.mod(s_guess, length)
             s, n, head, step = newton_many(self.coef_t, xy[0], xy[1], s0, cars.inv_ds, cars.ds, cars.m, cars.offset,
-                                           length, 4)
+                                           length, PROJECT_ITERATIONS)
             bad = needs_global_search(step, n, np.abs(s - s0), length, cars.clearance, cars.max_move)
         else:
-            s, n, head, bad = self._kernel.project(self.coef, cars.table, xy, s_guess, 4)
+            s, n, head, bad = self._kernel.project(self.coef, cars.table, xy, s_guess, PROJECT_ITERATIONS)
         if bad.any():
-            k = np.flatnonzero(bad)
-            on = cars.track[k]
-            for t in np.unique(on):
-                sel = k[on == t]
-                s[sel], n[sel], head[sel] = self.tracks[t]._project_many_global(xy[0, sel], xy[1, sel])
+            self.project_globally(cars, xy, bad, s, n, head)
         return s, n, head
+
+    def project_globally(self, cars: CarTables, xy: np.ndarray, bad: np.ndarray, s: np.ndarray, n: np.ndarray,
+                         head: np.ndarray) -> None:
+        """Redo the projection of the points ``bad`` (bool, the cars' count) by each track's global search,
+        writing their s, n, heading (m, m, rad) into ``s``, ``n``, ``head`` (the warm start's results)."""
+        k = np.flatnonzero(bad)
+        on = cars.track[k]
+        for t in np.unique(on):
+            sel = k[on == t]
+            s[sel], n[sel], head[sel] = self.tracks[t]._project_many_global(xy[0, sel], xy[1, sel])
 
     def widths(self, cars: CarTables, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Left and right widths (m) at arc lengths ``s`` (m) of the cars' tracks."""
@@ -227,9 +236,11 @@ class TrackPool:
         left, right = self.widths(cars, s)
         return np.minimum(left, right)
 
-    def view(self, cars: CarTables) -> "CarsOnPool":
-        """The cars' tracks behind `Track`'s width methods (for `mpc_gym.env.is_off_track` and friends)."""
-        return CarsOnPool(self, cars)
+    def view(self, cars: CarTables, s: np.ndarray | None = None,
+             widths: tuple[np.ndarray, np.ndarray] | None = None) -> "CarsOnPool":
+        """The cars' tracks behind `Track`'s width methods (for `mpc_gym.env.is_off_track` and friends);
+        ``widths`` (left, right, m), when given, are the widths at ``s`` already computed (by the step kernel)."""
+        return CarsOnPool(self, cars, s, widths)
 
 
 class CarsOnPool:
@@ -238,10 +249,12 @@ class CarsOnPool:
     Both widths come from one lookup; asking for the other side at the same ``s`` reuses it.
     """
 
-    def __init__(self, pool: TrackPool, cars: CarTables) -> None:
+    def __init__(self, pool: TrackPool, cars: CarTables, s: np.ndarray | None = None,
+                 widths: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.pool, self.cars = pool, cars
-        self._s: np.ndarray | None = None
-        self._widths: tuple[np.ndarray, np.ndarray] = (cars.width_left, cars.width_right)
+        self._s: np.ndarray | None = s if widths is not None else None
+        self._widths: tuple[np.ndarray, np.ndarray] = widths if widths is not None else (cars.width_left,
+                                                                                          cars.width_right)
 
     def _at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if s is not self._s:
