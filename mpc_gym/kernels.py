@@ -155,9 +155,9 @@ def _step_source(plant: str, p: VehicleParams, dt: float) -> str:
 {track_source()}
 /* One control period of every car, the numeric part of mpc_gym.vector.BatchedTrackSim.step: the physics
    substeps on a copy of state_in (d, n) into state, the projection of the new positions warm-started at
-   s_prev + speed * control_dt (proj (11, n) as `project`'s out), then, when no car needs a global search,
-   the widths (2, n; skipped when want_widths is 0) and the waypoints (n, count, 2) at the new s.
-   Returns `project`'s count of points to redo globally (widths and waypoints then not computed), or -1. */
+   s_prev + speed * control_dt (proj (11, n) as `project`'s out), then the widths (2, n; skipped when
+   want_widths is 0) and the waypoints (n, count, 2) at the new s. Returns `project`'s count of points to
+   redo globally (their widths and waypoints are to be redone too), or -1 (nothing after the physics done). */
 i64 sim_step(i64 n, i64 d, i64 substeps, const double* restrict state_in, double* restrict state,
              const double* steer, i64 steer_k, i64 steer_i, const double* throttle, i64 throttle_k, i64 throttle_i,
              const double* restrict coef, const double* restrict cars, const double* restrict wtable,
@@ -168,7 +168,7 @@ i64 sim_step(i64 n, i64 d, i64 substeps, const double* restrict state_in, double
     physics(n, substeps, state, steer, steer_k, steer_i, throttle, throttle_k, throttle_i);
     for (i64 i = 0; i < n; ++i) guess[i] = s_prev[i] + state[3 * n + i] * control_dt;  /* component 3: speed */
     const i64 bad = project(n, coef, cars, state, guess, max_iter, proj);
-    if (bad != 0) return bad;
+    if (bad < 0) return bad;
     if (want_widths) widths(n, wtable, cars, proj, width_out);
     waypoints(n, count, spacing, coef, cars, proj, wp);
     return 0;
@@ -212,7 +212,7 @@ class StepKernel:
         (n, count, 2)) after ``len(commands)`` physics steps with the normalised commands ``commands``
         (substeps, 2 n): steering of car i in column i, throttle in column n + i (`mpc_gym.vector.CommandLine`). ``coef``, ``cars``, ``wtable`` are addresses
         (C-contiguous float64 tables kept alive by the caller). ``bad`` > 0: that many points need a
-        global search and the widths and waypoints are not filled; -1: a position is not finite.
+        global search (their widths and waypoints are to be redone after it); -1: a position is not finite.
 
         The outputs are views of one new block, so an observation may hold them after the next step.
         """

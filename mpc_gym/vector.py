@@ -442,11 +442,13 @@ class BatchedTrackSim:
             raise ValueError("cannot project non-finite points onto the track")
         self._set_state(state)
         self.s, self.cte, self.track_heading = proj[0], proj[1], proj[2]
-        if bad > 0:  # a car far from its guess (off the road, a shortcut): the global search, then the rest
+        if bad > 0:  # cars far from their guess (off the road, a shortcut): the global search, then their rest
+            rows = np.flatnonzero(proj[3])
             pool.project_globally(self._cars, state[:2], proj[3] != 0.0, proj[0], proj[1], proj[2])
-            self._last_waypoints = pool.waypoints_ahead(self._cars, self.s, self.waypoint_count,
-                                                        self.waypoint_spacing)
-            return pool.view(self._cars)
+            cars = self._cars.subset(rows)
+            waypoints[rows] = pool.waypoints_ahead(cars, self.s[rows], self.waypoint_count, self.waypoint_spacing)
+            if not pool.constant_widths:
+                widths[0, rows], widths[1, rows] = pool.widths(cars, self.s[rows])
         self._last_waypoints = waypoints
         if pool.constant_widths:
             return pool.view(self._cars)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..codegen import build, c_statements
-from .spline import NEWTON_STOP, cubic_xy, interp_linear, lateral_offset, needs_global_search, newton_update
+from .spline import NEWTON_STOP, cubic_frame, cubic_xy, interp_linear, lateral_offset, needs_global_search, newton_update
 
 CAR_COLUMNS = ("track", "offset", "m", "ds", "inv_ds", "length", "clearance", "max_move", "width_left",
                "width_right", "w_offset", "w_count")
@@ -62,6 +62,7 @@ def track_source() -> str:
     cs = [c[j] for j in range(COLUMNS)]
     newton = ca.Function("newton", [c, t, x, y], [ca.vertcat(*newton_update(cs, t, x, y, ops))])
     point = ca.Function("point", [c, t], [ca.vertcat(*cubic_xy(cs, t))])
+    frame = ca.Function("frame", [c, t], [ca.vertcat(*cubic_frame(cs, t))])
     e = ca.SX.sym("e", 5)
     offset = ca.Function("offset", [e], [lateral_offset(e[0], e[1], e[2], e[3], e[4], ops)])
     g = ca.SX.sym("g", 6)
@@ -69,6 +70,8 @@ def track_source() -> str:
     coefs = [f"c{j}" for j in range(COLUMNS)]
     newton_c = _block(newton, [coefs, ["t"], ["xi"], ["yi"]], [f"o{j}" for j in range(6)], " " * 12)
     point_c = _block(point, [coefs, ["t"]], ["px", "py"], " " * 12)
+    frame_c = _block(frame, [coefs, ["t"]], ["out[i]", "out[n + i]", "out[2 * n + i]", "out[3 * n + i]"], " " * 8)
+    load12 = "\n".join(f"        const double c{j} = row[{j}];" for j in range(12))
     offset_c = _block(offset, [["ex[i]", "ey[i]", "dx[i]", "dy[i]", "tt[i]"]], ["n_out[i]"], " " * 8)
     col = {name: k for k, name in enumerate(CAR_COLUMNS)}
     trust_c = _block(trust, [["step[i]", "n_out[i]", "moved", "L", f"c[{col['clearance']}]", f"c[{col['max_move']}]"]],
@@ -118,6 +121,18 @@ void waypoints(i64 n, i64 count, double spacing, const double* restrict coef, co
             out[2 * (i * count + k)] = px;
             out[2 * (i * count + k) + 1] = py;
         }}
+    }}
+}}
+
+/* Centre-line point and derivative d/ds at s[i] of each car's track: out (4, n) x, y, dx, dy
+   (mpc_gym.track.spline.cubic_frames). */
+void frames(i64 n, const double* restrict coef, const double* restrict cars, const double* restrict s,
+            double* restrict out) {{
+    for (i64 i = 0; i < n; ++i) {{
+        double t;
+        const double* row = segment(coef, cars + {_CAR} * i, s[i], &t);
+{load12}
+{frame_c}
     }}
 }}
 
@@ -218,6 +233,8 @@ class TrackKernel:
                 TrackKernel._lib.project.restype = i64
                 TrackKernel._lib.widths.argtypes = [i64, p, p, p, p]
                 TrackKernel._lib.widths.restype = None
+                TrackKernel._lib.frames.argtypes = [i64, p, p, p, p]
+                TrackKernel._lib.frames.restype = None
         self.mode: str = TrackKernel._mode
         """"simd" or "scalar" (compiled), "numpy" (no compiler: not available)."""
         self.available = TrackKernel._lib is not None
@@ -257,6 +274,14 @@ class TrackKernel:
             raise ValueError("cannot project non-finite points onto the track")
         return out[0], out[1], out[2], out[3] != 0.0
 
+
+    def frames(self, coef: np.ndarray, cars: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """(4, K) centre-line x, y (m) and d/ds at ``s`` (m) on each car's track (``coef``, ``cars`` as in
+        `waypoints`): `mpc_gym.track.spline.cubic_frames`."""
+        out = np.empty((4, s.shape[0]))
+        s, cars = _c_array(s), _c_array(cars)
+        self._lib.frames(s.shape[0], self._address(coef), cars.ctypes.data, s.ctypes.data, out.ctypes.data)
+        return out
 
     def widths(self, table: np.ndarray, cars: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`TrackPool.widths` (``table``: `TrackPool.width_table`, ``cars`` as in `waypoints`): (left, right), m."""

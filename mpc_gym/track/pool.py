@@ -183,7 +183,10 @@ class TrackPool:
 
     def position(self, cars: CarTables, s: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Point at arc length ``s`` offset ``n`` m to the left, and the heading there: (x, y, heading)."""
-        px, py, dx, dy = cubic_frames(self.coef_t, s, cars.inv_ds, cars.ds, cars.m, cars.offset)
+        if self._kernel is not None:
+            px, py, dx, dy = self._kernel.frames(self.coef, cars.table, s)
+        else:
+            px, py, dx, dy = cubic_frames(self.coef_t, s, cars.inv_ds, cars.ds, cars.m, cars.offset)
         k = n / np.hypot(dx, dy)
         return px - k * dy, py + k * dx, np.arctan2(dy, dx)
 

@@ -569,7 +569,15 @@ def cubic_frames(coef_t: np.ndarray, s: np.ndarray, inv_ds: float | np.ndarray, 
                  m: int | np.ndarray, offset: int | np.ndarray = 0) -> tuple[np.ndarray, ...]:
     """Centre-line point and derivative d/ds at ``s``: (x, y, dx, dy), m and dimensionless."""
     i, t = segments(s, inv_ds, ds, m, offset)
-    x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5 = gather(coef_t, i, 12)
+    return cubic_frame(gather(coef_t, i, 12), t)
+
+
+def cubic_frame(c: Sequence[Any], t: Any) -> tuple[Any, Any, Any, Any]:
+    """Point (m) and derivative d/ds of the segment cubics ``c`` (the first 12 columns) at local offset ``t`` (m).
+
+    Plain arithmetic: arrays (the NumPy path) or CasADi symbols (`mpc_gym.track.kernel`'s C).
+    """
+    x0, x1, x2, x3, y0, y1, y2, y3, x4, y4, x5, y5 = c[:12]
     return (((x3 * t + x2) * t + x1) * t + x0, ((y3 * t + y2) * t + y1) * t + y0,
             (x5 * t + x4) * t + x1, (y5 * t + y4) * t + y1)
 
