@@ -171,7 +171,7 @@ i64 sim_step(i64 n, i64 d, i64 substeps, const double* restrict state_in, double
     if (bad < 0) return bad;
     if (want_widths) widths(n, wtable, cars, proj, width_out);
     waypoints(n, count, spacing, coef, cars, proj, wp);
-    return 0;
+    return bad;
 }}
 """
 

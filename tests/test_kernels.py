@@ -149,6 +149,7 @@ def test_compiled_and_numpy_simulations_agree_on_a_mixed_pool():
                               delay_choices=[0.0, 0.1, 0.2])
         # the two sides really are the two paths (a failed build would compare NumPy with NumPy)
         assert (sim.physics.mode != "numpy") == compiled and (sim._pool._kernel is not None) == compiled
+        assert (sim._step_kernel is not None) == compiled
         obs, out = sim.reset(), []
         for k in range(150):
             actions = np.column_stack([0.3 * np.sin(0.1 * k + np.arange(40)), np.full(40, 0.6)])
@@ -162,6 +163,26 @@ def test_compiled_and_numpy_simulations_agree_on_a_mixed_pool():
 
     for a, b in zip(run(True), run(False)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@needs_cc
+def test_step_kernel_redoes_only_the_cars_it_could_not_project():
+    """Cars moved far off the road need the global search: the one-call step then fixes just those cars'
+    projection, widths and waypoints, and every car's observation and info are the NumPy path's."""
+    sims = [BatchedTrackSim(12, ["Austin", "lakeside"], plant="dynamic", seed=5, compiled=c) for c in (True, False)]
+    assert sims[0]._step_kernel is not None and sims[1]._step_kernel is None
+    for sim in sims:
+        sim.reset()
+        sim._state[0, [2, 7]] += 2000.0  # teleported: far from the warm start's guess and off the road
+    actions = np.tile([0.1, 0.4], (12, 1))
+    (obs_a, rew_a, term_a, _, info_a), (obs_b, rew_b, term_b, _, info_b) = (sim.step(actions) for sim in sims)
+    assert term_a[[2, 7]].all() and not term_a[[0, 1, 3]].any()
+    np.testing.assert_array_equal(term_a, term_b)
+    for key in obs_a:
+        np.testing.assert_allclose(obs_a[key], obs_b[key], rtol=0, atol=1e-9, err_msg=key)
+    for key in info_a:
+        np.testing.assert_allclose(info_a[key], info_b[key], rtol=0, atol=1e-9, err_msg=key)
+    np.testing.assert_allclose(rew_a, rew_b, rtol=0, atol=1e-9)
 
 
 def test_without_a_compiler_everything_runs_in_numpy(monkeypatch):

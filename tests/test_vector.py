@@ -120,6 +120,25 @@ def test_per_car_delays_match_single_envs_with_those_delays():
     assert drive_side_by_side(sim, singles, 150, same_pending).all()
 
 
+def test_separate_steering_and_throttle_delays_match_single_envs():
+    """Both channels ride one delay line (`CommandLine`); with unequal lags it keeps each channel's own."""
+    sim = BatchedTrackSim(2, "lakeside", plant="kinematic", delay=0.1, steer_delay=0.05, throttle_delay=0.15,
+                          randomize_start=False)
+    singles = [TrackFollowEnv("lakeside", plant="kinematic", delay=0.1, steer_delay=0.05, throttle_delay=0.15)
+               for _ in range(2)]
+    starts = {k: v[:2] for k, v in STARTS.items()}
+    obs_b = sim.reset(options=starts)
+    [env.reset(options={k: float(v[i]) for k, v in starts.items()}) for i, env in enumerate(singles)]
+    for k in range(40):
+        actions = follow(obs_b, k)
+        obs_b, *_ = sim.step(actions)
+        for i, env in enumerate(singles):
+            obs_s, *_ = env.step(actions[i])
+            np.testing.assert_allclose(obs_b["pose"][i], obs_s["pose"], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(obs_b["steering"][i], obs_s["steering"], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(obs_b["throttle"][i], obs_s["throttle"], rtol=0, atol=1e-12)
+
+
 def test_delay_choices_are_drawn_per_car_at_reset():
     sim = BatchedTrackSim(64, "circle", delay_choices=[0.0, 0.1, 0.3], seed=3)
     sim.reset()
