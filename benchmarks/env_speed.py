@@ -168,7 +168,9 @@ def main(argv: list[str] | None = None) -> dict[str, tuple[float, float]]:
     args = parser.parse_args(argv)
     before = None if args.before.lower() == "none" else args.before
     sim = vector.BatchedTrackSim(1, "lakeside")
-    print(f"physics kernel: {sim.physics.mode}; {args.repeats} windows of {args.seconds:g} s per figure, in turns")
+    fused = "one compiled call per step" if getattr(sim, "_step_kernel", None) is not None else "kernels one by one"
+    print(f"physics kernel: {sim.physics.mode} ({fused}); {args.repeats} windows of {args.seconds:g} s per figure, "
+          "in turns")
     rates = batched_figures(args.seconds, args.repeats, before)
     for clock, col in (("wall clock", 0), ("CPU time", 1)):
         print(f"\n{'batched, dynamic (per ' + clock + ')':36s} {'now':>11s} {'before':>11s} {'now/before':>11s}")

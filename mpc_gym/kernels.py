@@ -1,5 +1,9 @@
 """The batched simulation's physics as one compiled loop, generated from `mpc_gym.vehicle`.
 
+`StepKernel` compiles it together with the track queries of `mpc_gym.track.kernel` into one entry
+point, ``sim_step``: a whole control period's numbers (physics, projection, widths, waypoints) in
+one call from Python.
+
 `PhysicsKernel` advances ``n`` cars by ``substeps`` physics steps in one call. Its C is not
 written by hand: the plant's step function (`mpc_gym.vehicle.PLANTS`, the very function the
 single env runs in floats and the MPC differentiates) is evaluated once on CasADi symbols, and

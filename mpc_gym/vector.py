@@ -6,13 +6,15 @@
 Cars may drive different tracks (a pool); a car draws a new track from the pool at each reset
 when ``resample_tracks`` is on.
 
-Where the time goes, and why it does not grow with the pool: a control period's physics steps
-run as one compiled loop generated from the vehicle model (`mpc_gym.kernels.PhysicsKernel`), and
-every track's spline tables are stacked in one `mpc_gym.track.pool.TrackPool` (one row of track
-constants per car, `CarTables`), whose waypoint, projection and width queries are compiled loops
-generated from `mpc_gym.track.spline`'s functions. A step is then a few dozen array operations
-whatever the number of tracks; a reset of a few cars costs a few cars' work. ``compiled=False``
-(or no C compiler) runs the same functions in NumPy, equal to rounding.
+Where the time goes, and why it does not grow with the pool: every track's spline tables are
+stacked in one `mpc_gym.track.pool.TrackPool` (one row of track constants per car, `CarTables`),
+and the numeric part of a step (a control period's physics substeps, generated from the vehicle
+model; the projection, widths and waypoints, generated from `mpc_gym.track.spline`'s functions) is
+one compiled call, `mpc_gym.kernels.StepKernel`, writing one new block of outputs. Both channels'
+delay lines are one `CommandLine`. What remains in Python is a few dozen array operations per step
+(action checks, lap timing, the episode rules, rewards, the info dictionary) whatever the number of
+tracks, and a reset of a few cars costs a few cars' work (positions from a compiled loop too). At
+a few hundred cars those array operations, not the arithmetic, are most of a step's time. ``compiled=False`` (or no C compiler) runs the same functions in NumPy, equal to rounding.
 
 The actuation delay is one value for every car or per car: ``delay`` may be a sequence of
 ``num_envs`` values, and with ``delay_choices`` each car draws its delay from those values (from
