@@ -194,8 +194,7 @@ def compile_library(source: str, name: str, flags: Sequence[str], libs: Sequence
         data = source.encode()
         (work / f"{name}.c").write_bytes(data)
         source_sha = _sha256(data)
-        # The name too: one source built under two names must not share an entry (its files are named).
-        key = _sha256("\0".join([name, source_sha, *flags, *libs, _toolchain(cc)]).encode())[:32]
+        key = _sha256("\0".join([source_sha, *flags, *libs, _toolchain(cc)]).encode())[:32]
         entry = base / key if base is not None else None
         lib = _verified_library(entry, name, source_sha) if entry is not None else None
         if lib is not None:
