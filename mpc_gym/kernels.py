@@ -215,8 +215,9 @@ class StepKernel:
         """(bad, new state (d, n), projection (11, n): s, n, heading, bad, ..., widths (2, n), waypoints
         (n, count, 2)) after ``len(commands)`` physics steps with the normalised commands ``commands``
         (substeps, 2 n): steering of car i in column i, throttle in column n + i (`mpc_gym.vector.CommandLine`).
-        ``coef``, ``cars``, ``wtable`` are addresses (C-contiguous float64 tables kept alive by the caller). ``bad`` > 0: that many points need a
-        global search (their widths and waypoints are to be redone after it); -1: a position is not finite.
+        ``coef``, ``cars``, ``wtable`` are addresses (C-contiguous float64 tables kept alive by the caller).
+        ``bad`` > 0: that many points need a global search (their widths and waypoints are to be redone
+        after it); -1: a position is not finite.
 
         The outputs are views of one new block, so an observation may hold them after the next step.
         """

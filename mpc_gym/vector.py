@@ -14,7 +14,8 @@ one compiled call, `mpc_gym.kernels.StepKernel`, writing one new block of output
 delay lines are one `CommandLine`. What remains in Python is a few dozen array operations per step
 (action checks, lap timing, the episode rules, rewards, the info dictionary) whatever the number of
 tracks, and a reset of a few cars costs a few cars' work (positions from a compiled loop too). At
-a few hundred cars those array operations, not the arithmetic, are most of a step's time. ``compiled=False`` (or no C compiler) runs the same functions in NumPy, equal to rounding.
+a few hundred cars those array operations, not the arithmetic, are most of a step's time.
+``compiled=False`` (or no C compiler) runs the same functions in NumPy, equal to rounding.
 
 The actuation delay is one value for every car or per car: ``delay`` may be a sequence of
 ``num_envs`` values, and with ``delay_choices`` each car draws its delay from those values (from
