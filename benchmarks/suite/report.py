@@ -255,7 +255,7 @@ def summary_paragraph(cells: dict[tuple, Cell], plant: str, delay: float, agents
             wins[min(cand)[1]].append(t)
     if wins:
         ranked = sorted(wins.items(), key=lambda kv: -len(kv[1]))
-        out.append(f"Fastest lap among the agents that finished each track: "
+        out.append("Fastest lap among the agents that finished each track: "
                    + ", ".join(f"{a} on {len(ts)} of {contested}" + (f" ({_names(ts)})" if len(ts) <= 2 else "")
                                for a, ts in ranked) + ".")
     base = baseline_agent(agents)
