@@ -466,11 +466,22 @@ def build_parser() -> argparse.ArgumentParser:
                    "checkpoint RUN/checkpoints/model_<steps>.zip; its config unless --config is given")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config key, e.g. ppo.n_epochs=5 (value parsed as YAML); repeatable")
+    p.add_argument("--seeds", help="train these seeds at once, e.g. 0,1,2, each in OUT/seed<N>, and print a "
+                   "seed table (agents.train_seeds)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="with --seeds: parallel local processes, or Ray tasks (pip install -e \".[cluster]\")")
+    p.add_argument("--ray-address", help="with --backend ray: auto, or the head's HOST:PORT (default: a local Ray)")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
     args = build_parser().parse_args(argv)
+    if args.seeds is not None:
+        from agents.train_seeds import main_seeds
+
+        return main_seeds(args, list(sys.argv[1:] if argv is None else argv))
+    if args.backend != "local" or args.ray_address is not None:
+        raise ValueError("--backend and --ray-address go with --seeds (one run trains in this process)")
     sets = list(args.set)
     for flag, key in (("timesteps", "run.total_timesteps"), ("seed", "run.seed"), ("plant", "run.plant"),
                       ("delay", "run.delay"), ("n_envs", "run.n_envs"), ("vec_env", "run.vec_env")):

@@ -27,7 +27,7 @@ __all__ = ["build_parser", "suite_from_args", "main", "SUITE_OPTIONS"]
 PROG = "run_benchmark.py"
 
 SUITE_OPTIONS = ("quick", "agents", "tracks", "plant", "delays", "laps", "seeds", "sweep_delay", "no_sweep",
-                 "sweep_track", "highway", "no_highway", "gif", "no_gif")
+                 "sweep_track", "highway", "no_highway", "gif", "no_gif", "sweep")
 """Options that define the suite (``--resume`` takes the suite from the folder instead)."""
 
 
@@ -114,6 +114,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help=f"a smoke suite under a minute: {q.laps} lap of {_list(q.tracks)} per agent at "
                                                f"{_list(q.delays)} s")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--sweep", type=Path, default=None, metavar="FILE",
+                   help="a sweep file (YAML: agents, tracks, plants, delays, seeds, laps; see benchmarks/sweeps/) "
+                        "defining the whole suite, instead of the suite options")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where runs execute: local worker processes (default) or Ray tasks, one CPU each "
+                        '(pip install -e ".[cluster]"); without --ray-address a local Ray with --jobs CPUs')
+    p.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
+                   help="the Ray cluster to run on (with --backend ray): auto, or the head's HOST:PORT")
     return p
 
 
@@ -146,8 +154,16 @@ def suite_from_args(args: argparse.Namespace) -> Suite:
     The delay sweep, the highway-env check and the GIF stay in the default suite unless removed
     (``--no-sweep``, ...); with ``--tracks`` or ``--quick`` they run only when asked
     (``--sweep-delay``, ``--highway``, ``--gif``). A :class:`SuiteError` for an unknown agent,
-    contradictory flags or anything :class:`Suite` rejects.
+    contradictory flags or anything :class:`Suite` rejects. ``--sweep FILE`` is the suite alone
+    (:func:`benchmarks.suite.sweeps.load_sweep`).
     """
+    if getattr(args, "sweep", None) is not None:
+        from .sweeps import load_sweep
+
+        others = [g.split()[0] for g in _given(args) if not g.startswith("--sweep ")]
+        if others:
+            raise SuiteError(f"--sweep {args.sweep} defines the suite; leave out {', '.join(others)}")
+        return load_sweep(args.sweep)
     agents = ALL_AGENTS if args.agents is None else args.agents
     unknown = [a for a in agents if a not in ALL_AGENTS and not is_external(a)]
     if unknown:
@@ -240,9 +256,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         jobs = _jobs(args)
+        from .backends import make_backend
+
+        backend = make_backend(args.backend, jobs, args.ray_address, jobs_given=args.jobs is not None)
         suite, out = _plan(args)
         doc = run_suite(suite, out, jobs=jobs, progress=not args.no_progress, command=command,
-                        resume=args.resume is not None, overwrite=args.overwrite)
+                        resume=args.resume is not None, overwrite=args.overwrite, backend=backend)
     except SuiteError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2

@@ -28,6 +28,7 @@ from mpc_gym.task import DEFAULT_DELAY
 
 from .results import (RUN_LOG, SUITE_FILE, RunLog, machine, validate_results, versions, write_csv, write_json,
                       write_text)
+from .backends import LocalBackend
 from .runner import Task, run_tasks
 from .spec import Suite, SuiteError, check_tracks
 
@@ -193,8 +194,9 @@ def write_outputs(document: dict[str, Any], out: Path, plots: bool = True, progr
 
 def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: bool = True,
               command: str | None = None, plots: bool = True, resume: bool = False,
-              overwrite: bool = False) -> dict[str, Any]:
-    """Run ``suite`` on ``jobs`` processes (default: the core count) and write its outputs to ``out``.
+              overwrite: bool = False, backend: Any = None) -> dict[str, Any]:
+    """Run ``suite`` on ``jobs`` processes (default: the core count), or on ``backend`` (a
+    :class:`~benchmarks.suite.backends.Backend`, e.g. Ray), and write its outputs to ``out``.
 
     Checks first (:class:`SuiteError`, nothing started): the tracks, and the folder (see
     :func:`prepare_folder`). With ``resume`` the tasks in ``out``'s run log are not run again.
@@ -231,7 +233,7 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
     pooled = [t for t in todo if t not in external]
     try:
         desc = describe_tasks([t.kind for t in tasks])
-        run_tasks(pooled, jobs, out, progress=progress, on_result=record, done=resumed, desc=desc)
+        run_tasks(pooled, jobs, out, progress=progress, on_result=record, done=resumed, desc=desc, backend=backend)
         if external:
             run_tasks(external, 1, out, progress=progress, on_result=record, done=resumed + len(pooled), desc=desc)
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM through _raise_interrupted
@@ -248,6 +250,7 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
         "vehicle": _vehicle(),
         "environment": {"versions": at_start, **machine(), "load_average_at_start": load_start,
                         "jobs": jobs, "started": started,
+                        "backend": (backend or LocalBackend(jobs)).describe(),
                         "wall_time": wall, "command": command or " ".join(["python"] + sys.argv),
                         "resumed": resumed,
                         "interrupted": signal.Signals(stopped).name if stopped is not None else None},

@@ -228,8 +228,9 @@ Result = dict[str, Any]
 def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = None, progress: bool = True,
               fn: Callable[[Task, str | None], Result] = execute,
               on_result: Callable[[Task, Result], None] | None = None, done: int = 0,
-              desc: str = "benchmark") -> list[Result]:
-    """Execute ``tasks`` with ``fn`` on ``jobs`` worker processes (in this process when ``jobs == 1``).
+              desc: str = "benchmark", backend: Any = None) -> list[Result]:
+    """Execute ``tasks`` with ``fn`` on ``jobs`` worker processes (in this process when ``jobs == 1``),
+    or on ``backend`` (a :class:`~benchmarks.suite.backends.Backend`, e.g. Ray; ``jobs`` unused then).
 
     Returns the results in the order of ``tasks``; the longest tasks are started first.
     ``on_result(task, result)`` is called in this process as each task finishes (the run log);
@@ -253,12 +254,10 @@ def run_tasks(tasks: Iterable[Task], jobs: int, out_dir: str | Path | None = Non
             on_result(items[i], result)
         bar.update(1)
 
+    from .backends import LocalBackend
+
     try:
-        if jobs <= 1:
-            for i in order:
-                finish(i, fn(items[i], out))
-        else:
-            _run_workers(items, order, jobs, out, fn, finish)
+        (backend or LocalBackend(jobs)).run(items, order, out, fn, finish)
     finally:
         bar.close()
     return [r if r is not None else _crashed(t, RuntimeError("not run")) for r, t in zip(results, items)]

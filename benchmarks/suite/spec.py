@@ -132,6 +132,9 @@ class Suite:
     agents: tuple[str, ...]
     tracks: tuple[str, ...]
     plant: str = "dynamic"
+    plants: tuple[str, ...] = ()
+    """Plants of the main grid when there are several (a sweep file's ``plants``); empty: ``plant``
+    alone. The delay sweep runs on ``plant``."""
     delays: tuple[float, ...] = (0.1,)
     laps: int = 3
     seeds: int = 1
@@ -154,8 +157,10 @@ class Suite:
 
     def __post_init__(self) -> None:
         """Check everything that needs no file: a :class:`SuiteError` (a ``ValueError``) names the problem."""
-        if self.plant not in ("dynamic", "kinematic"):
-            raise SuiteError(f"plant must be 'dynamic' or 'kinematic', got {self.plant!r}")
+        for plant in (self.plant, *self.plants):
+            if plant not in ("dynamic", "kinematic"):
+                raise SuiteError(f"plant must be 'dynamic' or 'kinematic', got {plant!r}")
+        _no_duplicates("plant", self.plants, str)
         for what, values in (("agent", self.agents), ("track", self.tracks), ("delay", self.delays)):
             if not values:
                 raise SuiteError(f"at least one {what} is needed")
@@ -192,7 +197,7 @@ class Suite:
         def name(track: str) -> str | None:
             return labels[track] if labels[track] != track_label(track) else None
 
-        out = [RunSpec(a, t, self.plant, float(d), s, self.laps, "main", name(t))
+        out = [RunSpec(a, t, p, float(d), s, self.laps, "main", name(t)) for p in (self.plants or (self.plant,))
                for d in self.delays for t in self.tracks for a in self.agents for s in range(self.seeds)]
         if self.sweep:
             out += [RunSpec(a, sweep_track, self.plant, float(d), s, self.sweep_laps, "sweep", name(sweep_track))
