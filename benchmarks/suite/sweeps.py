@@ -6,12 +6,13 @@
     agents: [mpc, pure_pursuit]  # registered agent names (required)
     tracks: [lakeside, oval]     # track names, random:<seed> or CSV paths (required)
     plants: [dynamic, kinematic] # default [dynamic]
-    delays: [0.1, 0.2]           # actuation delays, s (multiples of 0.01 s); default [0.1]
-    seeds: 2                     # seeds per task, 0..N-1; default 1
-    laps: 3                      # laps per run; default 3
+    delays: [0.1, 0.2]           # actuation delays, s (multiples of 0.01 s)
+    seeds: 2                     # seeds per task, 0..N-1
+    laps: 3                      # laps per run
     scenarios: [...]             # when the run spec has scenarios
 
-A single value stands for a one-item list. The file is read with ``yaml.safe_load`` (no code
+A single value stands for a one-item list; a key left out takes the default suite's value
+(``run_benchmark.py --help`` quotes them). The file is read with ``yaml.safe_load`` (no code
 runs), and checked before any run: an unknown key, a value of the wrong type, an unknown agent or
 track is a :class:`~benchmarks.suite.spec.SuiteError` naming the file and the key. The suite is
 the main grid only: no delay sweep, highway-env check or GIF.
