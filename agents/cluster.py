@@ -60,10 +60,14 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
         return
     if address is not None and num_cpus is not None:
         raise ValueError("a cluster's CPUs are its own: give num_cpus only for a local Ray (no address)")
-    if address is None:
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
-    else:
-        ray.init(address=address, log_to_driver=False)
+    try:
+        if address is None:
+            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    except Exception as exc:  # noqa: BLE001 - Ray raises bare Exceptions and ConnectionErrors here
+        where = f"connect to the Ray cluster at {address}" if address else "start a local Ray"
+        raise RuntimeError(f"could not {where}: {exc} (Ray's logs: /tmp/ray/session_latest/logs)") from exc
     try:
         yield ray
     finally:
