@@ -62,7 +62,9 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
         raise ValueError("a cluster's CPUs are its own: give num_cpus only for a local Ray (no address)")
     try:
         if address is None:
-            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+            # A local Ray serves only this machine: on loopback.
+            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
+                     _node_ip_address="127.0.0.1")
         else:
             ray.init(address=address, log_to_driver=False)
     except Exception as exc:  # noqa: BLE001 - Ray raises bare Exceptions and ConnectionErrors here

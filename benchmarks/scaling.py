@@ -4,8 +4,9 @@
     python benchmarks/scaling.py --workers 1,2,4 --sweep benchmarks/sweeps/delay_robustness.yaml
 
 For each backend and worker count it runs the quick suite's runs (every agent, one lap of circle)
-through :func:`benchmarks.suite.runner.run_tasks` and prints the wall time and runs/s; a local Ray
-is started (and timed) before its runs, so runs/s is the steady state. Ray's overhead per run is
+through :func:`benchmarks.suite.runner.run_tasks` and prints the wall time and runs/s (worker
+processes start, and import the project, inside it, on either backend); a local Ray is started, and
+timed apart, before its runs. Ray's overhead per run is
 measured twice: the wall time of no-op tasks on one CPU (scheduling, the scratch folder, the
 round trip of a record), and the difference between Ray and local at the same worker count.
 Then the wall time of a sweep file on N cores is projected from the measured seconds per
@@ -63,7 +64,6 @@ def measure(workers: list[int], noop_tasks: int = 20) -> dict[str, Any]:
         t0 = time.perf_counter()
         with ray_session(num_cpus=n):
             startup = time.perf_counter() - t0
-            timed(tasks[:1], RayBackend())  # the first task on a fresh Ray also starts its worker process
             wall, failed = timed(tasks, RayBackend())
             if n == 1:
                 noops = [Task("noop", agent=f"n{i}") for i in range(noop_tasks)]
