@@ -27,6 +27,8 @@ from benchmarks.suite.spec import Suite  # noqa: E402
 
 TIMING = ("wall_time", "solve_ms")
 """Record fields that measure time: they differ between any two runs of the same spec."""
+SOLVER_TIMING = ("median_ms", "p99_ms", "max_ms")
+"""The solve times inside a record's ``solver`` summary."""
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -44,7 +46,14 @@ def local_ray():
 
 
 def _untimed(runs: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if k not in TIMING} for r in runs]
+    """The records without what measures the machine rather than the run."""
+    out = []
+    for r in runs:
+        rec = {k: v for k, v in r.items() if k not in TIMING}
+        if isinstance(rec.get("solver"), dict):
+            rec["solver"] = {k: v for k, v in rec["solver"].items() if k not in SOLVER_TIMING}
+        out.append(rec)
+    return out
 
 
 def test_ray_and_local_give_the_same_records(tmp_path):
