@@ -114,9 +114,10 @@ def test_a_worker_that_dies_twice_is_recorded_against_its_run(tmp_path):
     finished = []
     results = run_tasks(items, jobs=2, progress=False, fn=functools.partial(_die, str(tmp_path), 2),
                         backend=RayBackend(), on_result=lambda t, r: finished.append(t.agent))
-    assert results[0]["record"]["error"].startswith(WORKER_DIED)
-    assert results[1]["record"]["error"] is None
-    assert len((tmp_path / "doomed").read_text().split()) == 2
+    assert (results[0]["record"]["error"] or "").startswith(WORKER_DIED), results
+    assert results[1]["record"]["error"] is None, results
+    attempts = (tmp_path / "doomed").read_text().split()
+    assert len(attempts) == 2, attempts
     assert sorted(finished) == ["calm", "doomed"]
 
 
