@@ -89,11 +89,11 @@ def test_resume_on_ray_a_suite_started_locally(tmp_path):
 
 def _die(marker_dir: str, times: int, task: Task, out: str | None) -> dict:
     """A task function: note the attempt in ``marker_dir/<agent>``, kill this worker process on the
-    first ``times`` attempts, then answer."""
+    first ``times`` attempts (never for the agent "calm"), then answer."""
     marker = Path(marker_dir) / task.agent
     with marker.open("a") as fh:
         fh.write(f"{os.getpid()}\n")
-    if len(marker.read_text().splitlines()) <= times:
+    if task.agent != "calm" and len(marker.read_text().splitlines()) <= times:
         os._exit(3)
     return {"kind": task.kind, "record": {"agent": task.agent, "error": None}}
 
@@ -104,6 +104,7 @@ def test_a_killed_worker_is_retried_once(tmp_path):
     results = run_tasks(items, jobs=2, progress=False, fn=functools.partial(_die, str(tmp_path), 1),
                         backend=RayBackend())
     assert [r["record"]["error"] for r in results] == [None, None]
+    assert len((tmp_path / "calm").read_text().split()) == 1
     pids = (tmp_path / "once").read_text().split()
     assert len(pids) == 2 and pids[0] != pids[1]  # two attempts, in two worker processes
 
