@@ -138,6 +138,9 @@ class Suite:
     agents: tuple[str, ...]
     tracks: tuple[str, ...]
     plant: str = "dynamic"
+    plants: tuple[str, ...] = ()
+    """Plants of the main grid when there are several (a sweep file's ``plants``); empty: ``plant``
+    alone. The delay sweep runs on ``plant``."""
     delays: tuple[float, ...] = (0.1,)
     laps: int = 3
     seeds: int = 1
@@ -162,8 +165,10 @@ class Suite:
 
     def __post_init__(self) -> None:
         """Check everything that needs no file: a :class:`SuiteError` (a ``ValueError``) names the problem."""
-        if self.plant not in ("dynamic", "kinematic"):
-            raise SuiteError(f"plant must be 'dynamic' or 'kinematic', got {self.plant!r}")
+        for plant in (self.plant, *self.plants):
+            if plant not in ("dynamic", "kinematic"):
+                raise SuiteError(f"plant must be 'dynamic' or 'kinematic', got {plant!r}")
+        _no_duplicates("plant", self.plants, str)
         for what, values in (("agent", self.agents), ("track", self.tracks), ("delay", self.delays),
                              ("scenario", self.scenarios)):
             if not values:
@@ -205,9 +210,9 @@ class Suite:
         def name(track: str) -> str | None:
             return labels[track] if labels[track] != track_label(track) else None
 
-        out = [RunSpec(a, t, self.plant, float(d), s, self.laps, "main", name(t), scenario=sc)
-               for sc in self.scenarios for d in self.delays for t in self.tracks for a in self.agents
-               for s in range(self.seeds)]
+        out = [RunSpec(a, t, p, float(d), s, self.laps, "main", name(t), scenario=sc)
+               for sc in self.scenarios for p in (self.plants or (self.plant,)) for d in self.delays
+               for t in self.tracks for a in self.agents for s in range(self.seeds)]
         if self.sweep:
             out += [RunSpec(a, sweep_track, self.plant, float(d), s, self.sweep_laps, "sweep", name(sweep_track))
                     for a in self.sweep_agents for d in self.sweep_delays for s in range(self.seeds)]
