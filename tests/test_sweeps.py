@@ -12,7 +12,7 @@ import pytest
 
 from agents.train_seeds import parse_seeds, seed_argv, seed_table, train_seeds
 from benchmarks.suite import cli
-from benchmarks.suite.spec import Suite, SuiteError, default_suite
+from benchmarks.suite.spec import SuiteError, default_suite
 from benchmarks.suite.sweeps import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,13 +65,13 @@ def test_a_bad_sweep_file_names_the_problem(tmp_path, text, says):
     assert says in str(err.value) and str(path) in str(err.value)
 
 
-def test_scenarios_need_a_run_spec_that_has_them(tmp_path):
-    path = _sweep(tmp_path, "agents: [mpc]\ntracks: [circle]\nscenarios: [rain]\n")
-    if "scenarios" in Suite.__dataclass_fields__:
-        assert load_sweep(path).scenarios == ("rain",)
-    else:
-        with pytest.raises(SuiteError, match="scenarios are not supported"):
-            load_sweep(path)
+def test_scenarios_go_into_the_grid_and_unknown_ones_are_refused(tmp_path):
+    path = _sweep(tmp_path, "agents: [mpc]\ntracks: [circle]\nscenarios: [nominal, wet]\n")
+    suite = load_sweep(path)
+    assert suite.scenarios == ("nominal", "wet")
+    assert sorted({r.scenario for r in suite.runs()}) == ["nominal", "wet"]
+    with pytest.raises(SuiteError, match="unknown scenario"):
+        load_sweep(_sweep(tmp_path, "agents: [mpc]\ntracks: [circle]\nscenarios: [rain]\n"))
 
 
 def test_loading_a_sweep_runs_no_code(tmp_path):

@@ -9,7 +9,7 @@
     delays: [0.1, 0.2]           # actuation delays, s (multiples of 0.01 s)
     seeds: 2                     # seeds per task, 0..N-1
     laps: 3                      # laps per run
-    scenarios: [...]             # when the run spec has scenarios
+    scenarios: [nominal, wet]    # robustness scenarios (mpc_gym.scenarios.SCENARIOS), default [nominal]
 
 A single value stands for a one-item list; a key left out takes the default suite's value
 (``run_benchmark.py --help`` quotes them). The file is read with ``yaml.safe_load`` (no code
@@ -20,7 +20,7 @@ the main grid only: no delay sweep, highway-env check or GIF.
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -88,9 +88,6 @@ def load_sweep(path: str | Path) -> Suite:
     name = str(doc.get("name") or path.stem)
     changes: dict[str, Any] = {"name": f"sweep: {name}", "plants": plants if len(plants) > 1 else ()}
     if "scenarios" in doc:
-        if "scenarios" not in {f.name for f in fields(Suite)}:
-            raise SuiteError(f"{path}: scenarios are not supported by this version of the benchmark "
-                             "(its runs have no scenario); remove the key")
         changes["scenarios"] = _strings(path, "scenarios", doc["scenarios"])
     try:
         suite = replace(suite_from_args(args), **changes)
