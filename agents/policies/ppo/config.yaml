@@ -36,7 +36,7 @@ run:
   - Sepang
   - Shanghai
   - Sochi
-  procedural: 8
+  procedural: 32
   refresh_every: 40
   stall_time: 5.0
   balance_tracks: true

@@ -1,5 +1,5 @@
-wall_time_s: 1773.7
-timesteps: 9657344
-steps_per_s: 5444.6
-best_score: 1.4045952801299224
-best_timesteps: 7000064
+wall_time_s: 1762.3
+timesteps: 17000448
+steps_per_s: 9646.9
+best_score: 1.3177319091202933
+best_timesteps: 6000640
