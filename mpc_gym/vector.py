@@ -362,7 +362,8 @@ class BatchedTrackSim:
              view: Any = None) -> dict[str, np.ndarray]:
         """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
         last_lap_time (s, NaN before the first lap), off_track, time (s), edge_margin (m, the car body
-        to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), one ``reward_<term>`` per term.
+        to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), added_delay (s, always 0:
+        the realtime scenario is the single env's), one ``reward_<term>`` per term.
 
         Without ``off_track``/``rewards`` (just after a reset) they are computed from the state as
         the single env's reset info does: no progress and no change of command yet.
@@ -379,6 +380,8 @@ class BatchedTrackSim:
             "speed": self.state[3].copy(), "lap": timer.laps.copy(), "last_lap_time": timer.last_lap_time.copy(),
             "off_track": off_track, "time": self.time.copy(),
             "edge_margin": edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width),
+            # The single env's realtime-scenario delay: the batched simulation never adds compute time.
+            "added_delay": np.zeros(self.num_envs),
             **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
         }
 
