@@ -24,7 +24,7 @@ import statistics
 from collections import defaultdict
 from typing import Any
 
-from .report import _laps, markdown_table
+from .report import _fmt, _laps, markdown_table
 from .scores import Cell, aggregate, order_agents
 
 __all__ = ["RacingCell", "racing_cells", "racing_table", "racing_summary", "racing_section"]
@@ -80,10 +80,6 @@ def racing_cells(runs: list[dict[str, Any]]) -> dict[tuple, RacingCell]:
     return {key: RacingCell(cells[key], rs) for key, rs in groups.items()}
 
 
-def _f(value: float | None, digits: int) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
-
-
 def racing_table(cells: dict[tuple, RacingCell], plant: str, delay: float, agents: list[str],
                  tracks: list[str]) -> str | None:
     """One row per track and agent: best lap, its ratio to both references, track-limit time, min
@@ -94,8 +90,8 @@ def racing_table(cells: dict[tuple, RacingCell], plant: str, delay: float, agent
             c = cells.get((plant, delay, t, a))
             if c is None:
                 continue
-            rows.append([t, a, _f(c.cell.best_lap_time, 2), _f(c.over_centre, 3), _f(c.over_racing, 3),
-                         _f(c.track_limit_time, 1), _f(c.min_edge_margin, 2), _laps(c.cell)])
+            rows.append([t, a, _fmt(c.cell.best_lap_time, 2), _fmt(c.over_centre, 3), _fmt(c.over_racing, 3),
+                         _fmt(c.track_limit_time, 1), _fmt(c.min_edge_margin, 2), _laps(c.cell)])
     if not rows or all(c.track_limit_time is None and c.racing_reference is None for c in cells.values()):
         return None
     header = ["track", "agent", "best lap (s)", "/ centre ref", "/ racing ref", "track-limit time (s)",
@@ -115,9 +111,9 @@ def racing_summary(cells: dict[tuple, RacingCell], plant: str, delay: float, age
         centre = [c.over_centre for c in mine if c.over_centre is not None]
         racing = [c.over_racing for c in mine if c.over_racing is not None]
         limits = [c.track_limit_time for c in mine if c.track_limit_time is not None]
-        rows.append([a, _f(statistics.median(centre) if centre else None, 3),
-                     _f(statistics.median(racing) if racing else None, 3),
-                     f"{sum(c.clean for c in mine)}/{len(mine)}", _f(sum(limits) if limits else None, 1)])
+        rows.append([a, _fmt(statistics.median(centre) if centre else None, 3),
+                     _fmt(statistics.median(racing) if racing else None, 3),
+                     f"{sum(c.clean for c in mine)}/{len(mine)}", _fmt(sum(limits) if limits else None, 1)])
     return markdown_table(["agent", "median / centre ref", "median / racing ref", "clean tracks",
                            "track-limit time, all tracks (s)"], rows, "lrrrr")
 

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
+from .scores import _mean, run_finished
+
 __all__ = ["NOMINAL", "scenario_of", "scenario_runs", "RobustCell", "robustness_cells", "robustness_table",
            "least_degraded", "robustness_section", "plot_robustness", "ROBUSTNESS_PLOT", "ABLATION_VARIANTS",
            "ablation_records", "ablation_table", "main"]
@@ -65,21 +67,12 @@ class RobustCell:
     """Runs that ended with an error."""
 
 
-def _finished(run: dict[str, Any]) -> bool:
-    return run.get("error") is None and not run.get("off_track") and \
-        int(run.get("laps_completed") or 0) >= int(run.get("laps") or 1)
-
-
 def _grid(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     main = [r for r in runs if r.get("kind", "main") == "main"]
     if not main:
         return []
     plant, delay = main[0]["plant"], float(main[0]["delay"])
     return [r for r in main if r["plant"] == plant and float(r["delay"]) == delay]
-
-
-def _mean(values: list[float]) -> float | None:
-    return sum(values) / len(values) if values else None
 
 
 def robustness_cells(runs: list[dict[str, Any]]) -> list[RobustCell]:
@@ -90,7 +83,7 @@ def robustness_cells(runs: list[dict[str, Any]]) -> list[RobustCell]:
         by.setdefault((r["agent"], scenario_of(r), r["track"]), []).append(r)
 
     def summary(rs: list[dict[str, Any]]) -> tuple[bool, float | None, float | None]:
-        done = all(_finished(r) for r in rs)
+        done = all(run_finished(r) for r in rs)
         laps = [r["best_lap_time"] for r in rs if r.get("best_lap_time") is not None]
         ctes = [r["mean_abs_cte"] for r in rs if r.get("mean_abs_cte") is not None]
         return done, _mean(laps), _mean(ctes)
