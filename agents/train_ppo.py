@@ -134,7 +134,7 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             delay=float(run["delay"]), laps=int(run["laps"]), reward_weights=weights,
             delay_choices=run.get("delay_choices"), resample_tracks=not run.get("balance_tracks", False),
             stall_time=run.get("stall_time"), recovery_starts=float(run.get("recovery_starts", 0.0)),
-            **wrapper_kwargs(run),
+            profile_starts=bool(run.get("profile_starts", False)), **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
         if run.get("delay_choices") is not None:
@@ -143,6 +143,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             raise ValueError("run.stall_time (the training stall rule) needs run.vec_env: batched")
         if run.get("recovery_starts", 0.0):
             raise ValueError("run.recovery_starts (slow starts across the road) needs run.vec_env: batched")
+        if run.get("profile_starts", False):
+            raise ValueError("run.profile_starts (start speeds up to the reference lap's) needs run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]

@@ -59,7 +59,8 @@ def edge_margin(track: Track, s: float | np.ndarray, n: float | np.ndarray,
 
 
 def random_starts(rng: np.random.Generator, length: np.ndarray, half_width: Callable[[np.ndarray], np.ndarray],
-                  recovery_share: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  recovery_share: float = 0.0, speed_cap: Callable[[np.ndarray], np.ndarray] | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Draw random starts for ``len(length)`` cars: (s m, n m, heading rad relative to the track, speed m/s).
 
     Anywhere along the track (``length`` m per car), within a third of the half width at ``s``
@@ -69,13 +70,22 @@ def random_starts(rng: np.random.Generator, length: np.ndarray, half_width: Call
     +-`RECOVERY_HEADING`, speed in [0, `RECOVERY_SPEED`) -- the states a learner reaches after
     braking hard near an edge, and must learn to drive away from. With 0 the draws (and the
     generator's stream) are exactly those without the argument.
+
+    ``speed_cap(s)`` (m/s per car, e.g. the reference lap's speed at ``s``,
+    `mpc_gym.reference.speed_profile`) replaces the default speed draw by a uniform share of it,
+    ``U(0, 1) * speed_cap(s)``: starts over the whole speed range the car can hold there, so a
+    learner meets high speeds (and the braking they need) before it can reach them itself.
+    Recovery starts keep their own slow draw.
     """
     k = length.shape[0]
     s = rng.uniform(0.0, 1.0, k) * length
     road = half_width(s)
     n = rng.uniform(-1.0, 1.0, k) * road / 3.0
     heading = rng.uniform(-START_HEADING, START_HEADING, k)
-    speed = rng.uniform(0.0, START_SPEED, k)
+    if speed_cap is None:
+        speed = rng.uniform(0.0, START_SPEED, k)
+    else:
+        speed = rng.uniform(0.0, 1.0, k) * speed_cap(s)
     if recovery_share > 0.0:
         wide = rng.uniform(0.0, 1.0, k) < recovery_share
         m = int(wide.sum())

@@ -98,7 +98,9 @@ class BatchedTrackSim:
     car starts on ``tracks[i % len(tracks)]``), ``randomize_start`` draws start states as the
     single env's ``reset(options={"randomize": True})`` does, and ``recovery_starts`` (a share in
     [0, 1]) makes that share of them slow starts anywhere across the road
-    (`mpc_gym.env.random_starts`: training a policy to drive away from an edge). Arguments are checked as the single
+    (`mpc_gym.env.random_starts`: training a policy to drive away from an edge); ``profile_starts`` draws each random
+    start's speed as a uniform share of the reference lap's speed at its place (`mpc_gym.reference.speed_profile`
+    of that track, computed once per track) instead of from [0, 20) m/s. Arguments are checked as the single
     env's are (numbers are numbers, the control period and every delay, per-car and
     ``delay_choices`` included, fit in the shortest car's episode). ``compiled=False`` runs the
     physics in NumPy instead of the compiled kernel (`mpc_gym.kernels.PhysicsKernel`; the same
@@ -126,6 +128,7 @@ class BatchedTrackSim:
         seed: int | None = None,
         delay_choices: Sequence[float] | None = None,
         recovery_starts: float = 0.0,
+        profile_starts: bool = False,
         compiled: bool = True,
     ) -> None:
         self.num_envs = whole_number(num_envs, "num_envs", 1)
@@ -181,6 +184,11 @@ class BatchedTrackSim:
         if not 0.0 <= self.recovery_starts <= 1.0:
             raise ValueError(f"recovery_starts is the share of random starts that are recovery starts, "
                              f"a number in [0, 1]; got {recovery_starts!r}")
+        if not isinstance(profile_starts, (bool, np.bool_)):
+            raise ValueError(f"profile_starts must be True or False, got {profile_starts!r}")
+        self.profile_starts = bool(profile_starts)
+        self._speed_profiles: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        """Slot -> the reference speed profile (s m, v m/s) of its track, filled on first use."""
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
         """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
@@ -220,7 +228,25 @@ class BatchedTrackSim:
         new = make_track(track)
         self._check_episode_timing(self.control_dt, {"delay": self.delay}, [new])
         self._pool.replace(k, new)
+        self._speed_profiles.pop(k, None)
         self._refresh_track_arrays()
+
+    def reference_speed(self, slots: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """The reference lap's speed (m/s) at arc length ``s`` (m) on each car's track slot ``slots``.
+
+        `mpc_gym.reference.speed_profile` of each track with this sim's car, computed on first use
+        (a Python sweep, tens of ms for a few km) and kept until the slot's track is replaced.
+        """
+        from .reference import speed_profile
+
+        out = np.empty(len(s))
+        for k in np.unique(slots):
+            if k not in self._speed_profiles:
+                self._speed_profiles[k] = speed_profile(self.tracks[k], self.vehicle)
+            grid, v = self._speed_profiles[k]
+            sel = slots == k
+            out[sel] = np.interp(s[sel], grid, v, period=self.tracks[k].length)
+        return out
 
     def _check_episode_timing(self, control_dt: float, delays: dict[str, float], tracks: Sequence[Track]) -> None:
         """`check_episode_timing` against the shortest episode any car can have on ``tracks`` (s)."""
@@ -285,7 +311,10 @@ class BatchedTrackSim:
         cars = self._cars.subset(idx)
         length = cars.length
         if self.randomize_start if randomize is None else randomize:
-            drawn = random_starts(self.rng, length, lambda s: self._pool.half_width(cars, s), self.recovery_starts)
+            slots = self.track_index[idx]
+            cap = (lambda s: self.reference_speed(slots, s)) if self.profile_starts else None
+            drawn = random_starts(self.rng, length, lambda s: self._pool.half_width(cars, s), self.recovery_starts,
+                                  speed_cap=cap)
         else:
             drawn = (np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k))
         s0, n0, h0, v0 = (overrides.get(key, default) for key, default in zip(START_OPTIONS, drawn))

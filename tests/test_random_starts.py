@@ -57,3 +57,31 @@ def test_batched_sim_recovery_starts_lie_on_the_road():
 def test_batched_sim_rejects_a_share_outside_0_1(bad):
     with pytest.raises(ValueError, match="recovery_starts"):
         BatchedTrackSim(4, "oval", recovery_starts=bad)
+
+
+def test_speed_cap_draws_a_uniform_share_of_the_cap():
+    rng = np.random.default_rng(3)
+    length = np.full(20_000, 1000.0)
+    s, _, _, v = random_starts(rng, length, lambda s: np.full(s.shape, 6.0), speed_cap=lambda s: 10.0 + s / 100.0)
+    cap = 10.0 + s / 100.0
+    assert np.all(v >= 0.0) and np.all(v <= cap)
+    share = v / cap
+    assert abs(share.mean() - 0.5) < 0.01 and abs(np.median(share) - 0.5) < 0.015  # U(0, 1) of the cap
+
+
+def test_batched_profile_starts_follow_the_reference_speed_profile():
+    from mpc_gym.reference import speed_profile
+
+    sim = BatchedTrackSim(2048, ["oval", "technical"], seed=2, profile_starts=True)
+    sim.reset()
+    speed = sim._state[3]
+    for k, track in enumerate(sim.tracks):
+        cars = sim.track_index == k
+        grid, v = speed_profile(track, sim.vehicle)
+        cap = np.interp(sim.s[cars], grid, v, period=track.length)
+        assert np.all(speed[cars] <= cap + 1e-9)
+        assert abs(np.mean(speed[cars] / cap) - 0.5) < 0.04
+    # Faster than the default's 20 m/s where the profile allows it (the oval's straights).
+    assert speed.max() > 25.0
+    with pytest.raises(ValueError, match="profile_starts"):
+        BatchedTrackSim(4, "oval", profile_starts="yes")

@@ -24,6 +24,9 @@ default:
     recovery_starts: 0.0        # share of random starts that are slow (< 5 m/s) starts anywhere across the road,
                                 # up to 0.9 of the half width (mpc_gym.env.random_starts): learning to drive away
                                 # from an edge instead of standing there (batched VecEnv only)
+    profile_starts: false       # true: a random start's speed is a uniform share of the reference lap's speed at
+                                # its place (mpc_gym.reference.speed_profile) instead of 0-20 m/s: the learner
+                                # meets every speed the car can hold, and the braking it needs (batched VecEnv only)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
