@@ -300,8 +300,10 @@ class TrackFollowEnv(gym.Env):
 
     ## Rewards
     Named terms in `info["rewards"]` with weights from `RewardWeights`: `progress` (per metre along
-    the centre line), `cte` (minus the squared cross-track error), `action_rate` (minus the
-    squared change of the command) and `off_track` (a one-off penalty). The reward is their sum.
+    the centre line), `cte` (minus the squared cross-track error), `tracking` (a bounded share of
+    the progress taken back at large cross-track error), `offset` (the same bounded shape per
+    step, whatever the speed), `action_rate` (minus the squared change of the command) and
+    `off_track` (a one-off penalty). The reward is their sum (`mpc_gym.rewards`).
 
     ## Starting State
     On the start line (s = 0) at rest, on the centre line, heading along the track. `reset(options=

@@ -7,6 +7,12 @@ The ``tracking`` term makes driving on the line pay: it takes back the share
 the per-step reward for driving forward never goes negative (stopping never beats driving) and
 its slope at the centre line is not zero (unlike the squared ``cte`` term, which vanishes there
 and outgrows the progress term at large errors).
+
+Because ``tracking`` scales with the metres gained, a policy can also shrink it by driving
+slower. The ``offset`` term is the same bounded shape charged per control step instead, whatever
+the speed: slowing down no longer buys a smaller tracking cost, only precision does (with
+``offset`` below the progress reward of a step at cruising speed, driving still pays; the stall
+rule of the batched simulation removes standing still as a refuge).
 """
 
 from __future__ import annotations
@@ -39,7 +45,11 @@ class RewardWeights:
     tracking: float = 0.0
     """Reward per metre of progress taken back at large cross-track error, 1/m (see the module)."""
     tracking_scale: float = 1.0
-    """Cross-track error at which the tracking term takes back 63% of the progress, m."""
+    """Cross-track error at which the tracking term takes back 63% of the progress (and the offset
+    term charges 63% of its weight), m."""
+    offset: float = 0.0
+    """Penalty per control step at large cross-track error, whatever the speed: ``offset x (1 -
+    exp(-|cte| / tracking_scale))`` (see the module)."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -54,9 +64,11 @@ def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_tra
     ``progress`` in m along the centre line, ``cte`` in m, ``d_steer``/``d_throttle`` the change of
     the normalised command since the previous step, ``off_track`` bool (or bool array).
     """
+    off_line = 1.0 - np.exp(-np.abs(cte) / w.tracking_scale)
     return {
         "progress": w.progress * progress,
-        "tracking": -w.tracking * np.maximum(progress, 0.0) * (1.0 - np.exp(-np.abs(cte) / w.tracking_scale)),
+        "tracking": -w.tracking * np.maximum(progress, 0.0) * off_line,
+        "offset": -w.offset * off_line,
         "cte": -w.cte * cte * cte,
         "action_rate": -w.action_rate * (d_steer * d_steer + d_throttle * d_throttle),
         "off_track": -w.off_track * off_track,

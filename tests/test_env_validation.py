@@ -108,7 +108,7 @@ def test_default_episode_bound_follows_the_track_length():
         TrackFollowEnv(TRACK, delay=round(limit + 1.0, 2))
 
 
-@pytest.mark.parametrize("field", ["progress", "cte", "action_rate", "off_track", "tracking", "tracking_scale"])
+@pytest.mark.parametrize("field", ["progress", "cte", "action_rate", "off_track", "tracking", "tracking_scale", "offset"])
 @pytest.mark.parametrize("bad", [float("inf"), float("nan"), True, "1"])
 def test_reward_weights_must_be_finite_numbers(field, bad):
     with pytest.raises(ValueError, match=f"RewardWeights.{field}"):

@@ -38,11 +38,25 @@ def test_tracking_term_properties():
     assert np.allclose(arr["off_track"], [0.0, -5.0])
 
 
+def test_offset_term_is_per_step_whatever_the_speed():
+    w = RewardWeights(progress=0.1, cte=0.0, action_rate=0.0, off_track=5.0, tracking=0.0, tracking_scale=0.5,
+                      offset=0.04)
+    slow, fast = reward_terms(0.2, 0.5, 0.0, 0.0, False, w), reward_terms(1.5, 0.5, 0.0, 0.0, False, w)
+    assert slow["offset"] == fast["offset"] == pytest.approx(-0.04 * (1.0 - math.exp(-1.0)))  # one scale: 63 %
+    assert slow["tracking"] == fast["tracking"] == 0.0
+    assert reward_terms(0.0, 0.0, 0.0, 0.0, False, w)["offset"] == 0.0                      # nothing on the line
+    assert reward_terms(0.0, -40.0, 0.0, 0.0, False, w)["offset"] == pytest.approx(-0.04)   # at most `offset`
+    # The default weights have no offset term: the reward of existing recipes is unchanged.
+    assert reward_terms(1.0, 2.0, 0.0, 0.0, False, W)["offset"] == 0.0
+
+
 def test_weights_validation():
     with pytest.raises(ValueError, match="tracking_scale"):
         RewardWeights(tracking_scale=0.0)
     with pytest.raises(ValueError, match="tracking"):
         RewardWeights(tracking=-1.0)
+    with pytest.raises(ValueError, match="offset"):
+        RewardWeights(offset=-0.1)
 
 
 def test_termination_penalty_single_and_batched():
