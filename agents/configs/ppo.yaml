@@ -30,7 +30,7 @@ default:
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
-    reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0, tracking: 0.0, tracking_scale: 1.0}
+    reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0, tracking: 0.0, tracking_scale: 1.0, offset: 0.0}
     normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11", "random:23", "random:42"]
     eval_laps: 2
