@@ -36,6 +36,21 @@ def run_checkpoints(run_dir: Path) -> list[int]:
     return found
 
 
+def top_checkpoints(run_dir: Path, count: int) -> list[int]:
+    """The step counts of the ``count`` saved checkpoints with the best in-training score, ascending.
+
+    Scores come from ``RUN/eval.csv`` (one row per evaluation, as training writes it); a
+    checkpoint without a row there is skipped. ``count`` must be at least 1.
+    """
+    if count < 1:
+        raise ValueError(f"the number of checkpoints to evaluate must be >= 1, got {count}")
+    saved = set(run_checkpoints(run_dir))
+    with open(run_dir / "eval.csv", newline="") as fh:
+        scores = {int(r["timesteps"]): float(r["score"]) for r in csv.DictReader(fh)}
+    ranked = sorted((s for s in scores if s in saved), key=lambda s: (-scores[s], s))
+    return sorted(ranked[:count])
+
+
 def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: int, ref: dict[str, float],
                         delay: float | None = None) -> dict[str, Any]:
     """Drive checkpoint ``steps`` of ``run_dir`` on ``tracks``; its selection row (clean tracks, score, ...).
@@ -70,14 +85,15 @@ def best_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def select(run_dir: str | Path, tracks: Sequence[str], laps: int = 3, delay: float | None = None,
-           progress: bool = True) -> dict[str, Any]:
-    """Evaluate every checkpoint of ``run_dir``, write ``selection.csv`` there, return the chosen row."""
+           progress: bool = True, top: int | None = None) -> dict[str, Any]:
+    """Evaluate every checkpoint of ``run_dir`` (or the ``top`` best by in-training score,
+    :func:`top_checkpoints`), write ``selection.csv`` there, return the chosen row."""
     from agents.train_ppo import reference_times
 
     run_dir = Path(run_dir)
     ref = reference_times(list(tracks))  # the same for every checkpoint
     rows = []
-    for steps in run_checkpoints(run_dir):
+    for steps in run_checkpoints(run_dir) if top is None else top_checkpoints(run_dir, top):
         rows.append(evaluate_checkpoint(run_dir, steps, tracks, laps, ref, delay))
         if progress:
             r = rows[-1]
@@ -99,15 +115,19 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
                    help="track groups of agents.tracksets to choose on (default: the training tracks)")
     p.add_argument("--laps", type=int, default=3)
     p.add_argument("--delay", type=float, default=None, help="s (default: the run's training delay)")
+    p.add_argument("--top", type=int, default=None,
+                   help="evaluate only the K checkpoints with the best in-training score (default: every one)")
     args = p.parse_args(argv)
     if args.laps < 1:
         p.error(f"--laps must be >= 1, got {args.laps}")
+    if args.top is not None and args.top < 1:
+        p.error(f"--top must be >= 1, got {args.top}")
     if "heldout" in args.groups:
         p.error("choosing on the held-out circuits would make them training data; use the training groups")
     tracks = [t for g in args.groups for t in track_group(g)]
     chosen = []
     for run in args.runs:
-        best = select(run, tracks, args.laps, args.delay)
+        best = select(run, tracks, args.laps, args.delay, top=args.top)
         chosen.append(dict(best, run=str(run)))
         print(f"{run}: checkpoint {best['steps']} ({best['clean_tracks']}/{best['tracks']} training tracks clean, "
               f"score {best['score']:.3f}); export: python -m agents.ppo export {run} DEST --checkpoint {best['steps']}",

@@ -30,6 +30,21 @@ def test_every_checkpoint_is_evaluated_and_the_best_row_chosen(smoke_run: Path) 
     assert chosen["steps"] == best_row(rows)["steps"]
 
 
+def test_top_checkpoints_are_the_best_scored_saved_ones(tmp_path: Path) -> None:
+    from agents.ppo_select import top_checkpoints
+
+    (tmp_path / "checkpoints").mkdir()
+    for steps in (100, 200, 300, 400):
+        (tmp_path / "checkpoints" / f"model_{steps}.zip").write_bytes(b"")
+    rows = "timesteps,score\n100,0.5\n200,1.2\n300,0.9\n400,1.2\n500,9.0\n"  # 500: no checkpoint saved
+    (tmp_path / "eval.csv").write_text(rows)
+    assert top_checkpoints(tmp_path, 2) == [200, 400]
+    assert top_checkpoints(tmp_path, 3) == [200, 300, 400]
+    assert top_checkpoints(tmp_path, 10) == [100, 200, 300, 400]
+    with pytest.raises(ValueError, match=">= 1"):
+        top_checkpoints(tmp_path, 0)
+
+
 def test_best_row_prefers_clean_tracks_then_score_then_the_earlier_step() -> None:
     from agents.ppo_select import best_row
 
