@@ -4,6 +4,8 @@
     python -m agents.train_ppo --timesteps 2e6 --seed 1 --out runs/ppo-s1
     python -m agents.train_ppo --task kinematic --delay 0.12
     python -m agents.train_ppo --set ppo.n_epochs=5 --set run.reward_weights.cte=0.05
+    python -m agents.train_ppo --task scratch --set run.randomization.mu=[0.6,1.0] \
+        --set run.randomization.delay_offsets=[-0.05,0,0.05,0.1]      # domain randomisation
     python -m agents.train_ppo --config agents/policies/ppo/config.yaml   # re-run a resolved config
 
 Hyperparameters come from ``agents/configs/ppo.yaml`` (``default`` deep-merged with the task
@@ -123,8 +125,11 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
 
     from mpc_gym.rewards import RewardWeights
 
+    from mpc_gym.randomization import Randomization
+
     run = cfg["run"]
     weights = RewardWeights(**run["reward_weights"])
+    randomization = Randomization.from_config(run.get("randomization"))  # absent in older run configs: off
     if run["vec_env"] == "batched":
         from mpc_gym.sb3_vec_env import BatchedSB3VecEnv
 
@@ -134,7 +139,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             delay=float(run["delay"]), laps=int(run["laps"]), reward_weights=weights,
             delay_choices=run.get("delay_choices"), resample_tracks=not run.get("balance_tracks", False),
             stall_time=run.get("stall_time"), recovery_starts=float(run.get("recovery_starts", 0.0)),
-            profile_starts=bool(run.get("profile_starts", False)), **wrapper_kwargs(run),
+            profile_starts=bool(run.get("profile_starts", False)), randomization=randomization,
+            **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
         if run.get("delay_choices") is not None:
@@ -145,6 +151,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             raise ValueError("run.recovery_starts (slow starts across the road) needs run.vec_env: batched")
         if run.get("profile_starts", False):
             raise ValueError("run.profile_starts (start speeds up to the reference lap's) needs run.vec_env: batched")
+        if randomization.active:
+            raise ValueError("run.randomization (domain randomisation) needs run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]

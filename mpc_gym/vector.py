@@ -22,6 +22,13 @@ The actuation delay is one value for every car or per car: ``delay`` may be a se
 the simulation's rng) at each of its resets, for training on randomised latency. ``delays`` holds
 the per-car values (s), ``delay`` the largest delay a car can have.
 
+Domain randomisation for training (``randomization=``, a `mpc_gym.randomization.Randomization`): each
+car draws its friction, mass, a low-grip patch, its plant's delay offset and its sensor noise at each
+reset from the simulation's rng; the agent keeps being told the nominal task (``task``, ``delays``),
+the truth is in ``mu``, ``mass_scale``, ``grip_patches``, ``plant_delays`` and ``noise_scale``. The
+kernels take each car's friction and mass scale as inputs (`mpc_gym.kernels.CarParams`). Without it
+nothing is drawn and the random stream is the nominal one.
+
 Lap timing is the single env's `mpc_gym.laps.LapTimer` (``lap_timer``), and the shared episode
 rules (off-track test, random starts, time limit, angle wrapping) are `mpc_gym.env`'s functions.
 Seeding follows Gymnasium: the ``seed`` at construction or ``reset(seed=)`` seeds `rng` once and
@@ -42,8 +49,9 @@ from .checks import finite_number, real_array, whole_number
 from .delay import PHYSICS_DT, BatchDelayLine, delay_steps, resolve_timing
 from .env import (START_OPTIONS, check_episode_args, check_start_on_track, default_max_time, episode_truncated,
                   edge_margin, is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
-from .kernels import PhysicsKernel, StepKernel
+from .kernels import PhysicsKernel, StepKernel, nominal_car
 from .laps import LapTimer, arc_step
+from .randomization import GripPatches, Randomization
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
@@ -102,7 +110,9 @@ class BatchedTrackSim:
     start's speed as a uniform share of the reference lap's speed at its place (`mpc_gym.reference.speed_profile`
     of that track, computed once per track) instead of from [0, 20) m/s. Arguments are checked as the single
     env's are (numbers are numbers, the control period and every delay, per-car and
-    ``delay_choices`` included, fit in the shortest car's episode). ``compiled=False`` runs the
+    ``delay_choices`` included, fit in the shortest car's episode). ``randomization`` (a
+    `mpc_gym.randomization.Randomization`, None: none) draws each car's plant at its resets.
+    ``compiled=False`` runs the
     physics in NumPy instead of the compiled kernel (`mpc_gym.kernels.PhysicsKernel`; the same
     model, equal to rounding); without a working C compiler that is what runs.
     """
@@ -129,9 +139,18 @@ class BatchedTrackSim:
         delay_choices: Sequence[float] | None = None,
         recovery_starts: float = 0.0,
         profile_starts: bool = False,
+        randomization: Randomization | None = None,
         compiled: bool = True,
     ) -> None:
         self.num_envs = whole_number(num_envs, "num_envs", 1)
+        if randomization is None:
+            randomization = Randomization()
+        if not isinstance(randomization, Randomization):
+            raise ValueError("randomization must be a mpc_gym.randomization.Randomization (or None); build one "
+                             f"from a mapping with Randomization.from_config, got {type(randomization).__name__}")
+        self.randomization = randomization
+        """What each car draws at its resets (`mpc_gym.randomization`); the default draws nothing."""
+        offsets = randomization.offset_steps
         args = check_episode_args(plant, laps, max_time, waypoint_count, waypoint_spacing, vehicle, reward_weights)
         self.laps, max_time = args.laps, args.max_time
         self.waypoint_count, self.waypoint_spacing = args.waypoint_count, args.waypoint_spacing
@@ -145,7 +164,7 @@ class BatchedTrackSim:
         self.plant = plant
         self._max_time_arg = max_time
         self.physics_dt = PHYSICS_DT
-        self.per_car_delay = np.ndim(delay) > 0 or delay_choices is not None
+        self.per_car_delay = np.ndim(delay) > 0 or delay_choices is not None or randomization.shifts_delay
         if not self.per_car_delay:
             timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
             self._check_episode_timing(timing.control_dt, {"delay": timing.delay, "steer_delay": timing.steer_delay,
@@ -155,14 +174,17 @@ class BatchedTrackSim:
             self._line = CommandLine(timing.steer_steps, timing.throttle_steps, num_envs)
             self.delay_choices: np.ndarray | None = None
             self._delay_steps = np.full(num_envs, timing.steer_steps if timing.steer_steps == timing.throttle_steps else -1)
+            self._longest_delay = max(self.delay, self.steer_delay, self.throttle_delay)
         else:
             if steer_delay is not None or throttle_delay is not None:
-                raise ValueError("per-car delays (a delay sequence or delay_choices) act on both channels; "
-                                 "steer_delay and throttle_delay must be None")
+                raise ValueError("per-car delays (a delay sequence, delay_choices or randomised delay offsets) act on "
+                                 "both channels; steer_delay and throttle_delay must be None")
             if delay_choices is not None:
                 values = list(delay_choices)
                 if not values:
                     raise ValueError("delay_choices must hold at least one delay")
+            elif np.ndim(delay) == 0:  # one told delay; only the randomised offsets make the plant's per car
+                values = [delay] * num_envs
             else:
                 values = list(real_array(delay, "delay").reshape(-1))
                 if len(values) != num_envs:
@@ -170,12 +192,15 @@ class BatchedTrackSim:
             steps = [resolve_timing(control_dt, d, None, None, PHYSICS_DT) for d in values]
             timing = steps[0]
             cars = np.full(num_envs, timing.delay) if delay_choices is not None else np.array([t.delay for t in steps])
-            self._check_episode_timing(timing.control_dt, {"delay": max(t.delay for t in steps)}, self.tracks)
             self.control_dt, self.substeps = timing.control_dt, timing.substeps
             self.delay_choices = None if delay_choices is None else np.array([t.delay for t in steps])
             self._choice_steps = np.array([t.steer_steps for t in steps], dtype=np.int64)
-            capacity = int(self._choice_steps.max())
-            self.delay = self.steer_delay = self.throttle_delay = capacity * PHYSICS_DT
+            told = int(self._choice_steps.max())
+            # The plant's line holds the longest plant delay: the longest told one plus the largest offset.
+            capacity = told + max(int(offsets.max()), 0)
+            self._longest_delay = capacity * PHYSICS_DT
+            self._check_episode_timing(timing.control_dt, {"delay": self._longest_delay}, self.tracks)
+            self.delay = self.steer_delay = self.throttle_delay = told * PHYSICS_DT
             lags = np.array([delay_steps(d, PHYSICS_DT) for d in cars], dtype=np.int64)
             self._line = CommandLine(lags, lags, num_envs, capacity=capacity)
             self._delay_steps = lags.copy()
@@ -192,9 +217,11 @@ class BatchedTrackSim:
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
         """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
-        self.physics = PhysicsKernel(plant, self.vehicle, PHYSICS_DT, compiled=compiled)
+        self._per_car = per_car = randomization.varies_car  # else the nominal kernels (the car folded in)
+        self.physics = PhysicsKernel(plant, self.vehicle, PHYSICS_DT, compiled=compiled, per_car=per_car)
         """The physics of every car over a control period (`mpc_gym.kernels`, generated from the vehicle model)."""
-        fused = StepKernel(plant, self.vehicle, PHYSICS_DT) if compiled and self._pool._kernel is not None else None
+        fused = (StepKernel(plant, self.vehicle, PHYSICS_DT, per_car=per_car)
+                 if compiled and self._pool._kernel is not None else None)
         self._step_kernel = fused if fused is not None and fused.available else None
         """Physics, projection, widths and waypoints in one compiled call (None: the kernels one by one, or NumPy)."""
         # With per-car delays the contract carries the largest one; `delays` holds each car's.
@@ -203,6 +230,19 @@ class BatchedTrackSim:
                              waypoint_count=self.waypoint_count, waypoint_spacing=self.waypoint_spacing,
                              physics_dt=self.physics_dt)
         n = self.num_envs
+        # Each car's plant (drawn at its resets under randomisation): the kernels' inputs and the patch.
+        self._car = nominal_car(self.vehicle, n)
+        """(2, n): each car's friction and mass scale (`mpc_gym.kernels.CAR_INPUTS`), C-contiguous."""
+        self._car_address = self._car.ctypes.data
+        self._step_car = self._car.copy()
+        """The friction and mass scale of the current step (the patch's friction where a car is on it)."""
+        self._step_car_address = self._step_car.ctypes.data
+        self._patch = GripPatches(np.zeros(n), np.zeros(n), np.ones(n))
+        """Each car's low-grip patch (length 0: none)."""
+        self._noise_scale = np.ones(n)
+        self._patch_on = randomization.has_patches
+        self._noisy = randomization.has_noise
+        self._randomized = randomization.active
         self.track_index = np.arange(n) % len(self.tracks)
         self._set_state(np.zeros((len(STATE_NAMES[plant]), n)))
         self.s = np.zeros(n)
@@ -226,7 +266,7 @@ class BatchedTrackSim:
         if not 0 <= k < len(self.tracks):
             raise ValueError(f"track slot must be in [0, {len(self.tracks) - 1}], got {k}")
         new = make_track(track)
-        self._check_episode_timing(self.control_dt, {"delay": self.delay}, [new])
+        self._check_episode_timing(self.control_dt, {"delay": self._longest_delay}, [new])
         self._pool.replace(k, new)
         self._speed_profiles.pop(k, None)
         self._refresh_track_arrays()
@@ -331,6 +371,8 @@ class BatchedTrackSim:
             lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
             self._delay_steps[idx] = lags
             self._line.set_steps(lags, idx)
+        if self._randomized:
+            self._draw_plants(idx)
         x0, y0, heading0 = self._pool.position(cars, s0, n0)
         # Every step makes a new state array (observations hold copies), so writing in place is safe.
         state = self._state
@@ -359,6 +401,11 @@ class BatchedTrackSim:
         if not np.isfinite(a).all():
             raise ValueError("actions must be finite (no NaN/inf)")
         a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip for finite values, without its wrapper
+        if self._patch_on:  # the grip of the station the step starts at, as the single env's puddle
+            self._step_car[0] = np.where(self._patch.contains(self.s, self.track_length), self._patch.mu, self._car[0])
+            car = self._step_car
+        else:
+            car = self._car if self._per_car else None
         delta_cmd = a - self.command
         self.command = a
         commands = self._line.feed(a, self.substeps)
@@ -368,9 +415,9 @@ class BatchedTrackSim:
         self.applied = applied
         s_prev = self.s
         if self._step_kernel is not None:
-            view = self._fused_step(commands, s_prev)
+            view = self._fused_step(commands, s_prev, car)
         else:
-            self._set_state(self.physics(self._state, steers, throttles))
+            self._set_state(self.physics(self._state, steers, throttles, car))
             # Guess where the car went along the line: Newton then converges in one or two steps.
             self.s, self.cte, self.track_heading = self._pool.project(self._cars, self._state[:2],
                                                                       s_prev + self._state[3] * self.control_dt)
@@ -431,13 +478,30 @@ class BatchedTrackSim:
             waypoints = self._last_waypoints.copy()
             waypoints[rows] = self._pool.waypoints_ahead(self._cars.subset(rows), self.s[rows], count, spacing)
         self._last_waypoints = waypoints
-        return {
+        obs = {
             "waypoints": waypoints,
             "pose": self._state[:3].T.copy(),
             "speed": st[3][:, None].copy(),
             "steering": self.applied[:, :1].copy(),
             "throttle": self.applied[:, 1:].copy(),
         }
+        if self._noisy:
+            self._add_noise(obs)
+        return obs
+
+    def _add_noise(self, obs: dict[str, np.ndarray]) -> None:
+        """The single env's sensor noise (`TrackFollowEnv` under the noise scenario) on ``obs`` in place, every
+        standard deviation times each car's ``noise_scale``, drawn from `rng`: x and y, heading (wrapped),
+        speed (clipped to the observation's bounds), each waypoint coordinate (the kept waypoints stay exact)."""
+        noise, rng, n = self.randomization.noise, self.rng, self.num_envs
+        scale = self._noise_scale
+        pose = obs["pose"]
+        pose[:, :2] += rng.normal(0.0, 1.0, (n, 2)) * (noise.position * scale)[:, None]
+        pose[:, 2] = wrap_angle(pose[:, 2] + rng.normal(0.0, 1.0, n) * (noise.heading * scale))
+        speed = obs["speed"] + rng.normal(0.0, 1.0, (n, 1)) * (noise.speed * scale)[:, None]
+        obs["speed"] = np.clip(speed, 0.0, speed_bound(self.vehicle))
+        waypoints = obs["waypoints"]
+        obs["waypoints"] = waypoints + rng.normal(0.0, 1.0, waypoints.shape) * (noise.waypoints * scale)[:, None, None]
 
     @property
     def lap(self) -> np.ndarray:
@@ -460,6 +524,34 @@ class BatchedTrackSim:
         return np.where(self._delay_steps >= 0, self._delay_steps * PHYSICS_DT, np.nan)
 
     @property
+    def plant_delays(self) -> np.ndarray:
+        """Each car's actuation delay on the plant, s (num_envs,): `delays` plus its randomised offset (never
+        below 0; `mpc_gym.randomization`), else `delays`."""
+        if not self.randomization.shifts_delay:
+            return self.delays
+        return self._line.line.steps[:self.num_envs] * PHYSICS_DT
+
+    @property
+    def mu(self) -> np.ndarray:
+        """Each car's tyre-road friction off its patch (num_envs,), dimensionless."""
+        return self._car[0].copy()
+
+    @property
+    def mass_scale(self) -> np.ndarray:
+        """Each car's factor on the nominal mass and yaw inertia (num_envs,)."""
+        return self._car[1].copy()
+
+    @property
+    def grip_patches(self) -> GripPatches:
+        """Each car's low-grip patch (copies; length 0: none)."""
+        return GripPatches(*(a.copy() for a in self._patch))
+
+    @property
+    def noise_scale(self) -> np.ndarray:
+        """Each car's factor on the standard deviations of ``randomization.noise`` (num_envs,)."""
+        return self._noise_scale.copy()
+
+    @property
     def pending_commands(self) -> np.ndarray:
         """Commands issued but not applied yet (num_envs, steps, 2), oldest first (equal delays only).
 
@@ -471,13 +563,15 @@ class BatchedTrackSim:
         return np.stack([pending[:self.num_envs], pending[self.num_envs:]], axis=2)
 
     # Internals ---------------------------------------------------------------------------------
-    def _fused_step(self, commands: np.ndarray, s_prev: np.ndarray) -> Any:
-        """Physics, projection, widths and waypoints of the step in one compiled call (`StepKernel`); sets
-        the state, s, cte, track heading and the step's waypoints, returns the widths' view for the rules."""
+    def _fused_step(self, commands: np.ndarray, s_prev: np.ndarray, car: np.ndarray | None) -> Any:
+        """Physics, projection, widths and waypoints of the step in one compiled call (`StepKernel`), each car
+        with the friction and mass scale ``car`` (2, n: `_car` or `_step_car`; None: the nominal kernel); sets the state, s, cte, track
+        heading and the step's waypoints, returns the widths' view for the rules."""
         pool, kernel = self._pool, self._pool._kernel
         cars = self._cars.table
+        car_address = self._car_address if car is not self._step_car else self._step_car_address  # None: unread
         bad, state, proj, widths, waypoints = self._step_kernel(
-            self._state, commands, kernel._address(pool.coef), kernel._address(cars),
+            self._state, commands, car_address, kernel._address(pool.coef), kernel._address(cars),
             kernel._address(pool.width_table), not pool.constant_widths, s_prev, self.control_dt,
             PROJECT_ITERATIONS, self.waypoint_count, self.waypoint_spacing)
         if bad < 0:
@@ -495,6 +589,17 @@ class BatchedTrackSim:
         if pool.constant_widths:
             return pool.view(self._cars)
         return pool.view(self._cars, self.s, (widths[0], widths[1]))
+
+    def _draw_plants(self, rows: np.ndarray) -> None:
+        """Draw the plants of the cars ``rows`` (`Randomization.draw`, from `rng`): friction, mass scale, patch,
+        delay offset (on top of each car's told delay, the plant's never below 0) and noise scale."""
+        d = self.randomization.draw(self.rng, rows.size, self.vehicle.mu)
+        self._car[0, rows], self._car[1, rows] = d.mu, d.mass_scale
+        self._step_car[1, rows] = d.mass_scale
+        self._patch.start[rows], self._patch.length[rows], self._patch.mu[rows] = d.patch_start, d.patch_length, d.patch_mu
+        self._noise_scale[rows] = d.noise_scale
+        if self.randomization.shifts_delay:
+            self._line.set_steps(np.maximum(self._delay_steps[rows] + d.delay_offset, 0), rows)
 
     def _split(self, rows: np.ndarray) -> list[tuple[Track, Any]]:
         """(track, selector into ``rows``) for each track the cars ``rows`` drive on."""

@@ -27,6 +27,17 @@ default:
     profile_starts: false       # true: a random start's speed is a uniform share of the reference lap's speed at
                                 # its place (mpc_gym.reference.speed_profile) instead of 0-20 m/s: the learner
                                 # meets every speed the car can hold, and the braking it needs (batched VecEnv only)
+    randomization:              # domain randomisation, each car drawn at each reset (mpc_gym.randomization;
+                                # batched VecEnv only). These values are off: nothing drawn, the nominal stream
+      mu: null                  # [lo, hi]: tyre-road friction ~ U(lo, hi) (null: the car's 1.0), e.g. [0.6, 1.0]
+      mass_scale: [1.0, 1.0]    # [lo, hi]: mass and yaw inertia times ~ U(lo, hi), e.g. [1.0, 1.25]
+      patch_share: 0.0          # probability of a low-grip patch on the lap (start ~ U(0, 1) of the lap)
+      patch_length: [0.1, 0.1]  # [lo, hi]: its length, fraction of the lap
+      patch_mu: [0.5, 0.5]      # [lo, hi]: the friction on it
+      delay_offsets: [0.0]      # s: the plant's delay minus the told one, one drawn per car (the policy keeps
+                                # seeing the told delay), multiples of 0.01 s, e.g. [-0.05, 0.0, 0.05, 0.1]
+      noise: {position: 0.0, heading: 0.0, speed: 0.0, waypoints: 0.0}   # sensor noise std: m, rad, m/s, m
+      noise_scale: [1.0, 1.0]   # [lo, hi]: each car's factor on those std
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples

@@ -1,0 +1,239 @@
+"""Training-time domain randomisation of the batched simulation: each car's plant drawn at its resets.
+
+A :class:`Randomization` describes the draws once (frozen, validated where it is built);
+`mpc_gym.vector.BatchedTrackSim` takes it as ``randomization=`` and draws every car's values at
+each of its resets from the simulation's own ``rng``, after the draws it makes anyway (track,
+start, delay choice), so a run is reproducible from its seed. Only what varies is drawn: the
+default ``Randomization()`` draws nothing, and the simulation is then exactly the nominal one,
+random stream included.
+
+Each part is one of the robustness scenarios of `mpc_gym.scenarios` (which the single env runs),
+made a per-car draw:
+
+==================  ==============================================================  ============
+field               each car, at each reset                                         scenario
+==================  ==============================================================  ============
+``mu``              tyre-road friction ~ U(lo, hi), dimensionless (None: the car's)  wet
+``mass_scale``      mass and yaw inertia times ~ U(lo, hi)                           heavy
+``patch_share``     with this probability a low-grip patch on its lap: start         puddle
+                    ~ U(0, 1) of the lap, length ~ U(``patch_length``) of the lap,
+                    friction on it ~ U(``patch_mu``) (replacing the car's ``mu``
+                    there; the grip of the station a control period starts at)
+``delay_offsets``   the plant's delay minus the delay the agent is told, s, one of   mismatch
+                    these (uniform; multiples of the physics step); the plant's
+                    delay is never below 0
+``noise``           Gaussian sensor noise (`mpc_gym.scenarios.SensorNoise`, std)     noise
+``noise_scale``     ... times ~ U(lo, hi) for this car
+==================  ==============================================================  ============
+
+What the agent is told stays nominal, as under a scenario: the simulation's ``task``,
+``vehicle`` and ``delays`` (the told delay, which the policy's delay feature shows); the truth of
+each car is in ``BatchedTrackSim.mu``, ``mass_scale``, ``plant_delays``, ``grip_patches`` and
+``noise_scale``. The observation's ``steering``/``throttle`` are what acts on the plant (the
+plant's delay line), as in the single env's mismatch scenario; the metrics in ``info`` are the
+truth, never the noisy observation.
+
+From a config (``run.randomization`` of ``agents/configs/ppo.yaml``)::
+
+    Randomization.from_config({"mu": [0.6, 1.0], "mass_scale": [1.0, 1.25],
+                               "delay_offsets": [-0.05, 0.0, 0.05, 0.1]})
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+from .checks import finite_number
+from .delay import PHYSICS_DT, delay_steps
+from .scenarios import GripPatch, SensorNoise
+
+__all__ = ["Randomization", "CarDraws", "GripPatches"]
+
+
+def _pair(value: Any, name: str, unit: str, *, positive: bool = False, upper: float | None = None) -> tuple[float, float]:
+    """``value`` as a checked range ``(lo, hi)``: two finite numbers, lo <= hi (>= 0, or > 0 when ``positive``;
+    <= ``upper`` when given)."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise ValueError(f"Randomization.{name} must be a range [lo, hi] of two numbers ({unit}), got {value!r}")
+    lo, hi = (finite_number(v, f"Randomization.{name}", unit, positive=positive, non_negative=not positive)
+              for v in value)
+    if lo > hi:
+        raise ValueError(f"Randomization.{name} must be a range [lo, hi] with lo <= hi, got {value!r}")
+    if upper is not None and hi > upper:
+        raise ValueError(f"Randomization.{name} must lie within [0, {upper:g}] ({unit}), got {value!r}")
+    return lo, hi
+
+
+class GripPatches(NamedTuple):
+    """Every car's low-grip patch, arrays (n,): a `mpc_gym.scenarios.GripPatch` per car (length 0: none)."""
+
+    start: np.ndarray
+    """Where it begins, fraction of the lap in [0, 1)."""
+    length: np.ndarray
+    """How long it is, fraction of the lap (0: no patch)."""
+    mu: np.ndarray
+    """Friction on it, dimensionless."""
+
+    def contains(self, s: np.ndarray, track_length: np.ndarray) -> np.ndarray:
+        """Where each car's arc length ``s`` (m) on its track of ``track_length`` m lies on its patch: the
+        puddle scenario's own test (`GripPatch.contains`), on arrays."""
+        return GripPatch.contains(self, s, track_length)  # type: ignore[arg-type]
+
+
+class CarDraws(NamedTuple):
+    """One reset's draws for ``k`` cars (arrays of shape (k,)), see :class:`Randomization`."""
+
+    mu: np.ndarray
+    """Tyre-road friction, dimensionless."""
+    mass_scale: np.ndarray
+    """Mass and yaw-inertia factor."""
+    patch_start: np.ndarray
+    """Start of the low-grip patch, fraction of the lap in [0, 1)."""
+    patch_length: np.ndarray
+    """Length of the patch, fraction of the lap (0: no patch)."""
+    patch_mu: np.ndarray
+    """Friction on the patch, dimensionless."""
+    delay_offset: np.ndarray
+    """The plant's delay minus the told delay, physics steps (int)."""
+    noise_scale: np.ndarray
+    """Factor on every standard deviation of ``Randomization.noise``."""
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Per-car draws of the plant at each reset (see the module docstring); every default is nominal."""
+
+    mu: tuple[float, float] | None = None
+    """Range of each car's tyre-road friction, dimensionless, > 0 (None: the simulation's ``vehicle.mu``)."""
+    mass_scale: tuple[float, float] = (1.0, 1.0)
+    """Range of the factor on each car's mass and yaw inertia, > 0 (1: the nominal car)."""
+    patch_share: float = 0.0
+    """Probability that a car's lap has a low-grip patch, in [0, 1]."""
+    patch_length: tuple[float, float] = (0.1, 0.1)
+    """Range of the patch's length, fraction of the lap in (0, 1]."""
+    patch_mu: tuple[float, float] = (0.5, 0.5)
+    """Range of the friction on the patch, dimensionless, > 0."""
+    delay_offsets: tuple[float, ...] = (0.0,)
+    """The plant's delay minus the told delay, s: each car draws one of these (uniformly; list a value twice
+    for twice the weight). Multiples of the physics step (0.01 s); negative shortens it, never below 0."""
+    noise: SensorNoise = field(default_factory=SensorNoise)
+    """Sensor noise on the observation (standard deviations, `mpc_gym.scenarios.SensorNoise`)."""
+    noise_scale: tuple[float, float] = (1.0, 1.0)
+    """Range of each car's factor on every standard deviation of ``noise``, >= 0."""
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__  # frozen: store the normalised values
+        if self.mu is not None:
+            set_(self, "mu", _pair(self.mu, "mu", "dimensionless", positive=True))
+        set_(self, "mass_scale", _pair(self.mass_scale, "mass_scale", "factor", positive=True))
+        share = finite_number(self.patch_share, "Randomization.patch_share", "probability")
+        if not 0.0 <= share <= 1.0:
+            raise ValueError(f"Randomization.patch_share is a probability in [0, 1], got {self.patch_share!r}")
+        set_(self, "patch_share", share)
+        length = _pair(self.patch_length, "patch_length", "fraction of the lap", positive=True, upper=1.0)
+        set_(self, "patch_length", length)
+        set_(self, "patch_mu", _pair(self.patch_mu, "patch_mu", "dimensionless", positive=True))
+        offsets = self.delay_offsets
+        if isinstance(offsets, (str, bytes)) or not hasattr(offsets, "__len__") or len(offsets) == 0:
+            raise ValueError("Randomization.delay_offsets must be a non-empty list of delays in s (multiples of "
+                             f"the physics step {PHYSICS_DT} s, e.g. [-0.05, 0, 0.05, 0.1]), got {offsets!r}")
+        values = tuple(finite_number(v, "Randomization.delay_offsets", "s") for v in offsets)
+        for v in values:
+            delay_steps(abs(v), PHYSICS_DT, "each of Randomization.delay_offsets (its size)")
+        set_(self, "delay_offsets", values)
+        if not isinstance(self.noise, SensorNoise):
+            raise ValueError(f"Randomization.noise must be a mpc_gym.scenarios.SensorNoise, got "
+                             f"{type(self.noise).__name__}")
+        set_(self, "noise_scale", _pair(self.noise_scale, "noise_scale", "factor"))
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any] | None) -> "Randomization":
+        """A `Randomization` from a plain mapping (YAML), e.g. ``{"mu": [0.6, 1.0]}``; None: nominal.
+
+        ``noise`` may be a mapping of `SensorNoise` fields. ValueError for an unknown key, naming the known ones.
+        """
+        if config is None:
+            return cls()
+        if isinstance(config, Randomization):
+            return config
+        if not isinstance(config, Mapping):
+            raise ValueError(f"randomization must be a mapping of {[f.name for f in fields(cls)]} (or null), "
+                             f"got {config!r}")
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(map(str, config)) - set(known))
+        if unknown:
+            raise ValueError(f"unknown randomization keys {unknown}; known: {known}")
+        kwargs = dict(config)
+        noise = kwargs.get("noise")
+        if isinstance(noise, Mapping):
+            names = [f.name for f in fields(SensorNoise)]
+            bad = sorted(set(map(str, noise)) - set(names))
+            if bad:
+                raise ValueError(f"unknown randomization.noise keys {bad}; known: {names}")
+            kwargs["noise"] = SensorNoise(**noise)
+        elif noise is None:
+            kwargs.pop("noise", None)
+        return cls(**kwargs)
+
+    # What varies -----------------------------------------------------------------------------
+    @property
+    def varies_car(self) -> bool:
+        """True when a car's friction or mass may differ from the nominal car's (the kernels take them per car)."""
+        return self.mu is not None or self.mass_scale != (1.0, 1.0) or self.has_patches
+
+    @property
+    def has_patches(self) -> bool:
+        """True when some car may get a low-grip patch."""
+        return self.patch_share > 0.0
+
+    @property
+    def offset_steps(self) -> np.ndarray:
+        """``delay_offsets`` in physics steps (int array, signed)."""
+        return np.array([round(v / PHYSICS_DT) for v in self.delay_offsets], dtype=np.int64)
+
+    @property
+    def shifts_delay(self) -> bool:
+        """True when the plant's delay may differ from the told one."""
+        return bool(np.any(self.offset_steps != 0))
+
+    @property
+    def has_noise(self) -> bool:
+        """True when the observation is noisy."""
+        return self.noise.active and self.noise_scale[1] > 0.0
+
+    @property
+    def active(self) -> bool:
+        """True when anything differs from the nominal simulation."""
+        return self.varies_car or self.shifts_delay or self.has_noise
+
+    def params(self) -> dict[str, Any]:
+        """Every field, JSON-ready (for results and config files)."""
+        out: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["noise"] = {f.name: getattr(self.noise, f.name) for f in fields(SensorNoise)}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+    # Draws -----------------------------------------------------------------------------------
+    def draw(self, rng: np.random.Generator, k: int, nominal_mu: float) -> CarDraws:
+        """The draws of ``k`` cars from ``rng``, in this order and only for what varies: mu, mass scale,
+        patch (coin flip, start, length, friction), delay offset, noise scale. ``nominal_mu``: the friction
+        when ``mu`` is None."""
+        def uniform(lo_hi: tuple[float, float]) -> np.ndarray:
+            lo, hi = lo_hi
+            return rng.uniform(lo, hi, k) if hi > lo else np.full(k, lo)
+
+        mu = np.full(k, float(nominal_mu)) if self.mu is None else uniform(self.mu)
+        mass_scale = uniform(self.mass_scale)
+        if self.has_patches:
+            on = rng.uniform(0.0, 1.0, k) < self.patch_share if self.patch_share < 1.0 else np.ones(k, dtype=bool)
+            start = rng.uniform(0.0, 1.0, k)
+            length = np.where(on, uniform(self.patch_length), 0.0)
+            patch_mu = uniform(self.patch_mu)
+        else:
+            start, length, patch_mu = np.zeros(k), np.zeros(k), np.ones(k)
+        steps = self.offset_steps
+        offset = steps[rng.integers(0, len(steps), size=k)] if len(set(steps.tolist())) > 1 else np.full(k, steps[0])
+        noise_scale = uniform(self.noise_scale) if self.has_noise else np.ones(k)
+        return CarDraws(mu, mass_scale, start, length, patch_mu, offset, noise_scale)
