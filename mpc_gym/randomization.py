@@ -42,15 +42,17 @@ From a config (``run.randomization`` of ``agents/configs/ppo.yaml``)::
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
 from .checks import finite_number
 from .delay import PHYSICS_DT, delay_steps
+from .geometry import wrap_angle
 from .scenarios import GripPatch, SensorNoise
 
-__all__ = ["Randomization", "CarDraws", "GripPatches"]
+__all__ = ["Randomization", "CarDraws", "GripPatches", "add_sensor_noise"]
 
 
 def _pair(value: Any, name: str, unit: str, *, positive: bool = False, upper: float | None = None) -> tuple[float, float]:
@@ -178,33 +180,38 @@ class Randomization:
             kwargs.pop("noise", None)
         return cls(**kwargs)
 
-    # What varies -----------------------------------------------------------------------------
-    @property
+    # What varies (derived once: a simulation asks at every reset) ----------------------------------
+    @cached_property
     def varies_car(self) -> bool:
         """True when a car's friction or mass may differ from the nominal car's (the kernels take them per car)."""
         return self.mu is not None or self.mass_scale != (1.0, 1.0) or self.has_patches
 
-    @property
+    @cached_property
     def has_patches(self) -> bool:
         """True when some car may get a low-grip patch."""
         return self.patch_share > 0.0
 
-    @property
+    @cached_property
     def offset_steps(self) -> np.ndarray:
         """``delay_offsets`` in physics steps (int array, signed)."""
         return np.array([round(v / PHYSICS_DT) for v in self.delay_offsets], dtype=np.int64)
 
-    @property
+    @cached_property
+    def _offsets_vary(self) -> bool:
+        """True when the delay offsets are not all one value (they are drawn)."""
+        return len(set(self.offset_steps.tolist())) > 1
+
+    @cached_property
     def shifts_delay(self) -> bool:
         """True when the plant's delay may differ from the told one."""
         return bool(np.any(self.offset_steps != 0))
 
-    @property
+    @cached_property
     def has_noise(self) -> bool:
         """True when the observation is noisy."""
         return self.noise.active and self.noise_scale[1] > 0.0
 
-    @property
+    @cached_property
     def active(self) -> bool:
         """True when anything differs from the nominal simulation."""
         return self.varies_car or self.shifts_delay or self.has_noise
@@ -234,6 +241,24 @@ class Randomization:
         else:
             start, length, patch_mu = np.zeros(k), np.zeros(k), np.ones(k)
         steps = self.offset_steps
-        offset = steps[rng.integers(0, len(steps), size=k)] if len(set(steps.tolist())) > 1 else np.full(k, steps[0])
+        offset = steps[rng.integers(0, len(steps), size=k)] if self._offsets_vary else np.full(k, steps[0])
         noise_scale = uniform(self.noise_scale) if self.has_noise else np.ones(k)
         return CarDraws(mu, mass_scale, start, length, patch_mu, offset, noise_scale)
+
+
+def add_sensor_noise(obs: dict[str, np.ndarray], noise: SensorNoise, rng: np.random.Generator, scale: np.ndarray,
+                     max_speed: float) -> None:
+    """Zero-mean Gaussian sensor noise on a batched observation ``obs`` (n cars), in place: the standard
+    deviations of ``noise`` times each car's ``scale`` (n,), drawn from ``rng`` in the order x and y (n, 2),
+    heading (n,), speed (n, 1), waypoints (n, M, 2) -- the draws of the single env's noise scenario
+    (`mpc_gym.env.TrackFollowEnv`) for n = 1 and scale 1, so the stream and the numbers are its. The heading
+    is wrapped to [-pi, pi), the speed clipped to [0, ``max_speed``] m/s (the observation's bounds);
+    ``obs["waypoints"]`` and ``obs["speed"]`` are replaced (not written into), ``obs["pose"]`` is written."""
+    n = scale.shape[0]
+    pose = obs["pose"]
+    pose[:, :2] += rng.normal(0.0, 1.0, (n, 2)) * (noise.position * scale)[:, None]
+    pose[:, 2] = wrap_angle(pose[:, 2] + rng.normal(0.0, 1.0, n) * (noise.heading * scale))
+    speed = obs["speed"] + rng.normal(0.0, 1.0, (n, 1)) * (noise.speed * scale)[:, None]
+    obs["speed"] = np.clip(speed, 0.0, max_speed)
+    waypoints = obs["waypoints"]
+    obs["waypoints"] = waypoints + rng.normal(0.0, 1.0, waypoints.shape) * (noise.waypoints * scale)[:, None, None]

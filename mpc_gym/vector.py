@@ -51,7 +51,7 @@ from .env import (START_OPTIONS, check_episode_args, check_start_on_track, defau
                   edge_margin, is_off_track, random_starts, reset_overrides, speed_bound, wrap_angle)
 from .kernels import PhysicsKernel, StepKernel, nominal_car
 from .laps import LapTimer, arc_step
-from .randomization import GripPatches, Randomization
+from .randomization import GripPatches, Randomization, add_sensor_noise
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
@@ -252,6 +252,7 @@ class BatchedTrackSim:
         self.command = np.zeros((n, 2))
         self.applied = np.zeros((n, 2))
         self._last_waypoints: np.ndarray | None = None
+        self._last_noisy: dict[str, np.ndarray] | None = None
         self._refresh_track_arrays()
         self.lap_timer = LapTimer(self.track_length, n)
         """Every car's lap count and times (`mpc_gym.laps.LapTimer`, the single env's timer)."""
@@ -486,22 +487,26 @@ class BatchedTrackSim:
             "throttle": self.applied[:, 1:].copy(),
         }
         if self._noisy:
-            self._add_noise(obs)
+            obs = self._noisy_observation(obs, rows)
         return obs
 
-    def _add_noise(self, obs: dict[str, np.ndarray]) -> None:
-        """The single env's sensor noise (`TrackFollowEnv` under the noise scenario) on ``obs`` in place, every
-        standard deviation times each car's ``noise_scale``, drawn from `rng`: x and y, heading (wrapped),
-        speed (clipped to the observation's bounds), each waypoint coordinate (the kept waypoints stay exact)."""
-        noise, rng, n = self.randomization.noise, self.rng, self.num_envs
-        scale = self._noise_scale
-        pose = obs["pose"]
-        pose[:, :2] += rng.normal(0.0, 1.0, (n, 2)) * (noise.position * scale)[:, None]
-        pose[:, 2] = wrap_angle(pose[:, 2] + rng.normal(0.0, 1.0, n) * (noise.heading * scale))
-        speed = obs["speed"] + rng.normal(0.0, 1.0, (n, 1)) * (noise.speed * scale)[:, None]
-        obs["speed"] = np.clip(speed, 0.0, speed_bound(self.vehicle))
-        waypoints = obs["waypoints"]
-        obs["waypoints"] = waypoints + rng.normal(0.0, 1.0, waypoints.shape) * (noise.waypoints * scale)[:, None, None]
+    def _noisy_observation(self, obs: dict[str, np.ndarray], rows: np.ndarray | None) -> dict[str, np.ndarray]:
+        """``obs`` with each car's sensor noise (`add_sensor_noise`, from `rng`; the kept waypoints stay exact).
+        With ``rows`` only those cars get a new reading: the others keep the last noisy observation's (their
+        state has not changed since), so a reset of a few cars draws a few cars' noise."""
+        noise, bound = self.randomization.noise, speed_bound(self.vehicle)
+        last = self._last_noisy
+        if rows is None or last is None:
+            add_sensor_noise(obs, noise, self.rng, self._noise_scale, bound)
+            self._last_noisy = obs
+            return obs
+        part = {key: value[rows] for key, value in obs.items()}
+        add_sensor_noise(part, noise, self.rng, self._noise_scale[rows], bound)
+        out = {key: value.copy() for key, value in last.items()}
+        for key, value in part.items():
+            out[key][rows] = value
+        self._last_noisy = out
+        return out
 
     @property
     def lap(self) -> np.ndarray:

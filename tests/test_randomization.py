@@ -7,10 +7,10 @@ import pytest
 from test_vector import STARTS, drive_side_by_side
 
 import mpc_gym.native as native
-from mpc_gym.env import TrackFollowEnv
+from mpc_gym.env import TrackFollowEnv, speed_bound
 from mpc_gym.kernels import CarParams, PhysicsKernel
-from mpc_gym.randomization import Randomization
-from mpc_gym.scenarios import GripPatch, Scenario, SensorNoise
+from mpc_gym.randomization import Randomization, add_sensor_noise
+from mpc_gym.scenarios import SCENARIOS, GripPatch, Scenario, SensorNoise
 from mpc_gym.vector import BatchedTrackSim
 from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, dynamic_step
 
@@ -244,6 +244,27 @@ def test_noise_has_the_documented_std_per_car_and_leaves_the_truth() -> None:
         assert abs(z.mean()) < 0.05 and z.std() == pytest.approx(1.0, rel=0.05), name
     assert np.all(obs["pose"][:, 2] >= -np.pi) and np.all(obs["pose"][:, 2] < np.pi)
     np.testing.assert_array_equal(noisy._last_waypoints, truth["waypoints"])  # the kept waypoints are exact
+    # A partial reset gives its cars a new reading; the others keep the step's (their state did not change).
+    mask = np.arange(n) < 100
+    after = noisy.reset(mask)
+    for key in obs:
+        np.testing.assert_array_equal(after[key][~mask], obs[key][~mask], err_msg=key)
+    z = (after["pose"][mask, :2] - noisy._state[:2, mask].T) / (NOISE.position * noisy.noise_scale[mask, None])
+    assert z.std() == pytest.approx(1.0, rel=0.15)
+
+
+def test_batched_noise_is_the_single_envs_noise_scenario() -> None:
+    """`add_sensor_noise` of one car with scale 1 draws the single env's noise: the same numbers from the same
+    stream (the env's np_random seeded as Gymnasium does, from ``reset(seed=)``)."""
+    noisy, clean = (TrackFollowEnv("lakeside", scenario=sc) for sc in ("noise", "nominal"))
+    start = {"s": 200.0, "n": 1.0, "heading": 0.05, "speed": 15.0}
+    obs, _ = noisy.reset(seed=5, options=start)
+    truth, _ = clean.reset(seed=5, options=start)
+    batch = {k: v[None].copy() for k, v in truth.items()}
+    add_sensor_noise(batch, SCENARIOS["noise"].noise, np.random.default_rng(5), np.ones(1), speed_bound(clean.task.vehicle))
+    for key in obs:
+        np.testing.assert_allclose(batch[key][0], obs[key], rtol=0, atol=1e-12, err_msg=key)
+    assert np.abs(batch["pose"][0] - truth["pose"]).max() > 1e-3
 
 
 # The training plumbing ---------------------------------------------------------------------------------
