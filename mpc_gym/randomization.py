@@ -24,6 +24,10 @@ field               each car, at each reset                                     
                     delay is never below 0
 ``noise``           Gaussian sensor noise (`mpc_gym.scenarios.SensorNoise`, std)     noise
 ``noise_scale``     ... times ~ U(lo, hi) for this car
+``jitter``          the car's largest extra delay per command, s, one of these       jitter
+                    (uniform); each command's extra ~ uniform on {0, 1, ...,
+                    jitter / 0.01 s} physics steps, drawn at every step, commands
+                    never overtaking (`mpc_gym.vector.JitterCommandLine`)
 ==================  ==============================================================  ============
 
 What the agent is told stays nominal, as under a scenario: the simulation's ``task``,
@@ -100,6 +104,8 @@ class CarDraws(NamedTuple):
     """Friction on the patch, dimensionless."""
     delay_offset: np.ndarray
     """The plant's delay minus the told delay, physics steps (int)."""
+    jitter: np.ndarray
+    """The largest extra delay of a command, physics steps (int)."""
     noise_scale: np.ndarray
     """Factor on every standard deviation of ``Randomization.noise``."""
 
@@ -125,6 +131,10 @@ class Randomization:
     """Sensor noise on the observation (standard deviations, `mpc_gym.scenarios.SensorNoise`)."""
     noise_scale: tuple[float, float] = (1.0, 1.0)
     """Range of each car's factor on every standard deviation of ``noise``, >= 0."""
+    jitter: tuple[float, ...] = (0.0,)
+    """Each car's largest extra delay per command, s, one of these (uniformly; multiples of the physics step,
+    >= 0): every command's extra is drawn uniformly from {0, ..., jitter / 0.01 s} physics steps (the jitter
+    scenario is 0.04: mean 20 ms)."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__  # frozen: store the normalised values
@@ -138,11 +148,7 @@ class Randomization:
         length = _pair(self.patch_length, "patch_length", "fraction of the lap", positive=True, upper=1.0)
         set_(self, "patch_length", length)
         set_(self, "patch_mu", _pair(self.patch_mu, "patch_mu", "dimensionless", positive=True))
-        offsets = self.delay_offsets
-        if isinstance(offsets, (str, bytes)) or not hasattr(offsets, "__len__") or len(offsets) == 0:
-            raise ValueError("Randomization.delay_offsets must be a non-empty list of delays in s (multiples of "
-                             f"the physics step {PHYSICS_DT} s, e.g. [-0.05, 0, 0.05, 0.1]), got {offsets!r}")
-        values = tuple(finite_number(v, "Randomization.delay_offsets", "s") for v in offsets)
+        values = self._delays(self.delay_offsets, "delay_offsets", "[-0.05, 0, 0.05, 0.1]")
         for v in values:
             delay_steps(abs(v), PHYSICS_DT, "each of Randomization.delay_offsets (its size)")
         set_(self, "delay_offsets", values)
@@ -150,6 +156,17 @@ class Randomization:
             raise ValueError(f"Randomization.noise must be a mpc_gym.scenarios.SensorNoise, got "
                              f"{type(self.noise).__name__}")
         set_(self, "noise_scale", _pair(self.noise_scale, "noise_scale", "factor"))
+        set_(self, "jitter", self._delays(self.jitter, "jitter", "[0, 0.02, 0.04]"))
+        for v in self.jitter:
+            delay_steps(v, PHYSICS_DT, "each of Randomization.jitter")
+
+    @staticmethod
+    def _delays(value: Any, name: str, example: str) -> tuple[float, ...]:
+        """``value`` as a non-empty tuple of finite numbers (s); ValueError otherwise."""
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) == 0:
+            raise ValueError(f"Randomization.{name} must be a non-empty list of delays in s (multiples of the "
+                             f"physics step {PHYSICS_DT} s, e.g. {example}), got {value!r}")
+        return tuple(finite_number(v, f"Randomization.{name}", "s") for v in value)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None) -> "Randomization":
@@ -197,14 +214,19 @@ class Randomization:
         return np.array([round(v / PHYSICS_DT) for v in self.delay_offsets], dtype=np.int64)
 
     @cached_property
-    def _offsets_vary(self) -> bool:
-        """True when the delay offsets are not all one value (they are drawn)."""
-        return len(set(self.offset_steps.tolist())) > 1
-
-    @cached_property
     def shifts_delay(self) -> bool:
         """True when the plant's delay may differ from the told one."""
         return bool(np.any(self.offset_steps != 0))
+
+    @cached_property
+    def jitter_steps(self) -> np.ndarray:
+        """``jitter`` in physics steps (int array)."""
+        return np.array([round(v / PHYSICS_DT) for v in self.jitter], dtype=np.int64)
+
+    @cached_property
+    def jitters(self) -> bool:
+        """True when some car's commands get extra delays."""
+        return bool(self.jitter_steps.max() > 0)
 
     @cached_property
     def has_noise(self) -> bool:
@@ -214,7 +236,7 @@ class Randomization:
     @cached_property
     def active(self) -> bool:
         """True when anything differs from the nominal simulation."""
-        return self.varies_car or self.shifts_delay or self.has_noise
+        return self.varies_car or self.shifts_delay or self.has_noise or self.jitters
 
     def params(self) -> dict[str, Any]:
         """Every field, JSON-ready (for results and config files)."""
@@ -225,11 +247,14 @@ class Randomization:
     # Draws -----------------------------------------------------------------------------------
     def draw(self, rng: np.random.Generator, k: int, nominal_mu: float) -> CarDraws:
         """The draws of ``k`` cars from ``rng``, in this order and only for what varies: mu, mass scale,
-        patch (coin flip, start, length, friction), delay offset, noise scale. ``nominal_mu``: the friction
+        patch (coin flip, start, length, friction), delay offset, noise scale, jitter. ``nominal_mu``: the friction
         when ``mu`` is None."""
         def uniform(lo_hi: tuple[float, float]) -> np.ndarray:
             lo, hi = lo_hi
             return rng.uniform(lo, hi, k) if hi > lo else np.full(k, lo)
+
+        def choice(steps: np.ndarray) -> np.ndarray:
+            return steps[rng.integers(0, len(steps), size=k)] if steps.min() < steps.max() else np.full(k, steps[0])
 
         mu = np.full(k, float(nominal_mu)) if self.mu is None else uniform(self.mu)
         mass_scale = uniform(self.mass_scale)
@@ -240,10 +265,10 @@ class Randomization:
             patch_mu = uniform(self.patch_mu)
         else:
             start, length, patch_mu = np.zeros(k), np.zeros(k), np.ones(k)
-        steps = self.offset_steps
-        offset = steps[rng.integers(0, len(steps), size=k)] if self._offsets_vary else np.full(k, steps[0])
+        offset = choice(self.offset_steps)
         noise_scale = uniform(self.noise_scale) if self.has_noise else np.ones(k)
-        return CarDraws(mu, mass_scale, start, length, patch_mu, offset, noise_scale)
+        return CarDraws(mu=mu, mass_scale=mass_scale, patch_start=start, patch_length=length, patch_mu=patch_mu,
+                        delay_offset=offset, noise_scale=noise_scale, jitter=choice(self.jitter_steps))
 
 
 def add_sensor_noise(obs: dict[str, np.ndarray], noise: SensorNoise, rng: np.random.Generator, scale: np.ndarray,

@@ -44,7 +44,9 @@ class BatchedSB3VecEnv(VecEnv):
     ``slots``: pending-command slots (default ceil(delay / control_dt)). ``delay_feature``: the
     layout for one policy across delays (each car's own delay as a feature, its older slots
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
-    ``slots`` = max_pending. ``stall_time``: the stall window, s (None: no stall rule).
+    ``slots`` = max_pending. ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
+    is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
+    pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
     """
 
     def __init__(

@@ -23,11 +23,12 @@ the simulation's rng) at each of its resets, for training on randomised latency.
 the per-car values (s), ``delay`` the largest delay a car can have.
 
 Domain randomisation for training (``randomization=``, a `mpc_gym.randomization.Randomization`): each
-car draws its friction, mass, a low-grip patch, its plant's delay offset and its sensor noise at each
-reset from the simulation's rng; the agent keeps being told the nominal task (``task``, ``delays``),
-the truth is in ``mu``, ``mass_scale``, ``grip_patches``, ``plant_delays`` and ``noise_scale``. The
-kernels take each car's friction and mass scale as inputs (`mpc_gym.kernels.CarParams`). Without it
-nothing is drawn and the random stream is the nominal one.
+car draws its friction, mass, a low-grip patch, its plant's delay offset, its delay jitter and its sensor
+noise at each reset from the simulation's rng; the agent keeps being told the nominal task (``task``,
+``delays``), the truth is in ``mu``, ``mass_scale``, ``grip_patches``, ``plant_delays``, ``jitter`` and
+``noise_scale``. The kernels then take each car's friction and mass scale as inputs
+(`mpc_gym.kernels.CarParams`); jittered commands ride a `JitterCommandLine`. Without it nothing is drawn,
+the nominal kernels run and the random stream is the nominal one.
 
 Lap timing is the single env's `mpc_gym.laps.LapTimer` (``lap_timer``), and the shared episode
 rules (off-track test, random starts, time limit, angle wrapping) are `mpc_gym.env`'s functions.
@@ -59,7 +60,7 @@ from .track.pool import PROJECT_ITERATIONS, TrackPool
 from .track_library import make_track
 from .vehicle import STATE_NAMES, VehicleParams
 
-__all__ = ["BatchedTrackSim", "CommandLine"]
+__all__ = ["BatchedTrackSim", "CommandLine", "JitterCommandLine"]
 
 
 class CommandLine:
@@ -97,6 +98,80 @@ class CommandLine:
     def pending(self) -> np.ndarray:
         """`BatchDelayLine.pending` of the 2 n channels (steering rows first)."""
         return self.line.pending
+
+    @property
+    def lags(self) -> np.ndarray:
+        """Each car's lag, physics steps (num_envs,) (the steering channel's)."""
+        return np.broadcast_to(self.line.steps, (2 * self.num_envs,))[:self.num_envs]
+
+
+class JitterCommandLine:
+    """Both channels of ``num_envs`` cars when every command has an extra delay of its own: the semantics of
+    `mpc_gym.delay.VariableDelayLine` (the jitter scenario's line), batched, one extra per car and command for
+    both channels (they travel together, as in the single env).
+
+    A command fed now with ``extra`` steps on top of its car's lag arrives ``lag + extra`` physics steps from
+    now, but never before the previous command's arrival (so commands never overtake; a held-back one arrives
+    with its predecessor and replaces it), and acts from its arrival until the next one arrives. The line keeps
+    what will act over the next ``horizon`` physics steps (``capacity + max_extra + repeat``, enough for any
+    arrival) if no further command came: feeding overwrites it from the new arrival on, and the first
+    ``repeat`` values are the ones applied. ``lags`` (num_envs,) physics steps, each <= ``capacity``.
+    """
+
+    def __init__(self, lags: np.ndarray, num_envs: int, capacity: int, max_extra: int, repeat: int) -> None:
+        self.num_envs = n = int(num_envs)
+        self.capacity, self.max_extra = int(capacity), int(max_extra)
+        self.horizon = self.capacity + self.max_extra + int(repeat)
+        self.steps = np.broadcast_to(np.asarray(lags, dtype=np.int64), (n,)).copy()
+        self._check(self.steps)
+        self._future = np.zeros((2 * n, self.horizon))
+        """(2 n, horizon): what acts at each of the next physics steps, steering rows first."""
+        self._last = np.zeros(n, dtype=np.int64)
+        """Each car's last arrival, physics steps from now (<= 0 once it has arrived)."""
+        self._cols = np.arange(self.horizon)
+        self._both = np.arange(2 * n).reshape(2, n)
+
+    def _check(self, lags: np.ndarray) -> None:
+        if lags.size and (lags.min() < 0 or lags.max() > self.capacity):
+            raise ValueError(f"per-car delay steps must lie in [0, {self.capacity}], got {lags}")
+
+    def feed(self, actions: np.ndarray, repeat: int, extra: np.ndarray) -> np.ndarray:
+        """Issue ``actions`` (n, 2) with ``extra`` (n,) physics steps each (0..``max_extra``) for ``repeat`` steps:
+        the applied commands (repeat, 2 n), steering of car i in column i, throttle in column n + i."""
+        if repeat > self.horizon - self.capacity - self.max_extra:
+            raise ValueError(f"JitterCommandLine was built for {self.horizon - self.capacity - self.max_extra} "
+                             f"physics steps per command, got {repeat}")
+        arrival = np.maximum(self.steps + extra, self._last)
+        at = np.concatenate([arrival, arrival])
+        future = np.where(self._cols[None, :] >= at[:, None], actions.T.reshape(-1)[:, None], self._future)
+        shifted = np.empty_like(future)
+        shifted[:, :-repeat] = future[:, repeat:]
+        shifted[:, -repeat:] = future[:, -1:]  # the last command keeps acting
+        self._future = shifted
+        self._last = arrival - repeat
+        return future[:, :repeat].T
+
+    def set_steps(self, lags: np.ndarray, rows: np.ndarray) -> None:
+        """The cars ``rows`` (indices) get the lags ``lags`` (physics steps)."""
+        lags = np.asarray(lags, dtype=np.int64)
+        self._check(lags)
+        self.steps[rows] = lags
+
+    def reset(self, rows: np.ndarray) -> None:
+        """Forget the commands of the cars ``rows`` (indices): the neutral command acts, nothing is on its way."""
+        self._future[self._both[:, rows].reshape(-1)] = 0.0
+        self._last[rows] = 0
+
+    @property
+    def pending(self) -> np.ndarray:
+        """What acts over the next ``capacity`` physics steps if no command followed (2 n, capacity), steering
+        rows first (with every lag at ``capacity`` and no extras: the fixed line's pending commands)."""
+        return self._future[:, :self.capacity].copy()
+
+    @property
+    def lags(self) -> np.ndarray:
+        """Each car's lag before its extras, physics steps (num_envs,)."""
+        return self.steps
 
 
 class BatchedTrackSim:
@@ -164,7 +239,8 @@ class BatchedTrackSim:
         self.plant = plant
         self._max_time_arg = max_time
         self.physics_dt = PHYSICS_DT
-        self.per_car_delay = np.ndim(delay) > 0 or delay_choices is not None or randomization.shifts_delay
+        self.per_car_delay = (np.ndim(delay) > 0 or delay_choices is not None or randomization.shifts_delay
+                              or randomization.jitters)
         if not self.per_car_delay:
             timing = resolve_timing(control_dt, delay, steer_delay, throttle_delay, PHYSICS_DT)
             self._check_episode_timing(timing.control_dt, {"delay": timing.delay, "steer_delay": timing.steer_delay,
@@ -198,11 +274,16 @@ class BatchedTrackSim:
             told = int(self._choice_steps.max())
             # The plant's line holds the longest plant delay: the longest told one plus the largest offset.
             capacity = told + max(int(offsets.max()), 0)
-            self._longest_delay = capacity * PHYSICS_DT
+            jitter = int(randomization.jitter_steps.max())
+            self._longest_delay = (capacity + jitter) * PHYSICS_DT
             self._check_episode_timing(timing.control_dt, {"delay": self._longest_delay}, self.tracks)
             self.delay = self.steer_delay = self.throttle_delay = told * PHYSICS_DT
             lags = np.array([delay_steps(d, PHYSICS_DT) for d in cars], dtype=np.int64)
-            self._line = CommandLine(lags, lags, num_envs, capacity=capacity)
+            if jitter:
+                self._line: CommandLine | JitterCommandLine = JitterCommandLine(lags, num_envs, capacity, jitter,
+                                                                                self.substeps)
+            else:
+                self._line = CommandLine(lags, lags, num_envs, capacity=capacity)
             self._delay_steps = lags.copy()
         self.randomize_start = bool(randomize_start)
         self.recovery_starts = finite_number(recovery_starts, "recovery_starts")
@@ -243,6 +324,10 @@ class BatchedTrackSim:
         self._patch_on = randomization.has_patches
         self._noisy = randomization.has_noise
         self._randomized = randomization.active
+        self._jitter = np.zeros(n, dtype=np.int64)
+        """Each car's largest extra delay per command, physics steps."""
+        self._jittered = randomization.jitters
+        self._added_delay = np.zeros(n)
         self.track_index = np.arange(n) % len(self.tracks)
         self._set_state(np.zeros((len(STATE_NAMES[plant]), n)))
         self.s = np.zeros(n)
@@ -385,6 +470,7 @@ class BatchedTrackSim:
         self.command[idx] = 0.0
         self.applied[idx] = 0.0
         self.time[idx] = 0.0
+        self._added_delay[idx] = 0.0
         # The requested start, as the single env: projection round-off must not skip the line.
         self.lap_timer.reset(s0, 0.0, rows=idx, track_length=length)
         return self.observation(rows=idx)
@@ -409,7 +495,12 @@ class BatchedTrackSim:
             car = self._car if self._per_car else None
         delta_cmd = a - self.command
         self.command = a
-        commands = self._line.feed(a, self.substeps)
+        if self._jittered:  # one extra per car and command, both channels, as the single env's jitter scenario
+            extra = self.rng.integers(0, self._jitter + 1)
+            self._added_delay = extra * PHYSICS_DT
+            commands = self._line.feed(a, self.substeps, extra)
+        else:
+            commands = self._line.feed(a, self.substeps)
         steers, throttles = commands[:, :self.num_envs], commands[:, self.num_envs:]
         applied = np.empty((self.num_envs, 2))
         applied[:, 0], applied[:, 1] = steers[-1], throttles[-1]
@@ -439,8 +530,8 @@ class BatchedTrackSim:
              view: Any = None) -> dict[str, np.ndarray]:
         """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
         last_lap_time (s, NaN before the first lap), off_track, time (s), edge_margin (m, the car body
-        to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), added_delay (s, always 0:
-        the realtime scenario is the single env's), one ``reward_<term>`` per term.
+        to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), added_delay (s, the last command's
+        randomised jitter; 0 without it: the realtime scenario is the single env's), one ``reward_<term>`` per term.
 
         Without ``off_track``/``rewards`` (just after a reset) they are computed from the state as
         the single env's reset info does: no progress and no change of command yet.
@@ -457,8 +548,8 @@ class BatchedTrackSim:
             "speed": self.state[3].copy(), "lap": timer.laps.copy(), "last_lap_time": timer.last_lap_time.copy(),
             "off_track": off_track, "time": self.time.copy(),
             "edge_margin": edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width),
-            # The single env's realtime-scenario delay: the batched simulation never adds compute time.
-            "added_delay": np.zeros(self.num_envs),
+            # The extra delay of the last command (jitter), as the single env's (which adds compute time too).
+            "added_delay": self._added_delay.copy(),
             **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
         }
 
@@ -534,7 +625,7 @@ class BatchedTrackSim:
         below 0; `mpc_gym.randomization`), else `delays`."""
         if not self.randomization.shifts_delay:
             return self.delays
-        return self._line.line.steps[:self.num_envs] * PHYSICS_DT
+        return self._line.lags * PHYSICS_DT
 
     @property
     def mu(self) -> np.ndarray:
@@ -550,6 +641,12 @@ class BatchedTrackSim:
     def grip_patches(self) -> GripPatches:
         """Each car's low-grip patch (copies; length 0: none)."""
         return GripPatches(*(a.copy() for a in self._patch))
+
+    @property
+    def jitter(self) -> np.ndarray:
+        """Each car's largest extra delay per command, s (num_envs,): each command's extra is uniform on
+        {0, ..., jitter / physics_dt} physics steps (`info["added_delay"]` the last one's)."""
+        return self._jitter * PHYSICS_DT
 
     @property
     def noise_scale(self) -> np.ndarray:
@@ -605,6 +702,7 @@ class BatchedTrackSim:
         self._noise_scale[rows] = d.noise_scale
         if self.randomization.shifts_delay:
             self._line.set_steps(np.maximum(self._delay_steps[rows] + d.delay_offset, 0), rows)
+        self._jitter[rows] = d.jitter
 
     def _split(self, rows: np.ndarray) -> list[tuple[Track, Any]]:
         """(track, selector into ``rows``) for each track the cars ``rows`` drive on."""

@@ -11,7 +11,8 @@ from mpc_gym.env import TrackFollowEnv, speed_bound
 from mpc_gym.kernels import CarParams, PhysicsKernel
 from mpc_gym.randomization import Randomization, add_sensor_noise
 from mpc_gym.scenarios import SCENARIOS, GripPatch, Scenario, SensorNoise
-from mpc_gym.vector import BatchedTrackSim
+from mpc_gym.delay import VariableDelayLine
+from mpc_gym.vector import BatchedTrackSim, JitterCommandLine
 from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, dynamic_step
 
 needs_cc = pytest.mark.skipif(native.compiler() is None, reason="no C compiler")
@@ -174,6 +175,67 @@ def test_off_draws_nothing_and_randomisation_draws_after_the_starts() -> None:
     np.testing.assert_array_equal(off.plant_delays, off.delays)
 
 
+# Jitter -------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("largest", [4, 12])
+def test_jitter_line_is_the_variable_delay_line_car_by_car(largest: int) -> None:
+    """`JitterCommandLine` applies what a `VariableDelayLine` per car and channel applies, extras up to
+    ``largest`` steps (12: beyond the 5-step period, so commands would overtake and are held back), per-car
+    lags changed and cars reset on the way."""
+    rng = np.random.default_rng(largest)
+    n, repeat, capacity = 6, 5, 15
+    lags = rng.integers(0, capacity + 1, n)
+    line = JitterCommandLine(lags, n, capacity, largest, repeat)
+    singles = [[VariableDelayLine(int(lag)) for _ in range(2)] for lag in lags]
+    for k in range(300):
+        if k == 150:  # new lags and a reset for two cars, as a simulation's reset does
+            rows = np.array([1, 4])
+            new = rng.integers(0, capacity + 1, 2)
+            line.set_steps(new, rows)
+            line.reset(rows)
+            for i, lag in zip(rows, new):
+                singles[i] = [VariableDelayLine(int(lag)) for _ in range(2)]
+        actions = rng.uniform(-1, 1, (n, 2))
+        extra = rng.integers(0, largest + 1, n)
+        applied = line.feed(actions, repeat, extra)
+        for i in range(n):
+            for c in range(2):
+                expected = singles[i][c].feed(float(actions[i, c]), repeat, int(extra[i]))
+                np.testing.assert_array_equal(applied[:, c * n + i], expected)
+
+
+def test_jitter_draws_an_extra_per_command_with_the_documented_mean() -> None:
+    """Jitter of 40 ms: each command's extra is uniform on {0, ..., 4} steps (mean 2, in info["added_delay"]),
+    commands keep their order and none acts before its nominal delay; reproducible from the seed."""
+    def run(seed: int) -> tuple[np.ndarray, np.ndarray]:
+        sim = BatchedTrackSim(8, "circle", delay=0.1, control_dt=0.05, randomize_start=False, max_time=1e4,
+                              randomization=Randomization(jitter=(0.04,)), seed=seed)
+        sim.reset()
+        added, labels = [], []
+        for k in range(500):
+            actions = np.zeros((8, 2))
+            actions[:, 0] = (k + 1) / 10000.0  # the command's label
+            obs, _, _, _, info = sim.step(actions)
+            added.append(info["added_delay"])
+            labels.append(np.round(obs["steering"][:, 0] * 10000.0).astype(int))
+        return np.round(np.array(added) / 0.01).astype(int), np.array(labels)
+
+    steps, labels = run(3)
+    np.testing.assert_array_equal(run(3)[0], steps)
+    assert set(steps.ravel()) == {0, 1, 2, 3, 4}
+    assert abs(steps.mean() - 2.0) < 5 * np.sqrt(2.0 / steps.size)
+    assert np.all(np.abs(np.bincount(steps.ravel(), minlength=5) / steps.size - 0.2) < 0.03)
+    assert np.all(np.diff(labels, axis=0) >= 0)  # never reordered
+    # 100-140 ms at 50 ms periods: at each step's end the command of two steps before acts.
+    np.testing.assert_array_equal(labels[2:], np.arange(1, 499)[:, None] * np.ones((1, 8), dtype=int))
+    # Each car draws its largest extra from the choices at reset; a car without jitter gets no extra.
+    sim = BatchedTrackSim(256, "circle", randomization=Randomization(jitter=(0.0, 0.02, 0.04)), seed=1)
+    sim.reset()
+    assert set(np.round(sim.jitter, 9)) == {0.0, 0.02, 0.04}
+    added = np.array([sim.step(np.zeros((256, 2)))[4]["added_delay"] for _ in range(20)])
+    assert np.all(added <= sim.jitter + 1e-12) and np.all(added[:, sim.jitter == 0.0] == 0.0)
+    assert added[:, sim.jitter == 0.04].max() == pytest.approx(0.04)
+
+
 # Bad input ---------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, match", [
     ({"mu": (1.0, 0.6)}, "lo <= hi"),
@@ -187,6 +249,8 @@ def test_off_draws_nothing_and_randomisation_draws_after_the_starts() -> None:
     ({"delay_offsets": ("0.05",)}, "number"),
     ({"noise": {"position": 0.1}}, "SensorNoise"),
     ({"noise_scale": (-1.0, 1.0)}, "non-negative"),
+    ({"jitter": (-0.01,)}, "non-negative multiple"),
+    ({"jitter": (0.015,)}, "non-negative multiple"),
 ])
 def test_bad_randomisation_is_a_clear_value_error(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):

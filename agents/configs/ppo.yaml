@@ -38,6 +38,8 @@ default:
                                 # seeing the told delay), multiples of 0.01 s, e.g. [-0.05, 0.0, 0.05, 0.1]
       noise: {position: 0.0, heading: 0.0, speed: 0.0, waypoints: 0.0}   # sensor noise std: m, rad, m/s, m
       noise_scale: [1.0, 1.0]   # [lo, hi]: each car's factor on those std
+      jitter: [0.0]             # s: each car's largest extra delay per command, one drawn per car (each command's
+                                # extra uniform on 0..jitter in 0.01 s steps, never reordering), e.g. [0.0, 0.04]
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
