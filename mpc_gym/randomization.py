@@ -32,7 +32,7 @@ field               each car, at each reset                                     
 
 What the agent is told stays nominal, as under a scenario: the simulation's ``task``,
 ``vehicle`` and ``delays`` (the told delay, which the policy's delay feature shows); the truth of
-each car is in ``BatchedTrackSim.mu``, ``mass_scale``, ``plant_delays``, ``grip_patches`` and
+each car is in ``BatchedTrackSim.mu``, ``mass_scale``, ``plant_delays``, ``grip_patches``, ``jitter`` and
 ``noise_scale``. The observation's ``steering``/``throttle`` are what acts on the plant (the
 plant's delay line), as in the single env's mismatch scenario; the metrics in ``info`` are the
 truth, never the noisy observation.
