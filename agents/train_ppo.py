@@ -55,9 +55,23 @@ def deep_merge(base: dict[str, Any], override: dict[str, Any], path: str = "") -
     return out
 
 
+def _task_chain(doc: dict[str, Any], task: str, path: str | Path, seen: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """A task's entries to merge over ``default``, the task it ``extends`` (if any) first."""
+    if task in seen:
+        raise ValueError(f"{path}: tasks extend each other in a loop: {' -> '.join(seen + (task,))}")
+    if task not in doc or task == "default":
+        raise ValueError(f"{path}: task {seen[-1]!r} extends {task!r}, which is not a task there")
+    entry = dict(doc[task] or {})
+    parent = entry.pop("extends", None)
+    return ([] if parent is None else _task_chain(doc, str(parent), path, seen + (task,))) + [entry]
+
+
 def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
                 sets: Sequence[str] = ()) -> dict[str, Any]:
-    """The resolved config: ``default`` <- ``task`` entry <- ``sets`` ("a.b.c=value", YAML value)."""
+    """The resolved config: ``default`` <- ``task`` entry <- ``sets`` ("a.b.c=value", YAML value).
+
+    A task entry with ``extends: <other task>`` is that task's entry with its own keys merged over.
+    """
     doc = yaml.safe_load(Path(path).read_text())
     if isinstance(doc, dict) and "default" not in doc and {"run", "ppo", "policy"} <= set(doc):
         # A resolved config saved by a run (config.yaml of a run or policy folder): use as is.
@@ -68,7 +82,9 @@ def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
         raise ValueError(f"{path} has no 'default' entry")
     if task not in doc:
         raise ValueError(f"unknown task {task!r}; {path} defines {sorted(k for k in doc if k != 'default')}")
-    cfg = deep_merge(doc["default"], doc[task] or {})
+    cfg = doc["default"]
+    for entry in _task_chain(doc, task, path):
+        cfg = deep_merge(cfg, entry)
     for item in sets:
         if "=" not in item:
             raise ValueError(f"--set needs key.path=value, got {item!r}")

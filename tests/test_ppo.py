@@ -286,6 +286,23 @@ def test_scratch_config_has_no_teacher_and_no_heldout_circuit():
     assert max(run["delay_choices"]) == 0.3 and run["max_pending"] == 6   # one policy for the 0-0.3 s sweep
 
 
+def test_a_task_extends_another_and_loops_are_refused(tmp_path):
+    from agents.train_ppo import load_config
+
+    fast, base = load_config(task="scratch_fast"), load_config(task="scratch")
+    assert fast["run"]["reward_weights"]["offset"] == 0.04 and fast["run"]["reward_weights"]["off_track"] == 200.0
+    assert fast["run"]["reward_weights"]["progress"] == base["run"]["reward_weights"]["progress"]  # merged, not replaced
+    assert fast["run"]["train_tracks"] == base["run"]["train_tracks"] and fast["ppo"] == base["ppo"]
+    assert "extends" not in fast and fast["task"] == "scratch_fast"
+    loop = tmp_path / "loop.yaml"
+    loop.write_text("default: {run: {seed: 0}, ppo: {}, policy: {}}\na: {extends: b}\nb: {extends: a}\n")
+    with pytest.raises(ValueError, match="loop: a -> b -> a"):
+        load_config(loop, task="a")
+    loop.write_text("default: {run: {seed: 0}, ppo: {}, policy: {}}\na: {extends: nowhere}\n")
+    with pytest.raises(ValueError, match="extends 'nowhere'"):
+        load_config(loop, task="a")
+
+
 def test_scratch_smoke_training_saves_reloads_and_acts(tmp_path):
     from agents.ppo import PPOAgent, export_policy
     from agents.train_ppo import main

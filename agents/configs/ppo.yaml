@@ -129,6 +129,15 @@ scratch:
     log_std_init: -1.0
     bounded_mean: true          # the throttle mean must not drift past full throttle (agents/ppo_policy.py)
 
+# The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
+# the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
+# the tracking term, and half the crash penalty. Seed 0: best lap 1.03x the MPC's on the built-ins
+# (scratch: 1.43x), but it laps 6 of 12 training circuits and 1 of 8 held-out ones (scratch: 12, 7).
+scratch_fast:
+  extends: scratch
+  run:
+    reward_weights: {tracking: 0.0, offset: 0.04, off_track: 200.0}
+
 # A few hundred steps with a tiny network (tests, CI).
 smoke:
   run:
