@@ -78,13 +78,17 @@ class ContouringLayout:
 
 def _soft_excess(value: Any, limit: Any, width: float) -> Any:
     """The slack of a softened upper bound, ``max(0, value - limit)`` with its kink rounded over
-    ``width`` (units of ``value``): ``0.5 (e + sqrt(e^2 + width^2)) - width / 2``, ``e = value - limit``.
+    ``width`` (units of ``value``): ``0.5 (e + sqrt(e^2 + width^2))``, ``e = value - limit``.
 
     Rounded so that Gauss-Newton does not cycle across the kink when the car rides a bound (the
-    speed cap, the grip limit); zero at the bound's ``-inf`` side, ``width (sqrt(2) - 1) / 2`` on it.
+    speed cap, the grip limit). It is positive and rises monotonically: about ``width^2 / (4 |e|)``
+    well inside the bound, ``width / 2`` on it, ``e`` beyond, so its square only ever pushes away
+    from the bound. (Shifted down by ``width / 2`` to be zero on the bound, it was ``-width / 2``
+    inside: its square then pulled the plan *onto* every bound, the car rode the soft edge on the
+    straights and the v >= 0 floor braked.)
     """
     e = value - limit
-    return 0.5 * (e + ca.sqrt(e * e + width * width)) - 0.5 * width
+    return 0.5 * (e + ca.sqrt(e * e + width * width))
 
 
 def build_contouring_problem(cfg: Any, vehicle: VehicleParams) -> Problem:
