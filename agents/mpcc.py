@@ -50,8 +50,10 @@ __all__ = ["ContouringWeights", "MPCCConfig", "MPCCAgent"]
 class ContouringWeights:
     """Weights of the contouring MPC's squared terms (summed over the horizon)."""
 
-    contour: float = 20.0
-    """Contouring error (across the racing line), per m^2: the pull to the line."""
+    contour: float = 200.0
+    """Contouring error (across the racing line), per m^2: the pull to the line. At 20 the car
+    drifted 1-2 m wide of the line on corner entry (the plant's yaw response lags the kinematic
+    model's) and over the edge on Spielberg and the oval."""
     lag: float = 200.0
     """Lag error (along the line), per m^2: keeps the progress at the car."""
     heading: float = 20.0
@@ -70,7 +72,7 @@ class ContouringWeights:
     """Slack over a track edge, per m^2 (soft constraint)."""
     tyre: float = 200.0
     """Slack over the friction ellipse, per (m/s^2)^2 (soft constraint)."""
-    speed_cap: float = 200.0
+    speed_cap: float = 2000.0
     """Slack over the speed cap, per (m/s)^2 (soft constraint)."""
 
     def __post_init__(self) -> None:
@@ -95,7 +97,7 @@ class MPCCConfig(MPCConfig):
     ``tol`` (counted as "not_converged"); only a non-finite solve falls back."""
     contouring_weights: ContouringWeights = field(default_factory=ContouringWeights)
     """Weights of the contouring objective."""
-    grip_scale: float = 0.9
+    grip_scale: float = 0.85
     """Fraction of the tyres' grip ``mu g`` the agent plans with: the friction ellipse of the model
     and the speed cap (the racing line's quasi-steady-state speed for ``mu * grip_scale``) both use
     it; the rest is the margin for the delay and the model's errors."""
@@ -105,9 +107,15 @@ class MPCCConfig(MPCConfig):
     """Clearance of the car's body from the edges on the racing line it follows, m."""
     edge_clearance: float = 0.3
     """Clearance of the car's body from the edges in the soft edge constraint, m."""
-    cap_scale: float = 0.96
-    """Speed cap: this times the racing line's quasi-steady-state speed, dimensionless."""
-    progress_boost: float = 0.0
+    cap_scale: float = 1.0
+    """Speed cap: this times the racing line's quasi-steady-state speed, dimensionless (below 1 it
+    lowers the straights' top speed too; ``grip_scale`` lowers only what grip limits)."""
+    brake_scale: float = 0.6
+    """Braking deceleration of the speed cap's profile: this times the car's ``max_brake_accel``,
+    dimensionless in (0, 1]. Below 1 the cap asks the car to brake earlier and less hard, so that
+    less of the tyres' grip is spent braking when the corner starts (the plant's lateral grip
+    shrinks as it brakes; the kinematic model does not know)."""
+    progress_boost: float = 1.0
     """Progress target above the speed cap, m/s (the push: the cap and the grip decide)."""
 
     def __post_init__(self) -> None:
@@ -118,6 +126,8 @@ class MPCCConfig(MPCConfig):
             raise ValueError(f"MPCCConfig.grip_scale must be in (0, 1], got {self.grip_scale!r}")
         for name in ("v_theta_max", "cap_scale"):
             finite_number(getattr(self, name), f"MPCCConfig.{name}", positive=True)
+        if finite_number(self.brake_scale, "MPCCConfig.brake_scale", positive=True) > 1:
+            raise ValueError(f"MPCCConfig.brake_scale must be in (0, 1], got {self.brake_scale!r}")
         for name in ("line_margin", "edge_clearance", "progress_boost"):
             finite_number(getattr(self, name), f"MPCCConfig.{name}", non_negative=True)
         if self.target != "path":
@@ -141,7 +151,8 @@ class MPCCAgent(MPCAgent):
         super().__init__(cfg, task)
         self.line: Track = racing_line(track, self.vehicle, margin=cfg.line_margin)
         """The racing line the agent follows (a Track whose widths reach the real edges)."""
-        s, v = speed_profile(self.line, replace(self.vehicle, mu=self.vehicle.mu * cfg.grip_scale))
+        s, v = speed_profile(self.line, replace(self.vehicle, mu=self.vehicle.mu * cfg.grip_scale,
+                                                max_brake_accel=self.vehicle.max_brake_accel * cfg.brake_scale))
         self._cap_s = np.append(s, self.line.length)
         self._cap_v = np.append(v, v[0])
 

@@ -11,7 +11,7 @@ import pytest
 import mpc_gym  # noqa: F401  (registers the environment)
 from agents.evaluation import run_episode
 from agents.mpcc import ContouringWeights, MPCCAgent, MPCCConfig
-from agents.mpcc_model import STAGE_FIELDS, ContouringLayout
+from agents.mpcc_model import STAGE_FIELDS, ContouringLayout, _soft_excess
 from agents.registry import make_agent
 from mpc_gym.reference import reference_lap_time
 from mpc_gym.task import TaskSpec
@@ -28,6 +28,8 @@ def _env(track: str = "circle", **kwargs) -> gym.Env:
     ({"grip_scale": 1.2}, "grip_scale"),
     ({"line_margin": -1.0}, "line_margin"),
     ({"cap_scale": float("nan")}, "cap_scale"),
+    ({"brake_scale": 0.0}, "brake_scale"),
+    ({"brake_scale": 1.5}, "brake_scale"),
     ({"target": "poly3"}, "target"),
     ({"contouring_weights": {"lag": 1.0}}, "ContouringWeights"),
 ])
@@ -48,6 +50,18 @@ def test_layout_covers_the_parameter_vector():
     blocks = sorted([lay.x0, lay.u_prev] + [lay.field(f) for f in STAGE_FIELDS], key=lambda s: s.start)
     assert blocks[0].start == 0 and blocks[-1].stop == lay.size
     assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:]))
+
+
+def test_soft_bound_slack_only_pushes_away_from_the_bound():
+    """The rounded slack max(0, e) is positive and rising (its square never pulls towards the bound),
+    near 0 well inside, width/2 on the bound, e well beyond it."""
+    width = 0.1
+    e = np.linspace(-2.0, 5.0, 1401)  # (further inside, e + sqrt(e^2 + w^2) cancels to rounding)
+    slack = np.array([float(_soft_excess(v, 0.0, width)) for v in e])
+    assert np.all(slack > 0.0) and np.all(np.diff(slack) > 0.0)
+    assert float(_soft_excess(0.0, 0.0, width)) == pytest.approx(width / 2)
+    assert float(_soft_excess(-2.0, 0.0, width)) == pytest.approx(width**2 / 8, rel=1e-2)  # w^2 / (4 |e|)
+    assert float(_soft_excess(3.0, 1.0, width)) == pytest.approx(2.0 + width**2 / 8, rel=1e-3)
 
 
 def test_drives_off_the_line_within_the_edges_and_follows_the_racing_line():
