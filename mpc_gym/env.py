@@ -13,6 +13,7 @@ from .checks import finite_number, real_array, whole_number
 from .delay import PHYSICS_DT, DelayLine, VariableDelayLine, compute_steps, resolve_timing
 from .geometry import wrap_angle
 from .laps import LapTimer, arc_step
+from .randomization import add_sensor_noise
 from .rewards import RewardWeights, reward_terms
 from .scenarios import Scenario, get_scenario
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
@@ -615,13 +616,10 @@ class TrackFollowEnv(gym.Env):
             "throttle": np.array((self._applied[1],)),
         }
         noise = self.scenario.noise
-        if noise.active:
-            rng = self.np_random
-            pose = obs["pose"]
-            pose[:2] += rng.normal(0.0, noise.position, 2)
-            pose[2] = wrap_angle(pose[2] + rng.normal(0.0, noise.heading))
-            obs["speed"] = np.clip(obs["speed"] + rng.normal(0.0, noise.speed, 1), 0.0, speed_bound(self.task.vehicle))
-            obs["waypoints"] = obs["waypoints"] + rng.normal(0.0, noise.waypoints, obs["waypoints"].shape)
+        if noise.active:  # the batched simulation's noise, on a batch of one car
+            batch = {key: obs[key][None] for key in ("pose", "speed", "waypoints")}
+            add_sensor_noise(batch, noise, self.np_random, np.ones(1), speed_bound(self.task.vehicle))
+            obs.update({key: value[0] for key, value in batch.items()})
         return obs
 
     def _info(self, off_track: bool, rewards: dict[str, float]) -> dict[str, Any]:
