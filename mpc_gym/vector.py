@@ -298,7 +298,7 @@ class BatchedTrackSim:
         self.resample_tracks = bool(resample_tracks)
         self.rng = np.random.default_rng(seed)
         """Every random draw (starts, delays, track draws); seeded once, by ``seed`` or ``reset(seed=)``."""
-        self._per_car = per_car = randomization.varies_car  # else the nominal kernels (the car folded in)
+        per_car = randomization.varies_car  # else the nominal kernels (the car folded in)
         self.physics = PhysicsKernel(plant, self.vehicle, PHYSICS_DT, compiled=compiled, per_car=per_car)
         """The physics of every car over a control period (`mpc_gym.kernels`, generated from the vehicle model)."""
         fused = (StepKernel(plant, self.vehicle, PHYSICS_DT, per_car=per_car)
@@ -321,12 +321,8 @@ class BatchedTrackSim:
         self._patch = GripPatches(np.zeros(n), np.zeros(n), np.ones(n))
         """Each car's low-grip patch (length 0: none)."""
         self._noise_scale = np.ones(n)
-        self._patch_on = randomization.has_patches
-        self._noisy = randomization.has_noise
-        self._randomized = randomization.active
         self._jitter = np.zeros(n, dtype=np.int64)
         """Each car's largest extra delay per command, physics steps."""
-        self._jittered = randomization.jitters
         self._added_delay = np.zeros(n)
         self.track_index = np.arange(n) % len(self.tracks)
         self._set_state(np.zeros((len(STATE_NAMES[plant]), n)))
@@ -457,7 +453,7 @@ class BatchedTrackSim:
             lags = self._choice_steps[self.rng.integers(0, len(self._choice_steps), size=k)]
             self._delay_steps[idx] = lags
             self._line.set_steps(lags, idx)
-        if self._randomized:
+        if self.randomization.active:
             self._draw_plants(idx)
         x0, y0, heading0 = self._pool.position(cars, s0, n0)
         # Every step makes a new state array (observations hold copies), so writing in place is safe.
@@ -488,14 +484,14 @@ class BatchedTrackSim:
         if not np.isfinite(a).all():
             raise ValueError("actions must be finite (no NaN/inf)")
         a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip for finite values, without its wrapper
-        if self._patch_on:  # the grip of the station the step starts at, as the single env's puddle
+        if self.randomization.has_patches:  # the grip of the station the step starts at, as the single env's puddle
             self._step_car[0] = np.where(self._patch.contains(self.s, self.track_length), self._patch.mu, self._car[0])
             car = self._step_car
         else:
-            car = self._car if self._per_car else None
+            car = self._car if self.randomization.varies_car else None
         delta_cmd = a - self.command
         self.command = a
-        if self._jittered:  # one extra per car and command, both channels, as the single env's jitter scenario
+        if self.randomization.jitters:  # one extra per car and command, both channels, as the single env's jitter scenario
             extra = self.rng.integers(0, self._jitter + 1)
             self._added_delay = extra * PHYSICS_DT
             commands = self._line.feed(a, self.substeps, extra)
@@ -577,7 +573,7 @@ class BatchedTrackSim:
             "steering": self.applied[:, :1].copy(),
             "throttle": self.applied[:, 1:].copy(),
         }
-        if self._noisy:
+        if self.randomization.has_noise:
             obs = self._noisy_observation(obs, rows)
         return obs
 

@@ -285,7 +285,7 @@ def test_noise_has_the_documented_std_per_car_and_leaves_the_truth() -> None:
         return BatchedTrackSim(n, "lakeside", seed=seed, randomization=Randomization(noise=noise,
                                                                                      noise_scale=(0.5, 2.0)))
     noisy, clean, again, other = sim(NOISE), sim(SensorNoise()), sim(NOISE), sim(NOISE, seed=10)
-    assert noisy._noisy and not clean._noisy
+    assert noisy.randomization.has_noise and not clean.randomization.has_noise
     obs, truth, same, diff = noisy.reset(), clean.reset(), again.reset(), other.reset()
     scale = noisy.noise_scale
     assert np.all((scale >= 0.5) & (scale <= 2.0)) and scale.std() > 0.3
