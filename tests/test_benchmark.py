@@ -16,9 +16,9 @@ from agents.evaluation import run_episode, start_options
 from agents.registry import agent_names, make_agent
 
 from benchmarks.suite import cli
-from benchmarks.suite.core import run_suite
+from benchmarks.suite.core import Interrupted, run_suite
 from benchmarks.suite.report import render_report
-from benchmarks.suite.results import load_results, validate_results
+from benchmarks.suite.results import RunLog, load_results, validate_results
 from benchmarks.suite.runner import Task, run_one, run_tasks
 from benchmarks.suite.spec import RunSpec, Suite, default_suite, track_label
 
@@ -207,6 +207,25 @@ def test_csv_tracks_with_the_same_file_name_stay_apart(tmp_path):
     assert len(list((out / "traces").glob("*.npz"))) == 2
     report = (out / "report.md").read_text()
     assert "| a/loop |" in report and "| b/loop |" in report
+
+
+def test_a_signal_right_after_the_log_line_keeps_that_run(tmp_path, monkeypatch):
+    """SIGTERM landing between a run's log line and the in-memory record: results.json still has it."""
+    original = RunLog.append
+
+    def append_then_signal(self, task_id, result):
+        entry = original(self, task_id, result)
+        raise Interrupted(15)  # what the SIGTERM handler raises, at the worst moment
+
+    monkeypatch.setattr(RunLog, "append", append_then_signal)
+    suite = Suite(agents=("pure_pursuit",), tracks=("circle",), plant="kinematic", laps=1, highway_check=False)
+    out = tmp_path / "out"
+    with pytest.raises(Interrupted):
+        run_suite(suite, out, jobs=1, progress=False, plots=False)
+    doc = load_results(out)
+    logged = RunLog(out / "runs.jsonl").read()
+    assert len(logged) == 1 and len(doc["runs"]) == 1 and doc["environment"]["interrupted"] == "SIGTERM"
+    assert validate_results(doc) == []
 
 
 @pytest.mark.timeout(900)  # two suites on worker processes: seconds on a quiet machine, minutes on a loaded one

@@ -242,6 +242,9 @@ def run_suite(suite: Suite, out: str | Path, jobs: int | None = None, progress: 
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - t0
+    # The run log is the record: a signal that lands between a task's log line and ``record``'s
+    # assignment would otherwise leave a logged run out of results.json.
+    finished = log.read()
     results = [finished[t.id] for t in tasks if t.id in finished]
     runs = [r["record"] for r in results if r["kind"] == "run"]
     _tidy(out, runs)
