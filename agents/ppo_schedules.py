@@ -20,7 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from mpc_gym.checks import finite_number
 
-__all__ = ["KLAdaptiveLR", "KLAdaptiveCallback"]
+__all__ = ["KLAdaptiveLR", "KLAdaptiveCallback", "LogStdCeiling", "LogStdCeilingCallback"]
 
 
 class KLAdaptiveLR:
@@ -84,3 +84,56 @@ class KLAdaptiveCallback(BaseCallback):
         """The `KLAdaptiveLR` inside a model's learning-rate schedule, if it has one."""
         inner = getattr(model.lr_schedule, "value_schedule", model.lr_schedule)
         return inner if isinstance(inner, KLAdaptiveLR) else None
+
+
+class LogStdCeiling:
+    """The largest log standard deviation (of the normalised action, nats) allowed at an env step.
+
+    ``start`` up to ``from_steps``, then linear to ``end`` at ``to_steps``, then ``end``.
+    """
+
+    def __init__(self, start: float, end: float, from_steps: int, to_steps: int) -> None:
+        finite_number(start, "LogStdCeiling: start")
+        finite_number(end, "LogStdCeiling: end")
+        if not end <= start:
+            raise ValueError(f"LogStdCeiling: end ({end}) must not exceed start ({start}): the ceiling only falls")
+        if not 0 <= int(from_steps) < int(to_steps):
+            raise ValueError(f"LogStdCeiling: need 0 <= from_steps < to_steps, got {from_steps}, {to_steps}")
+        self.start, self.end = float(start), float(end)
+        self.from_steps, self.to_steps = int(from_steps), int(to_steps)
+
+    def __call__(self, steps: int) -> float:
+        share = min(max((steps - self.from_steps) / (self.to_steps - self.from_steps), 0.0), 1.0)
+        return self.start + share * (self.end - self.start)
+
+    @classmethod
+    def from_config(cls, cfg: dict[str, Any] | None) -> "LogStdCeiling | None":
+        """From ``run.log_std_ceiling`` (``{start, end, from_steps, to_steps}``; null: no ceiling)."""
+        if cfg is None:
+            return None
+        missing = {"start", "end", "from_steps", "to_steps"} - set(cfg)
+        if missing:
+            raise ValueError(f"run.log_std_ceiling needs start, end, from_steps and to_steps; missing {sorted(missing)}")
+        unknown = set(cfg) - {"start", "end", "from_steps", "to_steps"}
+        if unknown:
+            raise ValueError(f"run.log_std_ceiling: unknown keys {sorted(unknown)} (start, end, from_steps, to_steps)")
+        return cls(cfg["start"], cfg["end"], cfg["from_steps"], cfg["to_steps"])
+
+
+class LogStdCeilingCallback(BaseCallback):
+    """Clamps ``model.policy.log_std`` to the `LogStdCeiling` at the start of every rollout (and logs it)."""
+
+    def __init__(self, ceiling: LogStdCeiling) -> None:
+        super().__init__()
+        self.ceiling = ceiling
+
+    def _on_rollout_start(self) -> None:
+        import torch
+
+        cap = self.ceiling(self.num_timesteps)
+        with torch.no_grad():
+            self.model.policy.log_std.clamp_(max=cap)
+        self.model.logger.record("train/log_std_ceiling", cap)
+
+    def _on_step(self) -> bool:
+        return True

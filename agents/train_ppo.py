@@ -421,11 +421,14 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     model.set_logger(configure(str(run_dir), ["csv"]))
     callback = _make_callbacks(cfg, run_dir, venv, total)
     callbacks: list[Any] = [callback]
-    from agents.ppo_schedules import KLAdaptiveCallback
+    from agents.ppo_schedules import KLAdaptiveCallback, LogStdCeiling, LogStdCeilingCallback
 
     adaptive = KLAdaptiveCallback.find(model)
     if adaptive is not None:
         callbacks.append(KLAdaptiveCallback(adaptive))
+    ceiling = LogStdCeiling.from_config(run.get("log_std_ceiling"))
+    if ceiling is not None:
+        callbacks.append(LogStdCeilingCallback(ceiling))
     pre = run.get("pretrain") or {}
     bc_info: dict[str, Any] = {}
     t_pre = time.time()

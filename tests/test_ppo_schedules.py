@@ -54,3 +54,38 @@ def test_training_adapts_the_rate(tmp_path):
         from agents.train_ppo import learning_rate_schedule
 
         learning_rate_schedule(load_config(task="smoke", sets=["ppo.lr_schedule=adaptive"]))
+
+
+def test_log_std_ceiling_is_linear_between_its_step_counts():
+    from agents.ppo_schedules import LogStdCeiling
+
+    cap = LogStdCeiling(start=-1.0, end=-3.0, from_steps=1000, to_steps=3000)
+    assert cap(0) == -1.0 and cap(1000) == -1.0
+    assert cap(2000) == pytest.approx(-2.0) and cap(2500) == pytest.approx(-2.5)
+    assert cap(3000) == -3.0 and cap(10**9) == -3.0
+    for bad in ({"start": -3.0, "end": -1.0, "from_steps": 0, "to_steps": 10},
+                {"start": -1.0, "end": -2.0, "from_steps": 10, "to_steps": 10}):
+        with pytest.raises(ValueError, match="LogStdCeiling"):
+            LogStdCeiling(**bad)
+    with pytest.raises(ValueError, match="missing"):
+        LogStdCeiling.from_config({"start": -1.0})
+
+
+def test_training_caps_the_policy_noise(tmp_path):
+    """A smoke run under a ceiling below the initial log std: every logged ceiling holds on the policy."""
+    import pandas as pd
+
+    from agents.train_ppo import load_config, train
+
+    cfg = load_config(task="smoke", sets=["run.total_timesteps=1024", "run.pretrain.enabled=false",
+                                          "policy.log_std_init=0.0",
+                                          "run.log_std_ceiling={start: -1.0, end: -2.0, from_steps: 0, to_steps: 1024}"])
+    train(cfg, tmp_path)
+    df = pd.read_csv(tmp_path / "progress.csv")
+    caps = df["train/log_std_ceiling"].dropna().to_numpy()
+    assert len(caps) >= 2 and caps[0] == pytest.approx(-1.0) and caps[-1] < caps[0]
+    from stable_baselines3 import PPO
+
+    state = PPO.load(tmp_path / "final_model.zip", device="cpu").policy.state_dict()
+    # The initial 0.0 was clamped to the first ceiling; PPO's last update moves it by at most a few lr steps.
+    assert float(state["log_std"].max()) < -0.9

@@ -40,6 +40,8 @@ default:
       noise_scale: [1.0, 1.0]   # [lo, hi]: each car's factor on those std
       jitter: [0.0]             # s: each car's largest extra delay per command, one drawn per car (each command's
                                 # extra uniform on 0..jitter in 0.01 s steps, never reordering), e.g. [0.0, 0.04]
+    log_std_ceiling: null       # {start, end, from_steps, to_steps}: cap the policy's log std (normalised action)
+                                # on a schedule of env steps, linear from start to end (agents.ppo_schedules)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
