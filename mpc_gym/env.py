@@ -503,7 +503,9 @@ class TrackFollowEnv(gym.Env):
             del self._trail[:100]
 
         off_track = self._is_off_track()
-        rewards = reward_terms(ds, self._n, d_steer, d_throttle, off_track, self.reward_weights)
+        margin = (edge_margin(track, self._s, self._n, 0.5 * self.vehicle.width)
+                  if self.reward_weights.limits else None)  # measured only when the racing penalty is on
+        rewards = reward_terms(ds, self._n, d_steer, d_throttle, off_track, self.reward_weights, margin)
         reward = float(sum(rewards.values()))
         terminated = off_track
         truncated = episode_truncated(int(self._lap_timer.laps[0]), self.laps, self._time, self.max_time)

@@ -50,6 +50,9 @@ class RewardWeights:
     offset: float = 0.0
     """Penalty per control step at large cross-track error, whatever the speed: ``offset x (1 -
     exp(-|cte| / tracking_scale))`` (see the module)."""
+    limits: float = 0.0
+    """Penalty per control step per metre of the car body over the nearer track edge (``edge_margin``
+    below zero), 1/m: the track limits of racing, inside which the whole width is free."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -58,11 +61,13 @@ class RewardWeights:
 
 
 def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_track: Any,
-                 w: RewardWeights) -> dict[str, Any]:
+                 w: RewardWeights, edge_margin: Any = None) -> dict[str, Any]:
     """Named reward terms of one control step; the reward is their sum.
 
     ``progress`` in m along the centre line, ``cte`` in m, ``d_steer``/``d_throttle`` the change of
-    the normalised command since the previous step, ``off_track`` bool (or bool array).
+    the normalised command since the previous step, ``off_track`` bool (or bool array),
+    ``edge_margin`` m from the car body to the nearer edge (``mpc_gym.env.edge_margin``; None: not
+    measured, no ``limits`` penalty, as the callers do when its weight is zero).
     """
     off_line = 1.0 - np.exp(-np.abs(cte) / w.tracking_scale)
     return {
@@ -72,4 +77,5 @@ def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_tra
         "cte": -w.cte * cte * cte,
         "action_rate": -w.action_rate * (d_steer * d_steer + d_throttle * d_throttle),
         "off_track": -w.off_track * off_track,
+        "limits": 0.0 * off_line if edge_margin is None else -w.limits * np.maximum(-np.asarray(edge_margin, dtype=float), 0.0),
     }

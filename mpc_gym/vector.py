@@ -515,7 +515,9 @@ class BatchedTrackSim:
         ds = arc_step(s_prev, self.s, self.track_length)
         self.lap_timer.advance(ds, t_prev, self.time)
         off_track = is_off_track(view, self.s, self.cte)
-        rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
+        margin = (edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width)
+                  if self.reward_weights.limits else None)  # measured only when the racing penalty is on
+        rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights, margin)
         reward = sum(rewards.values())
         terminated = off_track
         truncated = episode_truncated(self.lap_timer.laps, self.laps, self.time, self.max_time)

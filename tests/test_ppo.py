@@ -294,6 +294,8 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     assert fast["run"]["reward_weights"]["progress"] == base["run"]["reward_weights"]["progress"]  # merged, not replaced
     assert fast["run"]["train_tracks"] == base["run"]["train_tracks"] and fast["ppo"] == base["ppo"]
     assert "extends" not in fast and fast["task"] == "scratch_fast"
+    race = load_config(task="race")["run"]["reward_weights"]
+    assert race["limits"] == 1.0 and race["tracking"] == 0.0 and race["offset"] == 0.0   # the whole width free
     loop = tmp_path / "loop.yaml"
     loop.write_text("default: {run: {seed: 0}, ppo: {}, policy: {}}\na: {extends: b}\nb: {extends: a}\n")
     with pytest.raises(ValueError, match="loop: a -> b -> a"):

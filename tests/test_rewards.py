@@ -84,3 +84,35 @@ def test_termination_penalty_single_and_batched():
     assert inf["reward_off_track"][0] == pytest.approx(-5.0) and inf["reward_off_track"][1] == 0.0
     terms = [k for k in inf if k.startswith("reward_")]
     assert rew[0] == pytest.approx(sum(inf[k][0] for k in terms))
+
+
+def test_limits_charges_the_body_over_the_edge_by_hand():
+    w = RewardWeights(limits=2.0)
+    assert reward_terms(1.0, 0.0, 0.0, 0.0, False, w, edge_margin=0.3)["limits"] == 0.0       # inside the edges
+    assert reward_terms(1.0, 0.0, 0.0, 0.0, False, w, edge_margin=-0.25)["limits"] == pytest.approx(-0.5)
+    assert reward_terms(1.0, 0.0, 0.0, 0.0, False, w)["limits"] == 0.0                         # not measured
+    arr = reward_terms(np.ones(3), np.zeros(3), 0.0, 0.0, np.zeros(3, bool), w, edge_margin=np.array([1.0, 0.0, -1.0]))
+    assert np.allclose(arr["limits"], [0.0, 0.0, -2.0])
+    with pytest.raises(ValueError, match="limits"):
+        RewardWeights(limits=-1.0)
+
+
+def test_limits_single_and_batched_agree_over_the_edge():
+    """A car driving across the road towards the left edge: the term is weight x metres over, in both envs."""
+    w = RewardWeights(limits=1.5, off_track=5.0)
+    start = {"s": 50.0, "n": 4.0, "heading": 0.3, "speed": 15.0}
+    env = TrackFollowEnv("oval", reward_weights=w, delay=0.0)
+    env.reset(seed=0, options=start)
+    sim = BatchedTrackSim(1, "oval", reward_weights=w, delay=0.0, randomize_start=False)
+    sim.reset(options={k: np.array([v]) for k, v in start.items()})
+    charged = 0
+    for _ in range(30):
+        _, reward, terminated, _, info = env.step(np.array([0.0, 0.0], dtype=np.float32))
+        _, rew, term, _, inf = sim.step(np.zeros((1, 2)))
+        expected = -1.5 * max(-info["edge_margin"], 0.0)
+        assert info["rewards"]["limits"] == pytest.approx(expected, abs=1e-12)
+        assert inf["reward_limits"][0] == pytest.approx(expected, abs=1e-9)
+        charged += expected < 0.0
+        if terminated:
+            break
+    assert charged >= 1 and terminated and term[0]  # over the edge for a step at least, then off the track

@@ -45,7 +45,7 @@ default:
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
-    reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0, tracking: 0.0, tracking_scale: 1.0, offset: 0.0}
+    reward_weights: {progress: 0.1, cte: 0.05, action_rate: 0.1, off_track: 50.0, tracking: 0.0, tracking_scale: 1.0, offset: 0.0, limits: 0.0}
     normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
     eval_tracks: [lakeside, oval, technical, sweeper, kidney, circle, "random:7", "random:11", "random:23", "random:42"]
     eval_laps: 2
@@ -139,6 +139,14 @@ scratch_fast:
   extends: scratch
   run:
     reward_weights: {tracking: 0.0, offset: 0.04, off_track: 200.0}
+
+# Racing (issue 12): progress only, the whole width free. No tracking or offset term; the `limits` term
+# charges each step 1 per metre of the car body over the nearer edge (mpc_gym.rewards), and leaving the
+# track still ends the episode with the crash penalty. Same observation as `ppo` (no edge features).
+race:
+  extends: scratch
+  run:
+    reward_weights: {tracking: 0.0, offset: 0.0, limits: 1.0, off_track: 200.0}
 
 # A few hundred steps with a tiny network (tests, CI).
 smoke:
