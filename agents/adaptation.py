@@ -12,6 +12,11 @@ An agent is told the delay and the car (`mpc_gym.task.TaskSpec`); the robustness
   has the nominal car's steady-state understeer with that grip, and the candidate whose
   understeer fits the recent hard cornering best is the estimate (the nominal one until the car
   says otherwise).
+* :class:`ModelGripEstimator`: which friction coefficient explains the heading change of the last
+  control period: each candidate ``mu`` runs the nominal single-track model
+  (:func:`mpc_gym.vehicle.dynamic_step`, the plant's own equations) with that grip on the commands
+  seen acting, so braking, driving and yaw transients are in the comparison (not only steady
+  cornering), and the grip is read within a control period or two of the tyres saturating.
 
 Units: seconds, radians, m/s, m/s^2; commands normalised as the environment's actions.
 """
@@ -20,15 +25,18 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import fields
+from types import SimpleNamespace
 
 import numpy as np
 
 from mpc_gym.geometry import wrap_angle
+from mpc_gym.vehicle import NUMPY_OPS, VehicleParams, dynamic_step
 from mpc_gym.task import TaskSpec
 
 from .mpc_model import SlipModel, slip_model
 
-__all__ = ["DelayEstimator", "GripEstimator"]
+__all__ = ["DelayEstimator", "GripEstimator", "ModelGripEstimator"]
 
 
 class DelayEstimator:
@@ -208,4 +216,129 @@ class GripEstimator:
             self.mu = held
         elif measured > self.mu:
             self.mu = min(measured, self.mu + self.recovery)
+        return self.scale
+
+
+def _candidate_params(vehicle: VehicleParams, mu: np.ndarray) -> SimpleNamespace:
+    """``vehicle``'s parameters with ``mu`` (K,) an array (and ``max_lateral_accel`` with it), so
+    that one :func:`mpc_gym.vehicle.dynamic_step` call with NumPy ops advances K candidate cars."""
+    ns = SimpleNamespace(**{f.name: getattr(vehicle, f.name) for f in fields(vehicle)})
+    ns.lr, ns.drag_coefficient = vehicle.lr, vehicle.drag_coefficient
+    ns.normal_load_front, ns.normal_load_rear = vehicle.normal_load_front, vehicle.normal_load_rear
+    ns.mu = np.asarray(mu, dtype=float)
+    ns.max_lateral_accel = ns.mu * vehicle.gravity
+    return ns
+
+
+class ModelGripEstimator:
+    """The plant's friction coefficient ``mu``, from the heading change each candidate grip predicts.
+
+    Candidates ``mu`` = ``grid`` (default 0.4, 0.45, ..., the nominal car's ``mu``). Each candidate
+    is the nominal car (``task.vehicle``) with that grip, simulated with the plant's own model
+    (:func:`mpc_gym.vehicle.dynamic_step`, ``task.substeps`` physics steps of ``task.physics_dt``
+    per control period) on the commands the observation says acted over the period (its
+    ``steering`` and ``throttle``). Its longitudinal speed is set to the observed speed at every
+    observation; its lateral velocity and yaw rate are its own (started kinematic). Per control
+    period the innovation of candidate k is
+
+        e_k = wrap(psi_t - psi_{t-1}) - dpsi_k        (rad)
+
+    the observed heading change less the candidate's prediction. Below the tyres' limit every
+    candidate predicts the same (the tyre's initial slope, the cornering stiffness, does not
+    depend on ``mu``), so the costs move together and nothing is learned; near and beyond the
+    limit a candidate with more grip than the plant predicts more yaw than the car makes.
+    The cost ``J_k = forget * J_k + min((e_k / sigma)^2, cap)`` (``cap`` bounds what one period
+    can say, e.g. a kerb or a spin) is compared across candidates: the estimate :attr:`mu` moves
+    to the best candidate when its cost is below the current estimate's by more than ``tie``
+    (hysteresis: evidence, not noise, moves it). Falling is immediate; rising is rate-limited to
+    ``recovery`` per control period (grip found again is used gradually).
+
+    :attr:`scale` (what a planner multiplies its grip limits by) is ``(mu - margin) / mu_nominal``
+    once the estimate is below the nominal grip (the grid spacing and the forgetting bias the
+    estimate high), else 1. Units: rad, m/s; ``sigma`` rad; ``forget`` per control period.
+    The plant is assumed dynamic (the kinematic plant has no tyres: there is nothing to estimate).
+    """
+
+    def __init__(self, task: TaskSpec, grid: tuple[float, ...] | None = None, sigma: float = 0.002,
+                 forget: float = 0.9, tie: float = 4.0, cap: float = 25.0, recovery: float = 0.01,
+                 margin: float = 0.05, min_speed: float = 5.0) -> None:
+        self.vehicle = task.vehicle
+        self.substeps, self.physics_dt = int(task.substeps), float(task.physics_dt)
+        mu0 = float(self.vehicle.mu)
+        if grid is None:
+            grid = tuple(float(m) for m in np.round(np.arange(0.4, mu0 + 1e-9, 0.05), 4)) or (mu0,)
+        grid_arr = np.array(sorted(float(g) for g in grid))
+        if grid_arr.size == 0 or not np.all(np.isfinite(grid_arr)) or grid_arr[0] <= 0:
+            raise ValueError(f"ModelGripEstimator grid must be positive friction coefficients, got {grid!r}")
+        for name, value in (("sigma", sigma), ("tie", tie), ("cap", cap)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ModelGripEstimator.{name} must be a finite number > 0, got {value!r}")
+        if not 0.0 <= forget < 1.0:
+            raise ValueError(f"ModelGripEstimator.forget must be in [0, 1), got {forget!r}")
+        if not (recovery >= 0 and margin >= 0 and min_speed >= 0):
+            raise ValueError("ModelGripEstimator recovery, margin and min_speed must be >= 0")
+        self.grid = grid_arr
+        self._params = _candidate_params(self.vehicle, self.grid)
+        self.sigma, self.forget, self.tie, self.cap = float(sigma), float(forget), float(tie), float(cap)
+        self.recovery, self.margin, self.min_speed = float(recovery), float(margin), float(min_speed)
+        self._nominal = int(np.argmin(np.abs(self.grid - mu0)))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode; the estimate goes back to the nominal car's grip."""
+        k = len(self.grid)
+        self._cost = np.zeros(k)
+        self._vy = np.zeros(k)
+        self._r = np.zeros(k)
+        self._prev: tuple[float, float] | None = None  # (psi, speed) of the last observation
+        self.mu = float(self.vehicle.mu)
+        """The estimate of the plant's friction coefficient."""
+        self.innovation = np.zeros(k)
+        """The last period's innovations e_k, rad (for traces and tests)."""
+
+    @property
+    def scale(self) -> float:
+        """``(mu - margin) / mu_nominal`` once the estimate is below the nominal grip, else 1."""
+        mu0 = float(self.vehicle.mu)
+        return 1.0 if self.mu >= mu0 - 1e-9 else max(self.mu - self.margin, 0.5 * float(self.grid[0])) / mu0
+
+    @property
+    def slip(self) -> SlipModel:
+        """The steady-state slip of the nominal car with the highest candidate grip at or below the estimate."""
+        from dataclasses import replace
+
+        i = max(int(np.searchsorted(self.grid, self.mu + 1e-9)) - 1, 0)
+        return slip_model(replace(self.vehicle, mu=float(self.grid[i])))
+
+    def observe(self, psi: float, v: float, steering: float, throttle: float) -> float:
+        """One observation: heading (rad), speed (m/s) and the commands that acted over the period
+        just ended (normalised, as the observation's ``steering``/``throttle``); returns :attr:`scale`."""
+        psi, v = float(psi), max(float(v), 0.0)
+        steering, throttle = float(np.clip(steering, -1, 1)), float(np.clip(throttle, -1, 1))
+        if not (math.isfinite(psi) and math.isfinite(v)):
+            return self.scale
+        veh = self.vehicle
+        delta = steering * veh.max_steer
+        if self._prev is None:
+            self._r[:] = v * math.tan(delta) / veh.wheelbase
+            self._vy[:] = veh.lr * self._r
+            self._prev = (psi, v)
+            return self.scale
+        psi_prev, v_prev = self._prev
+        k = len(self.grid)
+        state = (np.zeros(k), np.zeros(k), np.zeros(k), np.full(k, v_prev), self._vy, self._r)
+        for _ in range(self.substeps):
+            state = dynamic_step(state, delta, throttle, self.physics_dt, self._params, NUMPY_OPS)
+        self._vy = np.clip(np.nan_to_num(state[4]), -v - 1.0, v + 1.0)
+        self._r = np.clip(np.nan_to_num(state[5]), -5.0, 5.0)
+        self._prev = (psi, v)
+        self.innovation = wrap_angle(psi - psi_prev) - np.asarray(state[2])
+        if v_prev < self.min_speed:
+            return self.scale  # slip is ill-defined at walking pace (the model blends to kinematic)
+        self._cost = self.forget * self._cost + np.minimum((self.innovation / self.sigma) ** 2, self.cap)
+        cur = int(np.argmin(np.abs(self.grid - self.mu)))
+        best = int(np.argmin(self._cost))
+        if self._cost[best] < self._cost[cur] - self.tie:
+            target = float(self.grid[best])
+            self.mu = target if target < self.mu else min(target, self.mu + self.recovery)
         return self.scale

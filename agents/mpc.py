@@ -53,7 +53,7 @@ from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import VehicleParams
 from mpc_gym.wrappers import CommandHistory
 
-from .adaptation import DelayEstimator, GripEstimator
+from .adaptation import DelayEstimator, GripEstimator, ModelGripEstimator
 from .geometry import (Path, along_heading, braking_speed_profile, clean_polyline, fit_poly3, rear_axle_offset, to_car_frame,
                        to_world_frame)
 from .mpc_model import NU, build_problem, make_rhs, slip_model
@@ -200,7 +200,21 @@ class MPCConfig:
     and throttle) and predict through it (:class:`agents.adaptation.DelayEstimator`)."""
     adapt_grip: bool = True
     """Scale the grip limits by a grip estimate learned online from the yaw rate the steering
-    achieves (:class:`agents.adaptation.GripEstimator`)."""
+    achieves (``grip_estimator``)."""
+    grip_estimator: str = "steady"
+    """Which online grip estimate ``adapt_grip`` uses: "steady" (the steady-state understeer of
+    hard, steady cornering, :class:`agents.adaptation.GripEstimator`) or "model" (the heading change
+    each candidate grip predicts through the plant's single-track model, braking, driving and
+    transients included, :class:`agents.adaptation.ModelGripEstimator`)."""
+    grip_ellipse: bool = False
+    """Limit the command's longitudinal acceleration so that it leaves the lateral acceleration
+    the plan corners with inside the friction circle of the (estimated) grip:
+    ``|a_x| <= sqrt(R^2 - a_y^2)`` with ``R = grip_ellipse_fraction * grip_scale * mu g`` (the
+    plant's tyres lose lateral grip while braking or driving hard; see
+    :func:`mpc_gym.vehicle.dynamic_body_accel`). Braking keeps at least ``0.3 R`` (see
+    :meth:`MPCAgent._ellipse_throttle`)."""
+    grip_ellipse_fraction: float = 0.9
+    """The share of the grip ``mu g`` the friction circle of ``grip_ellipse`` allows, in (0, 1]."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -234,7 +248,10 @@ class MPCConfig:
             bad("throttle_bounds", "must be (min, max) with -1 <= min < max <= 1")
         if not (-1 <= self.brake_fallback <= 0):
             bad("brake_fallback", "must be in [-1, 0]")
+        if not (isinstance(self.grip_ellipse_fraction, (int, float)) and 0 < self.grip_ellipse_fraction <= 1):
+            bad("grip_ellipse_fraction", "must be in (0, 1]")
         choices = {"solver": ("sqp_c", "sqp", "ipopt"), "qp_solver": ("daqp", "qrqp"),
+                   "grip_estimator": ("steady", "model"),
                    "target": ("path", "poly3"), "longitudinal": ("throttle_map", "classic")}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -272,7 +289,8 @@ class MPCConfig:
 
 
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
-                      poly_fit_distance=1.0, min_waypoints=2, adapt_delay=True, adapt_grip=True)
+                      poly_fit_distance=1.0, min_waypoints=2, adapt_delay=True, adapt_grip=True,
+                      grip_estimator="steady", grip_ellipse=False, grip_ellipse_fraction=0.9)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}  # the config's class tells the builders apart
 
@@ -384,7 +402,8 @@ class MPCAgent:
         self._env: Any = None
         self.delay_estimate = DelayEstimator(self.task) if cfg.adapt_delay and self.task.equal_delays else None
         """The online delay estimate (None when ``adapt_delay`` is off or the channels' delays differ)."""
-        self.grip_estimate = GripEstimator(self.task) if cfg.adapt_grip and self.task.plant == "dynamic" else None
+        estimator = ModelGripEstimator if cfg.grip_estimator == "model" else GripEstimator
+        self.grip_estimate = estimator(self.task) if cfg.adapt_grip and self.task.plant == "dynamic" else None
         """The online grip estimate (None when ``adapt_grip`` is off or the plant is kinematic: no tyres)."""
         self.reset()
 
@@ -438,13 +457,15 @@ class MPCAgent:
         self._statuses: list[str] = []
         self.fallbacks = 0
         self.brakes = 0
+        self.estimate_errors = 0
 
     # Statistics ------------------------------------------------------------------------------
     def solve_stats(self) -> dict[str, Any]:
         """Summary of all steps since :meth:`reset_stats`: solves, their wall time (ms)
         median/p99/max and iterations; ``failures`` (steps without a usable solve: failed solves,
         ``bad_observations`` rejected by :func:`read_observation` and exceptions), the fallback
-        commands sent (``fallbacks``: the shifted plan; ``brakes``: braking in lane), every
+        commands sent (``fallbacks``: the shifted plan; ``brakes``: braking in lane), the online
+        estimates' updates that raised and were skipped (``estimate_errors``), every
         status counted (``statuses``) and the ``last_status``."""
         t = np.asarray(self._times) * 1e3
         it = np.asarray(self._iters, dtype=float)
@@ -464,6 +485,7 @@ class MPCAgent:
             "bad_observations": statuses.get("bad_observation", 0),
             "fallbacks": self.fallbacks,
             "brakes": self.brakes,
+            "estimate_errors": self.estimate_errors,
             "statuses": statuses,
             "last_status": self.last_status,
         }
@@ -497,6 +519,8 @@ class MPCAgent:
                 self._statuses.append("exception")
                 model_u = self._fallback(f"{type(exc).__name__}: {exc}")
         model_u = np.clip(np.nan_to_num(np.asarray(model_u, dtype=np.float64), nan=0.0), -1.0, 1.0)
+        if self.config.grip_ellipse:
+            model_u[1] = self._ellipse_throttle(float(model_u[0]), float(model_u[1]))
         action = model_u.copy()
         if self._slip is not None:
             # Feedforward: the understeer angle for the target path's lateral acceleration, on the
@@ -525,7 +549,38 @@ class MPCAgent:
         if self.delay_estimate is not None:
             self.delay_estimate.observe(acting)
         if self.grip_estimate is not None:
-            self.grip_estimate.observe(pose[2], speed, acting[0])
+            try:
+                if isinstance(self.grip_estimate, ModelGripEstimator):
+                    self.grip_estimate.observe(pose[2], speed, acting[0], acting[1])
+                else:
+                    self.grip_estimate.observe(pose[2], speed, acting[0])
+            except Exception:  # noqa: BLE001 - an estimate is advice: never raise mid-episode for it
+                self.estimate_errors += 1
+
+    def _ellipse_throttle(self, steering: float, throttle: float) -> float:
+        """``throttle`` limited so that the longitudinal acceleration it gives at the speed the
+        command acts at leaves the lateral acceleration asked for inside the friction circle
+        ``R = grip_ellipse_fraction * grip_scale * mu g`` (``MPCConfig.grip_ellipse``).
+
+        The lateral acceleration asked for is the larger of the target path's ``v^2 kappa`` and the
+        model's steering ``v^2 tan(delta) / L`` (``steering`` normalised, without the understeer
+        feedforward): a car steering harder than the road bends (running wide, on less grip than
+        planned for) gets no drive that would take more of its grip.
+
+        The throttle map is :func:`mpc_gym.vehicle.longitudinal_accel`: driving gives
+        ``max_drive_accel * u - drag(v)``, braking ``max_brake_accel * u - drag(v)``, so the
+        bounds on ``u`` for ``|a_x| <= a_x_max`` are ``(drag - a_x_max) / max_brake_accel`` and
+        ``(drag + a_x_max) / max_drive_accel``; braking keeps at least ``0.3 R``.
+        """
+        veh, cfg = self.vehicle, self.config
+        v = max(self._v_apply, 0.0)
+        radius = cfg.grip_ellipse_fraction * self.grip_scale * veh.max_lateral_accel
+        a_y = v * v * max(abs(self._kappa_apply), abs(math.tan(steering * veh.max_steer)) / veh.wheelbase)
+        a_x_max = math.sqrt(max(radius * radius - a_y * a_y, 0.0))
+        drag = veh.drag_coefficient * v * v + veh.rolling_resistance
+        hi = (drag + a_x_max) / veh.max_drive_accel
+        lo = (drag - max(a_x_max, 0.3 * radius)) / veh.max_brake_accel
+        return float(min(max(throttle, min(lo, 0.0)), max(hi, 0.0)))
 
     @property
     def grip_scale(self) -> float:

@@ -254,15 +254,17 @@ def plot_robustness(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
 
 
 # The ablation of the MPC's online estimates ----------------------------------------------------------------
-ABLATION_VARIANTS: dict[str, dict[str, bool]] = {
+ABLATION_VARIANTS: dict[str, dict[str, Any]] = {
     "adaptive": {"adapt_delay": True, "adapt_grip": True},
     "fixed": {"adapt_delay": False, "adapt_grip": False},
+    "grip_model": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True},
 }
-"""The default MPC with its online delay and grip estimates (as shipped) and without them."""
+"""The default MPC with its online delay and grip estimates (as shipped), without them, and with
+the model-based grip estimate and the friction-circle throttle limit (the ``mpc_grip`` agent)."""
 
 
 def ablation_records(tracks: Iterable[str], scenarios: Iterable[str], laps: int = 2,
-                     variants: dict[str, dict[str, bool]] = ABLATION_VARIANTS) -> list[dict[str, Any]]:
+                     variants: dict[str, dict[str, Any]] = ABLATION_VARIANTS) -> list[dict[str, Any]]:
     """Run the default MPC in each variant (:data:`ABLATION_VARIANTS`) on each track and scenario;
     return the run records (:func:`benchmarks.suite.runner.run_one`) with ``variant`` added."""
     from agents.mpc import MPCAgent, MPCConfig
@@ -274,7 +276,7 @@ def ablation_records(tracks: Iterable[str], scenarios: Iterable[str], laps: int 
     for sc in scenarios:
         for track in tracks:
             for name, fields in variants.items():
-                def factory(agent: str, env: Any, fields: dict[str, bool] = fields) -> Any:
+                def factory(agent: str, env: Any, fields: dict[str, Any] = fields) -> Any:
                     return MPCAgent.for_env(env, MPCConfig.default(**fields))
 
                 rec = run_one(RunSpec("mpc", track, laps=laps, scenario=sc), make_agent=factory)
@@ -316,7 +318,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenarios", default=",".join(ROBUSTNESS_SCENARIOS), help="comma-separated scenarios")
     p.add_argument("--laps", type=int, default=2)
     p.add_argument("--out", type=Path, default=None, help="also write the records to this JSON file")
+    p.add_argument("--variants", default=",".join(ABLATION_VARIANTS),
+                   help=f"comma-separated variants of {', '.join(ABLATION_VARIANTS)} (default all)")
     args = p.parse_args(argv)
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in names if v not in ABLATION_VARIANTS]
+    if unknown or not names:
+        p.error(f"unknown variants {unknown}; choose from {', '.join(ABLATION_VARIANTS)}")
     from mpc_gym.scenarios import get_scenario
 
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
@@ -325,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
             get_scenario(s)
         except ValueError as exc:
             p.error(str(exc))
-    records = ablation_records([t.strip() for t in args.tracks.split(",") if t.strip()], scenarios, args.laps)
+    records = ablation_records([t.strip() for t in args.tracks.split(",") if t.strip()], scenarios, args.laps,
+                               {v: ABLATION_VARIANTS[v] for v in names})
     if args.out is not None:
         args.out.write_text(json.dumps(records, indent=1, default=str) + "\n")
     print(ablation_table(records))
