@@ -6,9 +6,6 @@ name               agent
 ``mpc``            :class:`agents.mpc.MPCAgent`, default (grip-aware) configuration
 ``mpc_udacity``    the same agent with the Udacity lake-track preset ``MPCConfig.udacity()``
 ``mpc_nocomp``     the default MPC with latency compensation switched off
-``mpc_grip``       the default MPC with the model-based grip estimate
-                   (:class:`agents.adaptation.ModelGripEstimator`) and the friction-circle
-                   throttle limit (``MPCConfig.grip_ellipse``), for unknown lower grip
 ``mpcc``           :class:`agents.mpcc.MPCCAgent`, the contouring MPC racing on the racing line
 ``ppo``            the shipped PPO policy, learned from scratch, :meth:`agents.ppo.PPOAgent.load`
 ``ppo_bc``         the warm-started PPO policy (behaviour cloning of pure pursuit, then PPO)
@@ -67,12 +64,6 @@ def _mpc_nocomp(env: Any) -> Any:
     from agents.mpc import MPCAgent, MPCConfig
 
     return MPCAgent.for_env(env, replace(MPCConfig.default(), latency_compensation=False))
-
-
-def _mpc_grip(env: Any) -> Any:
-    from agents.mpc import MPCAgent, MPCConfig
-
-    return MPCAgent.for_env(env, MPCConfig.default(grip_estimator="model", grip_ellipse=True))
 
 
 def _mpcc(env: Any) -> Any:
@@ -182,7 +173,6 @@ AGENTS: dict[str, Callable[[Any], Any]] = {
     "mpc": _mpc,
     "mpc_udacity": _mpc_udacity,
     "mpc_nocomp": _mpc_nocomp,
-    "mpc_grip": _mpc_grip,
     "mpcc": _mpcc,
     "ppo": _ppo,
     "ppo_bc": _ppo_bc,
@@ -194,7 +184,6 @@ DESCRIPTIONS: dict[str, str] = {
     "mpc": "default MPC",
     "mpc_udacity": "the classic lake-track formulation, 35 mph",
     "mpc_nocomp": "default MPC, latency compensation off",
-    "mpc_grip": "default MPC, model-based grip estimate and friction-circle throttle",
     "mpcc": "contouring MPC, racing (in progress)",
     "ppo": "shipped policy, learned from scratch",
     "ppo_bc": "warm-started by cloning pure pursuit",

@@ -89,11 +89,12 @@ def test_ellipse_throttle_leaves_the_lateral_grip() -> None:
 
 def test_grip_agent_drives_a_wet_episode_without_raising() -> None:
     from agents.evaluation import run_episode
-    from agents.registry import make_agent
+    from agents.mpc import MPCAgent, MPCConfig
+    from benchmarks.suite.robustness import ABLATION_VARIANTS
     from mpc_gym.env import TrackFollowEnv
 
     env = TrackFollowEnv("circle", scenario="wet", laps=1, max_time=15.0)
-    agent = make_agent("mpc_grip", env)
+    agent = MPCAgent.for_env(env, MPCConfig.default(**ABLATION_VARIANTS["grip_model"]))
     assert agent.vehicle.mu == 1.0  # the agent is built from the task: the nominal car, never the plant's
     record, trace = run_episode(agent, env, seed=0)
     stats = agent.solve_stats()

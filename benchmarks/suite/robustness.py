@@ -260,7 +260,7 @@ ABLATION_VARIANTS: dict[str, dict[str, Any]] = {
     "grip_model": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True},
 }
 """The default MPC with its online delay and grip estimates (as shipped), without them, and with
-the model-based grip estimate and the friction-circle throttle limit (the ``mpc_grip`` agent)."""
+the model-based grip estimate and the friction-circle throttle limit (not a registered agent yet)."""
 
 
 def ablation_records(tracks: Iterable[str], scenarios: Iterable[str], laps: int = 2,
