@@ -23,7 +23,8 @@ _BINARY = {"OP_ADD": "+", "OP_SUB": "-", "OP_MUL": "*", "OP_DIV": "/", "OP_LT": 
            "OP_NE": "!=", "OP_AND": "&&", "OP_OR": "||"}
 """CasADi operations printed as C operators (comparisons and logic give 0.0 or 1.0)."""
 _CALLS = {"OP_SIN": "sin", "OP_COS": "cos", "OP_TAN": "tan", "OP_ATAN": "atan", "OP_TANH": "tanh",
-          "OP_EXP": "exp", "OP_LOG": "log", "OP_SQRT": "sqrt", "OP_FABS": "fabs", "OP_ATAN2": "atan2"}
+          "OP_EXP": "exp", "OP_LOG": "log", "OP_SQRT": "sqrt", "OP_FABS": "fabs", "OP_ATAN2": "atan2",
+          "OP_FLOOR": "floor"}
 _VECTOR_MATH = ("sin", "cos", "tan", "atan", "tanh", "exp", "log")
 """Functions glibc's libmvec has in vector form (one argument)."""
 
@@ -56,6 +57,8 @@ def c_statements(fun: Any, inputs: Sequence[Sequence[str]], outputs: Sequence[st
             lines.append(f"w{o[0]} = {value!r};")
         elif op in _BINARY:
             lines.append(f"w{o[0]} = w{i[0]} {_BINARY[op]} w{i[1]};")
+        elif op == "OP_IF_ELSE_ZERO":
+            lines.append(f"w{o[0]} = w{i[0]} ? w{i[1]} : 0.0;")
         elif op == "OP_NOT":
             lines.append(f"w{o[0]} = !w{i[0]};")
         elif op == "OP_NEG":

@@ -301,7 +301,7 @@ class BatchedTrackSim:
         per_car = randomization.varies_car  # else the nominal kernels (the car folded in)
         self.physics = PhysicsKernel(plant, self.vehicle, PHYSICS_DT, compiled=compiled, per_car=per_car)
         """The physics of every car over a control period (`mpc_gym.kernels`, generated from the vehicle model)."""
-        fused = (StepKernel(plant, self.vehicle, PHYSICS_DT, per_car=per_car)
+        fused = (StepKernel(plant, self.vehicle, PHYSICS_DT, per_car=per_car, weights=self.reward_weights)
                  if compiled and self._pool._kernel is not None else None)
         self._step_kernel = fused if fused is not None and fused.available else None
         """Physics, projection, widths and waypoints in one compiled call (None: the kernels one by one, or NumPy)."""
@@ -332,7 +332,11 @@ class BatchedTrackSim:
         self.time = np.zeros(n)
         self.command = np.zeros((n, 2))
         self.applied = np.zeros((n, 2))
+        self._delta_cmd = np.zeros((n, 2))
+        """Each car's change of command in the last step (the action-rate term's), read by the step kernel."""
+        self._delta_cmd_address = self._delta_cmd.ctypes.data
         self._last_waypoints: np.ndarray | None = None
+        self._addresses: tuple[tuple[np.ndarray, ...], tuple[int, ...]] | None = None
         self._last_noisy: dict[str, np.ndarray] | None = None
         self._refresh_track_arrays()
         self.lap_timer = LapTimer(self.track_length, n)
@@ -489,7 +493,7 @@ class BatchedTrackSim:
             car = self._step_car
         else:
             car = self._car if self.randomization.varies_car else None
-        delta_cmd = a - self.command
+        delta_cmd = np.subtract(a, self.command, out=self._delta_cmd)
         self.command = a
         if self.randomization.jitters:  # one extra per car and command, both channels, as the single env's jitter scenario
             extra = self.rng.integers(0, self._jitter + 1)
@@ -502,8 +506,9 @@ class BatchedTrackSim:
         applied[:, 0], applied[:, 1] = steers[-1], throttles[-1]
         self.applied = applied
         s_prev = self.s
+        rules = None
         if self._step_kernel is not None:
-            view = self._fused_step(commands, s_prev, car)
+            view, rules = self._fused_step(commands, s_prev, car)
         else:
             self._set_state(self.physics(self._state, steers, throttles, car))
             # Guess where the car went along the line: Newton then converges in one or two steps.
@@ -512,25 +517,33 @@ class BatchedTrackSim:
             view = self._pool.view(self._cars)  # one width lookup per step for the off-track test and the edge margin
         t_prev = self.time
         self.time = t_prev + self.control_dt
-        ds = arc_step(s_prev, self.s, self.track_length)
+        if rules is None:
+            ds = arc_step(s_prev, self.s, self.track_length)
+            off_track = is_off_track(view, self.s, self.cte)
+            rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
+            reward = sum(rewards.values())
+            margin = epsi = None
+        else:  # the kernel's rows: the same functions, generated (`mpc_gym.kernels.RULE_ROWS`)
+            ds, margin, epsi, reward = rules[0], rules[2], rules[3], rules[-1]
+            off_track = rules[1] != 0.0
+            rewards = dict(zip(self._step_kernel.reward_names, rules[4:-1]))
         self.lap_timer.advance(ds, t_prev, self.time)
-        off_track = is_off_track(view, self.s, self.cte)
-        rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights)
-        reward = sum(rewards.values())
         terminated = off_track
         truncated = episode_truncated(self.lap_timer.laps, self.laps, self.time, self.max_time)
         obs = self.observation(fresh=self._step_kernel is not None)  # the kernel computed the waypoints
-        return obs, reward, terminated, truncated, self.info(off_track, rewards, view)
+        return obs, reward, terminated, truncated, self.info(off_track, rewards, view, margin, epsi)
 
     def info(self, off_track: np.ndarray | None = None, rewards: dict[str, np.ndarray] | None = None,
-             view: Any = None) -> dict[str, np.ndarray]:
+             view: Any = None, margin: np.ndarray | None = None, epsi: np.ndarray | None = None,
+             ) -> dict[str, np.ndarray]:
         """The metrics of every car as arrays (num_envs,): s (m), cte (m), epsi (rad), speed (m/s), lap,
         last_lap_time (s, NaN before the first lap), off_track, time (s), edge_margin (m, the car body
         to the nearer edge, negative over it: `mpc_gym.env.edge_margin`), added_delay (s, the last command's
         randomised jitter; 0 without it: the realtime scenario is the single env's), one ``reward_<term>`` per term.
 
         Without ``off_track``/``rewards`` (just after a reset) they are computed from the state as
-        the single env's reset info does: no progress and no change of command yet.
+        the single env's reset info does: no progress and no change of command yet. ``margin`` and ``epsi``,
+        when given, are the edge margin and heading error already computed (by the step kernel).
         """
         view = self._pool.view(self._cars) if view is None else view  # the step's, when it has one
         if off_track is None:
@@ -540,10 +553,11 @@ class BatchedTrackSim:
             rewards = reward_terms(zero, self.cte, zero, zero, off_track, self.reward_weights)
         timer = self.lap_timer
         return {
-            "s": self.s.copy(), "cte": self.cte.copy(), "epsi": wrap_angle(self.state[2] - self.track_heading),
+            "s": self.s.copy(), "cte": self.cte.copy(),
+            "epsi": wrap_angle(self.state[2] - self.track_heading) if epsi is None else epsi,
             "speed": self.state[3].copy(), "lap": timer.laps.copy(), "last_lap_time": timer.last_lap_time.copy(),
             "off_track": off_track, "time": self.time.copy(),
-            "edge_margin": edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width),
+            "edge_margin": edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width) if margin is None else margin,
             # The extra delay of the last command (jitter), as the single env's (which adds compute time too).
             "added_delay": self._added_delay.copy(),
             **{f"reward_{name}": np.asarray(value, dtype=float) for name, value in rewards.items()},
@@ -661,17 +675,18 @@ class BatchedTrackSim:
         return np.stack([pending[:self.num_envs], pending[self.num_envs:]], axis=2)
 
     # Internals ---------------------------------------------------------------------------------
-    def _fused_step(self, commands: np.ndarray, s_prev: np.ndarray, car: np.ndarray | None) -> Any:
-        """Physics, projection, widths and waypoints of the step in one compiled call (`StepKernel`), each car
-        with the friction and mass scale ``car`` (2, n: `_car` or `_step_car`; None: the nominal kernel); sets the state, s, cte, track
-        heading and the step's waypoints, returns the widths' view for the rules."""
-        pool, kernel = self._pool, self._pool._kernel
-        cars = self._cars.table
+    def _fused_step(self, commands: np.ndarray, s_prev: np.ndarray, car: np.ndarray | None) -> tuple[Any, Any]:
+        """Physics, projection, widths, waypoints and the episode rules of the step in one compiled call
+        (`StepKernel`), each car with the friction and mass scale ``car`` (2, n: `_car` or `_step_car`; None: the
+        nominal kernel); sets the state, s, cte, track heading and the step's waypoints, returns the widths' view
+        for the rules and the kernel's rule rows (`mpc_gym.kernels.RULE_ROWS`; None when some cars needed the
+        global search: the rules are then the caller's to compute)."""
+        pool = self._pool
         car_address = self._car_address if car is not self._step_car else self._step_car_address  # None: unread
-        bad, state, proj, widths, waypoints = self._step_kernel(
-            self._state, commands, car_address, kernel._address(pool.coef), kernel._address(cars),
-            kernel._address(pool.width_table), not pool.constant_widths, s_prev, self.control_dt,
-            PROJECT_ITERATIONS, self.waypoint_count, self.waypoint_spacing)
+        coef, cars, wtable = self._table_addresses()
+        bad, state, proj, widths, waypoints, rules = self._step_kernel(
+            self._state, commands, car_address, coef, cars, wtable, s_prev, self.control_dt, PROJECT_ITERATIONS,
+            self.waypoint_count, self.waypoint_spacing, self._delta_cmd_address)
         if bad < 0:
             raise ValueError("cannot project non-finite points onto the track")
         self._set_state(state)
@@ -683,10 +698,24 @@ class BatchedTrackSim:
             waypoints[rows] = pool.waypoints_ahead(cars, self.s[rows], self.waypoint_count, self.waypoint_spacing)
             if not pool.constant_widths:
                 widths[0, rows], widths[1, rows] = pool.widths(cars, self.s[rows])
+            rules = None
         self._last_waypoints = waypoints
         if pool.constant_widths:
-            return pool.view(self._cars)
-        return pool.view(self._cars, self.s, (widths[0], widths[1]))
+            return pool.view(self._cars), rules
+        return pool.view(self._cars, self.s, (widths[0], widths[1])), rules
+
+    def _table_addresses(self) -> tuple[int, int, int]:
+        """The addresses of the pool's stacked segment table, the cars' track rows and the width table (kept
+        while those arrays are the same objects: ``ndarray.ctypes`` costs microseconds)."""
+        pool = self._pool
+        key = (pool.coef, self._cars.table, pool.width_table)
+        kept = self._addresses
+        if kept is None or any(a is not b for a, b in zip(kept[0], key)):
+            for a in key:
+                if a.dtype != np.float64 or not a.flags.c_contiguous:
+                    raise ValueError("the step kernel needs C-contiguous float64 track tables")
+            kept = self._addresses = (key, tuple(a.ctypes.data for a in key))
+        return kept[1]
 
     def _draw_plants(self, rows: np.ndarray) -> None:
         """Draw the plants of the cars ``rows`` (`Randomization.draw`, from `rng`): friction, mass scale, patch,
