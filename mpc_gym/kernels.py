@@ -153,6 +153,7 @@ class PhysicsKernel:
         self.dim = len(STATE_NAMES[plant])
         self.mode = "numpy"
         self._fn: Callable[..., None] | None = None
+        self._unread_car = np.zeros((len(CAR_INPUTS), 0))
         if compiled:
             self._fn, self.mode = _compiled(plant, vehicle, self.dt, self.per_car)
 
@@ -175,7 +176,12 @@ class PhysicsKernel:
             return np.stack(s)
         out = np.array(state, dtype=np.float64, order="C")
         n = out.shape[1]
-        car = np.zeros((len(CAR_INPUTS), n)) if car is None else np.ascontiguousarray(car, dtype=np.float64)
+        if car is None:  # unread by the nominal kernel: any array of the shape, kept rather than made per call
+            if self._unread_car.shape[1] != n:
+                self._unread_car = np.zeros((len(CAR_INPUTS), n))
+            car = self._unread_car
+        else:
+            car = np.ascontiguousarray(car, dtype=np.float64)
         steer, throttle = _doubles(steer), _doubles(throttle)
         (sk, si), (tk, ti) = (_strides(steer), _strides(throttle))
         self._fn(n, steer.shape[0], out.ctypes.data, steer.ctypes.data, sk, si, throttle.ctypes.data, tk, ti,

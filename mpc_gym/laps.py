@@ -81,10 +81,11 @@ class LapTimer:
             self.track_length[idx] = self._per_car(track_length, "track_length", idx)
         length = self.track_length[idx]
         distance = self._per_car(s_start, "s_start", idx) % length
-        on_line = distance == 0.0
         self.distance[idx] = distance
-        self.next_line[idx] = np.where(on_line, length, np.ceil(distance / length) * length)
-        self.last_crossing[idx] = np.where(on_line, self._per_car(time, "time", idx), np.nan)
+        # The next line is one length on (0 <= distance < length: from the line itself too), NaN for a NaN start.
+        self.next_line[idx] = length + 0.0 * distance
+        start = time if type(time) is float else self._per_car(time, "time", idx)
+        self.last_crossing[idx] = np.where(distance == 0.0, start, np.nan)
         self.last_lap_time[idx] = np.nan
         self.laps[idx] = 0
         for i in idx.tolist():

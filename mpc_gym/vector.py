@@ -425,7 +425,10 @@ class BatchedTrackSim:
         if idx.size == 0:
             return self.observation()
         k = idx.size
-        randomize, overrides = reset_overrides(options, k, speed_bound(self.vehicle))
+        if options is None:  # the training loop's resets: nothing to check
+            randomize, overrides = None, {}
+        else:
+            randomize, overrides = reset_overrides(options, k, speed_bound(self.vehicle))
         # Drawn and default starts lie on the road by construction; only a given s or n is checked
         # (and for that check, the state a rejected reset must restore is kept).
         given_place = "s" in overrides or "n" in overrides
@@ -462,7 +465,7 @@ class BatchedTrackSim:
         x0, y0, heading0 = self._pool.position(cars, s0, n0)
         # Every step makes a new state array (observations hold copies), so writing in place is safe.
         state = self._state
-        state[0, idx], state[1, idx], state[2, idx], state[3, idx] = x0, y0, wrap_angle(heading0 + h0), v0
+        state[:4, idx] = (x0, y0, wrap_angle(heading0 + h0), v0)
         state[4:, idx] = 0.0
         # The start is on the line's normal at s0: its projection is known exactly.
         self.s[idx], self.cte[idx], self.track_heading[idx] = s0, n0, heading0

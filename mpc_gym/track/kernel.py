@@ -23,7 +23,7 @@ from ..codegen import build, c_statements
 from .spline import NEWTON_STOP, cubic_frame, cubic_xy, interp_linear, lateral_offset, needs_global_search, newton_update
 
 CAR_COLUMNS = ("track", "offset", "m", "ds", "inv_ds", "length", "clearance", "max_move", "width_left",
-               "width_right", "w_offset", "w_count")
+               "width_right", "w_offset", "w_count", "w_bins", "w_bin_count", "w_inv_bin")
 """The columns of `mpc_gym.track.pool.CarTables.table`, in order (the compiled loops read them by position)."""
 
 __all__ = ["TrackKernel", "track_source"]
@@ -148,11 +148,17 @@ void widths(i64 n, const double* restrict table, const double* restrict cars, co
             continue;
         }}
         const double x = np_mod(s[i], c[{col['length']}]);
-        i64 lo = (i64)c[{col['w_offset']}], hi = lo + (i64)c[{col['w_count']}] - 1;
-        while (hi - lo > 1) {{            /* the last breakpoint at or before x: table[lo][0] <= x < table[hi][0] */
-            const i64 mid = lo + (hi - lo) / 2;
-            if (table[5 * mid] <= x) lo = mid; else hi = mid;
-        }}
+        /* The breakpoint lo with table[lo][0] <= x < table[lo + 1][0] (the padded block spans [0, length)):
+           from the one at or before the start of x's bin (the bins' rows follow the breakpoints, their
+           first column the row), a step or two forward (and back, should x * inv_bin round up a bin). */
+        i64 bin = (i64)(x * c[{col['w_inv_bin']}]);
+        const i64 last_bin = (i64)c[{col['w_bin_count']}] - 1;
+        if (bin > last_bin) bin = last_bin;
+        if (bin < 0) bin = 0;
+        i64 lo = (i64)table[5 * ((i64)c[{col['w_bins']}] + bin)];
+        const i64 first = (i64)c[{col['w_offset']}], end = first + (i64)c[{col['w_count']}] - 1;
+        while (lo > first && table[5 * lo] > x) --lo;
+        while (lo + 1 < end && table[5 * (lo + 1)] <= x) ++lo;
         const double* r = table + 5 * lo;
 {left_c}
 {right_c}

@@ -36,8 +36,10 @@ class CarTables:
     table and its segment count (integers, held exactly as doubles), knot spacing ``ds`` (m) and
     ``inv_ds`` (1/m), ``length`` (m), ``clearance`` (m, `Track.clearance`), ``max_move`` (m: the
     farthest a warm-started projection may move from its guess before a global search), and the
-    constant ``width_left``/``width_right`` (m; NaN where the track's widths vary along it). One
-    array: a subset of cars is one gather, and the compiled loops take one pointer.
+    constant ``width_left``/``width_right`` (m; NaN where the track's widths vary along it), where its width
+    breakpoints and its bins of them are in `TrackPool.width_table` (``w_offset``, ``w_count``, ``w_bins``,
+    ``w_bin_count``, ``w_inv_bin`` bins per m). One array: a subset of cars is one gather, and the compiled
+    loops take one pointer.
     """
 
     __slots__ = ("table",)
@@ -133,7 +135,6 @@ class TrackPool:
             "width_right": [t._wr_pts[0] if t._const_widths else np.nan for t in tr],
             "w_offset": np.concatenate([[0], np.cumsum([len(t._w_s) + 2 for t in tr])[:-1]]),
             "w_count": [len(t._w_s) + 2 for t in tr]}
-        self._per_track = CarTables(np.column_stack([np.asarray(columns[c], dtype=float) for c in CAR_COLUMNS]))
         self.constant_widths = all(t._const_widths for t in tr)
         # Width breakpoints as np.interp(period=length) pads them, every track's block shifted by
         # the lengths before it (plus 1 m) so that one sorted array serves all (searchsorted).
@@ -154,10 +155,28 @@ class TrackPool:
         with np.errstate(divide="ignore", invalid="ignore"):
             self._slope_left = np.append(np.diff(self._w_left) / dx, 0.0)
             self._slope_right = np.append(np.diff(self._w_right) / dx, 0.0)
-        self.width_table = np.ascontiguousarray(np.column_stack([self._w_x, self._w_left, self._w_right,
-                                                                 self._slope_left, self._slope_right]))
+        # Each track's bins of [0, length) (about one breakpoint each): the row of the last breakpoint at or
+        # before the bin's start, so that the compiled lookup steps from there instead of bisecting.
+        bins, bin_at, bin_count, inv_bin = [], [], [], []
+        at = len(self._w_x)
+        for t, x, first in zip(tr, xs, columns["w_offset"]):
+            count = max(len(t._w_s), 1)
+            starts = np.arange(count) * (t.length / count)
+            bins.append(first + np.searchsorted(x, starts, side="right") - 1)
+            bin_at.append(at)
+            bin_count.append(count)
+            inv_bin.append(count / t.length)
+            at += count
+        columns.update(w_bins=bin_at, w_bin_count=bin_count, w_inv_bin=inv_bin)
+        self._per_track = CarTables(np.column_stack([np.asarray(columns[c], dtype=float) for c in CAR_COLUMNS]))
+        rows = np.column_stack([self._w_x, self._w_left, self._w_right, self._slope_left, self._slope_right])
+        bin_rows = np.zeros((at - len(self._w_x), 5))
+        bin_rows[:, 0] = np.concatenate(bins)
+        self.width_table = np.ascontiguousarray(np.concatenate([rows, bin_rows]))
         """Every track's width breakpoints (rows of x (m, local), left, right (m), their slopes), padded as
-        ``np.interp(period=length)`` pads them; car rows name their block (``w_offset``, ``w_count``)."""
+        ``np.interp(period=length)`` pads them; car rows name their block (``w_offset``, ``w_count``). Then
+        each track's bin rows (``w_bins``, ``w_bin_count`` rows of ``1 / w_inv_bin`` m): in the first column
+        the row of the last breakpoint at or before the bin's start (the compiled lookup's starting point)."""
 
     def cars(self, track_index: np.ndarray) -> CarTables:
         """`CarTables` of cars driving the tracks ``track_index`` (indices into the pool)."""
