@@ -233,9 +233,14 @@ class TrackPool:
         writing their s, n, heading (m, m, rad) into ``s``, ``n``, ``head`` (the warm start's results)."""
         k = np.flatnonzero(bad)
         on = cars.track[k]
-        for t in np.unique(on):
+        for t in np.unique(on):  # the tracks of these few points (their nearest table points: each track's tree)
             sel = k[on == t]
-            s[sel], n[sel], head[sel] = self.tracks[t]._project_many_global(xy[0, sel], xy[1, sel])
+            newton = None
+            if self._kernel is not None:  # the compiled Newton loop instead of NumPy's (most of the search's time)
+                table = cars.table[sel]
+                newton = lambda x, y, s0, iters, table=table: self._kernel.newton(self.coef, table, np.stack([x, y]),
+                                                                                  s0, iters)
+            s[sel], n[sel], head[sel] = self.tracks[t]._project_many_global(xy[0, sel], xy[1, sel], newton)
 
     def widths(self, cars: CarTables, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Left and right widths (m) at arc lengths ``s`` (m) of the cars' tracks."""

@@ -381,9 +381,13 @@ class Track:
             s[k], n[k], head[k] = self._project_many_global(x[k], y[k])
         return s, n, head
 
-    def _project_many_global(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _project_many_global(self, x: np.ndarray, y: np.ndarray, newton: Any = None) -> tuple[np.ndarray, ...]:
+        """The foot points of ``(x, y)`` (m) from the nearest table points: (s, n, heading), each (K,).
+
+        ``newton(x, y, s, max_iter)`` runs the batched Newton iterations (`_newton_many`'s contract; default
+        it, a `mpc_gym.track.pool.TrackPool` passes its compiled loop)."""
         _, idx = self._tree.query(np.column_stack([x, y]))
-        s, n, head, step = self._newton_many(x, y, self.table_s[idx], 8)
+        s, n, head, step = (self._newton_many if newton is None else newton)(x, y, self.table_s[idx], 8)
         for k in np.flatnonzero(step > NEWTON_STOP):  # rare: finish those one by one
             s[k], n[k], head[k] = self._project_global(float(x[k]), float(y[k]))
         return s, n, head
