@@ -56,7 +56,7 @@ from .randomization import GripPatches, Randomization, add_sensor_noise
 from .rewards import RewardWeights, reward_terms
 from .task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_COUNT, WAYPOINT_SPACING, TaskSpec, check_episode_timing
 from .track import Track
-from .track.pool import PROJECT_ITERATIONS, TrackPool
+from .track.pool import PROJECT_ITERATIONS, CarTables, TrackPool
 from .track_library import make_track
 from .vehicle import STATE_NAMES, VehicleParams
 
@@ -382,8 +382,9 @@ class BatchedTrackSim:
             shortest = float(default_max_time(self.laps, min(t.length for t in tracks)))
         check_episode_timing(control_dt, delays, shortest)
 
-    def _refresh_track_arrays(self, rows: np.ndarray | None = None) -> None:
-        """The per-car track constants (tables, length, time limit) after ``track_index`` changed for ``rows``."""
+    def _refresh_track_arrays(self, rows: np.ndarray | None = None) -> CarTables | None:
+        """The per-car track constants (tables, length, time limit) after ``track_index`` changed for ``rows``;
+        returns the `CarTables` of ``rows`` (a copy) when given."""
         if rows is None:
             self._cars = self._pool.cars(self.track_index)
             self.track_length = self._cars.length.copy()
@@ -397,6 +398,7 @@ class BatchedTrackSim:
         self.track_length[rows] = fresh.length
         if self._max_time_arg is None:
             self.max_time[rows] = default_max_time(self.laps, fresh.length)
+        return fresh
 
     def _set_state(self, state: np.ndarray) -> None:
         """Adopt ``state`` (d, num_envs) as every car's state; `state` is the tuple of its rows."""
@@ -436,8 +438,9 @@ class BatchedTrackSim:
             rng_state, track_index = self.rng.bit_generator.state, self.track_index.copy()
         if self.resample_tracks and len(self.tracks) > 1:
             self.track_index[idx] = self.rng.integers(0, len(self.tracks), size=idx.size)
-            self._refresh_track_arrays(idx)
-        cars = self._cars.subset(idx)
+            cars = self._refresh_track_arrays(idx)
+        else:
+            cars = self._cars.subset(idx)
         length = cars.length
         if self.randomize_start if randomize is None else randomize:
             slots = self.track_index[idx]

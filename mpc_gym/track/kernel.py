@@ -34,6 +34,8 @@ ROW = 16
 """Doubles per segment in the compiled loops' table (the 14 coefficients, padded to two cache lines)."""
 _ROW = ROW
 _CAR = len(CAR_COLUMNS)
+_PREFETCH = 4
+"""Cars ahead whose segments the compiled waypoints loop asks for early (memory-level parallelism)."""
 
 
 def _block(fun: Any, inputs: list[list[str]], outputs: list[str], indent: str) -> str:
@@ -112,6 +114,14 @@ void waypoints(i64 n, i64 count, double spacing, const double* restrict coef, co
                const double* restrict s, double* restrict out) {{
     for (i64 i = 0; i < n; ++i) {{
         const double* c = cars + {_CAR} * i;
+        if (i + {_PREFETCH} < n) {{  /* ask early for the segments of a car a few ahead: on a pool of long
+                                    tracks they are rarely in cache, and the loads then overlap */
+            const double* cp = cars + {_CAR} * (i + {_PREFETCH});
+            for (i64 k = 0; k < count; ++k) {{
+                double tp;
+                __builtin_prefetch(segment(coef, cp, s[i + {_PREFETCH}] + spacing * (double)k, &tp));
+            }}
+        }}
         for (i64 k = 0; k < count; ++k) {{
             const double sk = s[i] + spacing * (double)k;
             double t, px, py;
@@ -191,6 +201,11 @@ i64 project(i64 n, const double* restrict coef, const double* restrict cars, con
         int nan = 0;
         for (i64 i = 0; i < n; ++i) {{
             double t, o0, o1, o2, o3, o4, o5;
+            if (it == 0 && i + {_PREFETCH} < n) {{  /* as in waypoints: a car's segment (two lines), early */
+                const double* ahead = segment(coef, cars + {_CAR} * (i + {_PREFETCH}), s[i + {_PREFETCH}], &t);
+                __builtin_prefetch(ahead);
+                __builtin_prefetch(ahead + 8);
+            }}
             const double xi = xy[i], yi = xy[n + i];
             const double* row = segment(coef, cars + {_CAR} * i, s[i], &t);
 {load14}
@@ -247,9 +262,11 @@ class TrackKernel:
         self._kept: list[tuple[np.ndarray, int]] = []
 
     def _address(self, a: np.ndarray) -> int:
-        """The data address of ``a`` (C-contiguous float64), remembered for the last few arrays: the stacked
-        table and the simulation's car tables come every step, and ``ndarray.ctypes`` costs microseconds.
-        The arrays are kept referenced, so an identical object is the same memory."""
+        """The data address of ``a`` (C-contiguous float64), remembered for the last few arrays: the pool's
+        long-lived tables (segments, widths) come at every call, and ``ndarray.ctypes`` costs microseconds.
+        The arrays are kept referenced, so an identical object is the same memory. (The cars' rows are
+        mostly a fresh subset per call: their address is asked directly, not kept, so they never push the
+        tables out.)"""
         for kept, address in self._kept:
             if kept is a:
                 return address
@@ -264,7 +281,7 @@ class TrackKernel:
         """
         out = np.empty((s.shape[0], count, 2))
         s, cars = _c_array(s), _c_array(cars)
-        self._lib.waypoints(s.shape[0], count, float(spacing), self._address(coef), self._address(cars), s.ctypes.data,
+        self._lib.waypoints(s.shape[0], count, float(spacing), self._address(coef), cars.ctypes.data, s.ctypes.data,
                             out.ctypes.data)
         return out
 
@@ -275,7 +292,7 @@ class TrackKernel:
         k = guess.shape[0]
         out = np.empty((11, k))
         xy, guess, cars = _c_array(xy), _c_array(guess), _c_array(cars)
-        if self._lib.project(k, self._address(coef), self._address(cars), xy.ctypes.data, guess.ctypes.data,
+        if self._lib.project(k, self._address(coef), cars.ctypes.data, xy.ctypes.data, guess.ctypes.data,
                              int(max_iter), out.ctypes.data) < 0:
             raise ValueError("cannot project non-finite points onto the track")
         return out[0], out[1], out[2], out[3] != 0.0
@@ -306,7 +323,7 @@ class TrackKernel:
         """`TrackPool.widths` (``table``: `TrackPool.width_table`, ``cars`` as in `waypoints`): (left, right), m."""
         out = np.empty((2, s.shape[0]))
         s, cars = _c_array(s), _c_array(cars)
-        self._lib.widths(s.shape[0], self._address(table), self._address(cars), s.ctypes.data, out.ctypes.data)
+        self._lib.widths(s.shape[0], self._address(table), cars.ctypes.data, s.ctypes.data, out.ctypes.data)
         return out[0], out[1]
 
 
