@@ -388,16 +388,19 @@ class BatchedTrackSim:
         if rows is None:
             self._cars = self._pool.cars(self.track_index)
             self.track_length = self._cars.length.copy()
+            # Each slot's time limit, for the resets that move cars between slots.
+            self._slot_max_time = default_max_time(self.laps, np.array([t.length for t in self.tracks]))
             if self._max_time_arg is not None:
                 self.max_time = np.full(self.num_envs, float(self._max_time_arg))
             else:
                 self.max_time = default_max_time(self.laps, self.track_length)
-            return
-        fresh = self._pool.cars(self.track_index[rows])
+            return None
+        slots = self.track_index[rows]
+        fresh = self._pool.cars(slots)
         self._cars.table[rows] = fresh.table
         self.track_length[rows] = fresh.length
         if self._max_time_arg is None:
-            self.max_time[rows] = default_max_time(self.laps, fresh.length)
+            self.max_time[rows] = self._slot_max_time[slots]
         return fresh
 
     def _set_state(self, state: np.ndarray) -> None:
@@ -443,8 +446,7 @@ class BatchedTrackSim:
             cars = self._cars.subset(idx)
         length = cars.length
         if self.randomize_start if randomize is None else randomize:
-            slots = self.track_index[idx]
-            cap = (lambda s: self.reference_speed(slots, s)) if self.profile_starts else None
+            cap = (lambda s: self.reference_speed(self.track_index[idx], s)) if self.profile_starts else None
             drawn = random_starts(self.rng, length, lambda s: self._pool.half_width(cars, s), self.recovery_starts,
                                   speed_cap=cap)
         else:

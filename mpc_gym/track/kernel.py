@@ -34,7 +34,7 @@ ROW = 16
 """Doubles per segment in the compiled loops' table (the 14 coefficients, padded to two cache lines)."""
 _ROW = ROW
 _CAR = len(CAR_COLUMNS)
-_PREFETCH = 4
+_PREFETCH = 8
 """Cars ahead whose segments the compiled waypoints loop asks for early (memory-level parallelism)."""
 
 
