@@ -1,8 +1,10 @@
 """The batched simulation's physics as one compiled loop, generated from `mpc_gym.vehicle`.
 
-`StepKernel` compiles it together with the track queries of `mpc_gym.track.kernel` into one entry
-point, ``sim_step``: a whole control period's numbers (physics, projection, widths, waypoints) in
-one call from Python.
+`StepKernel` compiles it together with the track queries of `mpc_gym.track.kernel` and the step's
+episode arithmetic (``rules``: `mpc_gym.laps.arc_step`, `mpc_gym.env.is_off_track`, `edge_margin`,
+`mpc_gym.geometry.wrap_angle` and `mpc_gym.rewards.reward_terms`, evaluated on CasADi symbols like the
+plant) into one entry point, ``sim_step``: a whole control period's numbers (physics, projection,
+widths, waypoints, progress, off-track test, rewards) in one call from Python.
 
 `PhysicsKernel` advances ``n`` cars by ``substeps`` physics steps in one call. Its C is not
 written by hand: the plant's step function (`mpc_gym.vehicle.PLANTS`, the very function the

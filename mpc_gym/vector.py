@@ -9,13 +9,18 @@ when ``resample_tracks`` is on.
 Where the time goes, and why it does not grow with the pool: every track's spline tables are
 stacked in one `mpc_gym.track.pool.TrackPool` (one row of track constants per car, `CarTables`),
 and the numeric part of a step (a control period's physics substeps, generated from the vehicle
-model; the projection, widths and waypoints, generated from `mpc_gym.track.spline`'s functions) is
-one compiled call, `mpc_gym.kernels.StepKernel`, writing one new block of outputs. Both channels'
-delay lines are one `CommandLine`. What remains in Python is a few dozen array operations per step
-(action checks, lap timing, the episode rules, rewards, the info dictionary) whatever the number of
-tracks, and a reset of a few cars costs a few cars' work (positions from a compiled loop too). At
-a few hundred cars those array operations, not the arithmetic, are most of a step's time.
-``compiled=False`` (or no C compiler) runs the same functions in NumPy, equal to rounding.
+model; the projection, widths and waypoints, generated from `mpc_gym.track.spline`'s functions; the
+progress, off-track test, edge margin, heading error and reward terms, generated from the single env's
+own functions) is one compiled call, `mpc_gym.kernels.StepKernel`, writing one new block of outputs.
+Both channels' delay lines are one `CommandLine`. What remains in Python is a few dozen array
+operations per step (action checks, the delay line, lap timing, the time limit, the observation and
+info dictionaries) whatever the number of tracks, and a reset of a few cars costs a few cars' work
+(positions and waypoints from compiled loops too). At 256 cars about a third of a step+reset is the
+compiled call (physics about a third of that); the rest is those array operations, about half of it
+the partial resets. A pool of long circuits costs more than one short track mostly through memory
+(their tables do not stay in cache; the compiled loops prefetch) and through the global search of
+cars out on their wide parts. ``compiled=False`` (or no C compiler) runs the same functions in NumPy,
+equal to rounding.
 
 The actuation delay is one value for every car or per car: ``delay`` may be a sequence of
 ``num_envs`` values, and with ``delay_choices`` each car draws its delay from those values (from

@@ -19,6 +19,7 @@ from mpc_gym import kernels
 from mpc_gym.codegen import c_statements
 from mpc_gym.delay import BatchDelayLine
 from mpc_gym.kernels import PhysicsKernel
+from mpc_gym.rewards import RewardWeights
 from mpc_gym.track.kernel import TrackKernel
 from mpc_gym.track.pool import TrackPool
 from mpc_gym.track_library import make_track
@@ -163,6 +164,62 @@ def test_compiled_and_numpy_simulations_agree_on_a_mixed_pool():
 
     for a, b in zip(run(True), run(False)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@needs_cc
+def test_compiled_widths_at_breakpoints_and_bin_edges(pool_and_cars):
+    """The compiled width lookup steps from a per-track bin index: exact at and next to every breakpoint, at
+    every bin's start and at both ends of the loop, as NumPy's search of the breakpoints."""
+    tracks, pool, *_ = pool_and_cars
+    reference = TrackPool(tracks, compiled=False)
+    for k in (POOL.index("Austin"), POOL.index("Norisring")):
+        track = tracks[k]
+        w_s, count = track._w_s, len(track._w_s)
+        at = np.concatenate([w_s, np.nextafter(w_s, -np.inf), np.nextafter(w_s, np.inf),
+                             np.arange(count) * (track.length / count), [0.0, np.nextafter(track.length, 0.0)]])
+        rows = pool.cars(np.full(at.size, k))
+        for a, b in zip(pool.widths(rows, at), reference.widths(rows, at)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        assert np.ptp(pool.widths(rows, at)[0]) > 0.5  # the widths vary: the lookup did something
+
+
+@needs_cc
+def test_step_kernel_rules_are_the_numpy_episode_arithmetic():
+    """Progress, off-track test, edge margin, heading error and every reward term (weights all non-zero: the
+    defaults leave the tracking and offset terms at 0) from the step kernel equal the NumPy path's functions."""
+    weights = RewardWeights(progress=0.2, cte=0.03, action_rate=0.07, off_track=5.0, tracking=0.08,
+                            tracking_scale=0.7, offset=0.04)
+    sims = [BatchedTrackSim(30, POOL, plant="dynamic", seed=9, resample_tracks=True, compiled=c,
+                            reward_weights=weights) for c in (True, False)]
+    assert sims[0]._step_kernel is not None and sims[1]._step_kernel is None
+    kernel, bads = sims[0]._step_kernel, []
+
+    def recorded(*args):  # the real kernel, noting whether its rule rows were used (no global search)
+        out = kernel(*args)
+        bads.append(out[0])
+        return out
+
+    sims[0]._step_kernel = type("Recorded", (), {"__call__": staticmethod(recorded),
+                                                 "reward_names": kernel.reward_names})()
+    for sim in sims:
+        sim.reset()
+    tracking = offset = 0.0
+    for k in range(150):
+        actions = np.column_stack([0.4 * np.sin(0.13 * k + np.arange(30)), 0.5 + 0.4 * np.cos(0.07 * k + np.arange(30))])
+        (_, rew_a, term_a, trunc_a, info_a), (_, rew_b, term_b, trunc_b, info_b) = (sim.step(actions) for sim in sims)
+        np.testing.assert_array_equal(term_a, term_b)
+        np.testing.assert_array_equal(trunc_a, trunc_b)
+        np.testing.assert_allclose(rew_a, rew_b, rtol=0, atol=1e-9)
+        for key in info_a:
+            np.testing.assert_allclose(info_a[key], info_b[key], rtol=0, atol=1e-9, err_msg=key)
+        tracking += np.abs(info_a["reward_tracking"]).sum()
+        offset += np.abs(info_a["reward_offset"]).sum()
+        done = term_a | trunc_a
+        if done.any():
+            for sim in sims:
+                sim.reset(done)
+    assert sum(b == 0 for b in bads) > 100, "most steps should take the kernel's rule rows"
+    assert tracking > 0.0 and offset > 0.0
 
 
 @needs_cc
