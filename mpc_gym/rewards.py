@@ -77,5 +77,5 @@ def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_tra
         "cte": -w.cte * cte * cte,
         "action_rate": -w.action_rate * (d_steer * d_steer + d_throttle * d_throttle),
         "off_track": -w.off_track * off_track,
-        "limits": 0.0 * off_line if edge_margin is None else -w.limits * np.maximum(-np.asarray(edge_margin, dtype=float), 0.0),
+        "limits": 0.0 * off_line if edge_margin is None else -w.limits * np.maximum(-edge_margin, 0.0),
     }
