@@ -57,10 +57,13 @@ def braking_speed_profile(s: np.ndarray, kappa: np.ndarray, v_max: float, a_lat:
     every later limit in time: ``v_i <= sqrt(v_{i+1}^2 + 2 a_brake (s_{i+1} - s_i))``.
     With ``a_grip`` (m/s^2) braking shares a friction circle with cornering: the deceleration
     available is ``min(a_brake, sqrt(a_grip^2 - (v^2 kappa)^2))`` (at least 1 m/s^2).
+    ``a_lat`` and ``a_grip`` may be arrays shaped as ``kappa`` (grip that changes along the road).
     Leading axes are a batch.
     """
     kappa = np.abs(np.asarray(kappa, dtype=float))
     v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
+    if a_grip is not None:
+        a_grip = np.broadcast_to(np.asarray(a_grip, dtype=float), kappa.shape)
     if v_end is not None:
         v[..., -1] = np.minimum(v[..., -1], v_end)
     ds = np.diff(np.asarray(s, dtype=float), axis=-1)
@@ -68,7 +71,8 @@ def braking_speed_profile(s: np.ndarray, kappa: np.ndarray, v_max: float, a_lat:
         decel = a_brake
         if a_grip is not None:
             a_y = v[..., i + 1] ** 2 * kappa[..., i + 1]
-            decel = np.minimum(a_brake, np.sqrt(np.maximum(a_grip * a_grip - a_y * a_y, 1.0)))
+            g = a_grip[..., i + 1]
+            decel = np.minimum(a_brake, np.sqrt(np.maximum(g * g - a_y * a_y, 1.0)))
         v[..., i] = np.minimum(v[..., i], np.sqrt(v[..., i + 1] ** 2 + 2.0 * decel * ds[..., i]))
     return v
 

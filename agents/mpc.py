@@ -56,6 +56,7 @@ from mpc_gym.wrappers import CommandHistory
 from .adaptation import DelayEstimator, GripEstimator, ModelGripEstimator
 from .geometry import (Path, along_heading, braking_speed_profile, clean_polyline, fit_poly3, rear_axle_offset, to_car_frame,
                        to_world_frame)
+from .grip_map import GripMap
 from .mpc_model import NU, build_problem, make_rhs, slip_model
 from .mpc_plan import shift_plan, stages_elapsed
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
@@ -65,6 +66,10 @@ __all__ = ["MPCWeights", "MPCConfig", "MPCAgent", "BadObservation", "read_observ
 
 MPH = 0.44704
 """One mile per hour in m/s."""
+
+ELLIPSE_FLOOR = math.sqrt(0.05)
+"""The share of its lateral grip a tyre of the plant keeps however hard the car brakes or drives
+(:func:`mpc_gym.vehicle.dynamic_body_accel` caps ``(a_x / mu g)^2`` at 0.95)."""
 
 N_MAX = 100
 """Longest horizon :class:`MPCConfig` accepts, stages."""
@@ -215,6 +220,14 @@ class MPCConfig:
     :meth:`MPCAgent._ellipse_throttle`)."""
     grip_ellipse_fraction: float = 0.9
     """The share of the grip ``mu g`` the friction circle of ``grip_ellipse`` allows, in (0, 1]."""
+    grip_map: bool = False
+    """Remember the road driven and the least grip estimated on it (:class:`agents.grip_map.GripMap`):
+    plan with the grip remembered on road driven before (a puddle found on the last lap is slowed
+    for this lap) and with at most ``grip_prior`` on road not driven yet in the episode."""
+    grip_prior: float = 0.6
+    """With ``grip_map``: the grip scale (a factor on the nominal car's grip limits) assumed on road
+    not yet driven, in (0, 1]. Low grip is only observable once the car corners on it, so a corner
+    met for the first time is driven as if the road were this slippery."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -248,8 +261,10 @@ class MPCConfig:
             bad("throttle_bounds", "must be (min, max) with -1 <= min < max <= 1")
         if not (-1 <= self.brake_fallback <= 0):
             bad("brake_fallback", "must be in [-1, 0]")
-        if not (isinstance(self.grip_ellipse_fraction, (int, float)) and 0 < self.grip_ellipse_fraction <= 1):
-            bad("grip_ellipse_fraction", "must be in (0, 1]")
+        for name in ("grip_ellipse_fraction", "grip_prior"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1):
+                bad(name, "must be in (0, 1]")
         choices = {"solver": ("sqp_c", "sqp", "ipopt"), "qp_solver": ("daqp", "qrqp"),
                    "grip_estimator": ("steady", "model"),
                    "target": ("path", "poly3"), "longitudinal": ("throttle_map", "classic")}
@@ -290,7 +305,8 @@ class MPCConfig:
 
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
                       poly_fit_distance=1.0, min_waypoints=2, adapt_delay=True, adapt_grip=True,
-                      grip_estimator="steady", grip_ellipse=False, grip_ellipse_fraction=0.9)
+                      grip_estimator="steady", grip_ellipse=False, grip_ellipse_fraction=0.9, grip_map=False,
+                      grip_prior=0.6)
 """Configuration fields that only change parameter values, not the compiled problem."""
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}  # the config's class tells the builders apart
 
@@ -405,6 +421,8 @@ class MPCAgent:
         estimator = ModelGripEstimator if cfg.grip_estimator == "model" else GripEstimator
         self.grip_estimate = estimator(self.task) if cfg.adapt_grip and self.task.plant == "dynamic" else None
         """The online grip estimate (None when ``adapt_grip`` is off or the plant is kinematic: no tyres)."""
+        self.grip_map = GripMap(cfg.grip_prior) if cfg.grip_map else None
+        """The road driven and the least grip estimated on it (None without ``grip_map``)."""
         self.reset()
 
     @classmethod
@@ -444,9 +462,12 @@ class MPCAgent:
         self.last_status = "reset"
         """What the last :meth:`predict` did: the solver's status ("ok", or "max_iter" for a usable
         unconverged solve) when it drove a fresh plan, else "fallback (<why>)"."""
-        for estimator in (getattr(self, "delay_estimate", None), getattr(self, "grip_estimate", None)):
+        for estimator in (getattr(self, "delay_estimate", None), getattr(self, "grip_estimate", None),
+                          getattr(self, "grip_map", None)):
             if estimator is not None:
                 estimator.reset()
+        self._clock = 0.0  # episode time of the current observation, s (for the grip map)
+        self._scale_here = 1.0  # grip scale planned with where the next command acts
         if not hasattr(self, "_times"):
             self.reset_stats()
 
@@ -506,6 +527,7 @@ class MPCAgent:
         if episode_start is not None and bool(np.any(episode_start)):
             self.reset()
         obs, batched = _one_car(observation)
+        self._clock += self.task.control_dt
         try:
             pose, speed, waypoints = read_observation(obs, self.config.min_waypoints)
             self._learn(obs, pose, speed)
@@ -556,11 +578,14 @@ class MPCAgent:
                     self.grip_estimate.observe(pose[2], speed, acting[0])
             except Exception:  # noqa: BLE001 - an estimate is advice: never raise mid-episode for it
                 self.estimate_errors += 1
+        if self.grip_map is not None:
+            self.grip_map.record(pose[0], pose[1], self.grip_scale, self._clock)
 
     def _ellipse_throttle(self, steering: float, throttle: float) -> float:
         """``throttle`` limited so that the longitudinal acceleration it gives at the speed the
         command acts at leaves the lateral acceleration asked for inside the friction circle
-        ``R = grip_ellipse_fraction * grip_scale * mu g`` (``MPCConfig.grip_ellipse``).
+        ``R = grip_ellipse_fraction * scale * mu g`` (``MPCConfig.grip_ellipse``; ``scale`` the grip
+        scale planned with where the command acts: :attr:`grip_scale`, or the grip map's).
 
         The lateral acceleration asked for is the larger of the target path's ``v^2 kappa`` and the
         model's steering ``v^2 tan(delta) / L`` (``steering`` normalised, without the understeer
@@ -570,16 +595,20 @@ class MPCAgent:
         The throttle map is :func:`mpc_gym.vehicle.longitudinal_accel`: driving gives
         ``max_drive_accel * u - drag(v)``, braking ``max_brake_accel * u - drag(v)``, so the
         bounds on ``u`` for ``|a_x| <= a_x_max`` are ``(drag - a_x_max) / max_brake_accel`` and
-        ``(drag + a_x_max) / max_drive_accel``; braking keeps at least ``0.3 R``.
+        ``(drag + a_x_max) / max_drive_accel``; braking keeps at least ``0.3 R``, and is not limited
+        at all while the lateral acceleration asked for is below ``sqrt(0.05) R``: the plant's tyres
+        keep that much of their grip however hard the car brakes (the ellipse's floor in
+        :func:`mpc_gym.vehicle.dynamic_body_accel`), and braking in a straight line is what the
+        plant's brakes give, on any grip.
         """
         veh, cfg = self.vehicle, self.config
         v = max(self._v_apply, 0.0)
-        radius = cfg.grip_ellipse_fraction * self.grip_scale * veh.max_lateral_accel
+        radius = cfg.grip_ellipse_fraction * self._scale_here * veh.max_lateral_accel
         a_y = v * v * max(abs(self._kappa_apply), abs(math.tan(steering * veh.max_steer)) / veh.wheelbase)
         a_x_max = math.sqrt(max(radius * radius - a_y * a_y, 0.0))
         drag = veh.drag_coefficient * v * v + veh.rolling_resistance
         hi = (drag + a_x_max) / veh.max_drive_accel
-        lo = (drag - max(a_x_max, 0.3 * radius)) / veh.max_brake_accel
+        lo = -1.0 if a_y <= ELLIPSE_FLOOR * radius else (drag - max(a_x_max, 0.3 * radius)) / veh.max_brake_accel
         return float(min(max(throttle, min(lo, 0.0)), max(hi, 0.0)))
 
     @property
@@ -613,14 +642,19 @@ class MPCAgent:
             p[lay.poly] = fit_poly3(near if len(near) >= 2 else local)
         px, py, ph = path.sample(s_stage)
         p[lay.xr], p[lay.yr], p[lay.psir] = px, py, ph
-        scale = self.grip_scale  # 1 on the nominal car
+        scale, scale_stage = self._grip_ahead(path, s_stage, xr, yr, psi)
         if cfg.lateral_accel_limit:
             kappa = np.abs(kappa_stage)
-            p[lay.vmax] = np.minimum(np.sqrt(scale * cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
+            p[lay.vmax] = np.minimum(np.sqrt(scale_stage * cfg.a_lat_max / np.maximum(kappa, 1e-6)), 1e3)
         if cfg.speed_profile:
-            grip = scale * cfg.a_lat_max if (cfg.friction_circle and cfg.lateral_accel_limit) else None
-            prof = braking_speed_profile(path.s, path.curvature(), cfg.ref_v, scale * cfg.a_lat_ref,
-                                         scale * cfg.a_brake_ref, a_grip=grip)
+            if self.grip_map is not None:
+                # The plant brakes as hard on low grip as on high in a straight line; what grip
+                # limits is braking while cornering: share the friction circle of the grip planned with.
+                a_brake, grip = cfg.a_brake_ref, scale * cfg.a_lat_max
+            else:
+                a_brake = scale * cfg.a_brake_ref
+                grip = scale * cfg.a_lat_max if (cfg.friction_circle and cfg.lateral_accel_limit) else None
+            prof = braking_speed_profile(path.s, kappa_path, cfg.ref_v, scale * cfg.a_lat_ref, a_brake, a_grip=grip)
             p[lay.vref] = np.interp(s_stage, path.s, prof)
         else:
             p[lay.vref] = cfg.ref_v
@@ -633,6 +667,20 @@ class MPCAgent:
             for name, (points, colour) in self.overlays().items():
                 env.set_overlay(name, points, colour)
         return self._plan[0].copy()
+
+    def _grip_ahead(self, path: Path, s_stage: np.ndarray, xr: float, yr: float, psi: float
+                    ) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """Grip scales to plan with at the points of ``path`` (car frame at ``(xr, yr, psi)``) and at
+        the stages' progress ``s_stage`` (m); also sets where the next command acts (for the
+        friction-circle throttle). Without a grip map: :attr:`grip_scale` everywhere (floats)."""
+        scale = self.grip_scale  # 1 on the nominal car
+        if self.grip_map is None:
+            self._scale_here = scale
+            return scale, scale
+        at = self.grip_map.scale_at(to_world_frame(path.points, xr, yr, psi), scale, self._clock)
+        stages = np.interp(s_stage, path.s, at)
+        self._scale_here = float(stages[0])
+        return at, stages
 
     def _solve(self, p: np.ndarray) -> str | None:
         """Solve on parameters ``p`` from :meth:`_warm_start`, timed and counted; adopt the plan

@@ -258,9 +258,13 @@ ABLATION_VARIANTS: dict[str, dict[str, Any]] = {
     "adaptive": {"adapt_delay": True, "adapt_grip": True},
     "fixed": {"adapt_delay": False, "adapt_grip": False},
     "grip_model": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True},
+    "grip_map": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True,
+                 "grip_map": True, "grip_prior": 0.6},
 }
-"""The default MPC with its online delay and grip estimates (as shipped), without them, and with
-the model-based grip estimate and the friction-circle throttle limit (not a registered agent yet)."""
+"""The default MPC with its online delay and grip estimates (as shipped), without them, with
+the model-based grip estimate and the friction-circle throttle limit, and with those and a map of
+the road driven (road not yet driven planned at 0.6 of the nominal grip, road driven at the least
+grip estimated there: :class:`agents.grip_map.GripMap`)."""
 
 
 def ablation_records(tracks: Iterable[str], scenarios: Iterable[str], laps: int = 2,
