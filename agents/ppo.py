@@ -54,7 +54,7 @@ import yaml
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
 from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, policy_features
 
-__all__ = ["PPOAgent", "ObservationStats", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "export_policy",
+__all__ = ["PPOAgent", "ObservationStats", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "RACE_POLICY", "export_policy",
            "build_policy", "policy_spec", "FALLBACK_BRAKE", "FALLBACK_HOLD", "main"]
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
@@ -63,6 +63,8 @@ DEFAULT_POLICY = POLICY_DIR / "ppo"
 """The shipped policy: PPO from scratch (dynamic plant, any delay 0-0.3 s; see its README)."""
 BC_POLICY = POLICY_DIR / "ppo_bc"
 """The warm-started variant: behaviour cloning of the pursuit driver, then PPO (see its README)."""
+RACE_POLICY = POLICY_DIR / "ppo_race"
+"""The racing policy: PPO from scratch on progress and track limits only (task ``race``; see its README)."""
 
 POLICY_FILE = "policy.pt"
 """A policy folder's network weights: the SB3 policy's state dict (tensors only)."""

@@ -9,6 +9,7 @@ name               agent
 ``mpcc``           :class:`agents.mpcc.MPCCAgent`, the contouring MPC racing on the racing line
 ``ppo``            the shipped PPO policy, learned from scratch, :meth:`agents.ppo.PPOAgent.load`
 ``ppo_bc``         the warm-started PPO policy (behaviour cloning of pure pursuit, then PPO)
+``ppo_race``       the racing PPO policy: from scratch, progress and track limits only
 ``pure_pursuit``   :class:`agents.pure_pursuit.PurePursuitAgent`, the geometric baseline
 ``external=URL``   a controller written for the Udacity simulator, listening at ``URL``
                    (``ws://host:port``), driven over its protocol
@@ -163,6 +164,12 @@ def _ppo_bc(env: Any) -> Any:
     return PPOAgent.load(_policy_folder(BC_POLICY), env=env)
 
 
+def _ppo_race(env: Any) -> Any:
+    from agents.ppo import RACE_POLICY, PPOAgent
+
+    return PPOAgent.load(_policy_folder(RACE_POLICY), env=env)
+
+
 def _pure_pursuit(env: Any) -> Any:
     from agents.pure_pursuit import PurePursuitAgent
 
@@ -176,6 +183,7 @@ AGENTS: dict[str, Callable[[Any], Any]] = {
     "mpcc": _mpcc,
     "ppo": _ppo,
     "ppo_bc": _ppo_bc,
+    "ppo_race": _ppo_race,
     "pure_pursuit": _pure_pursuit,
 }
 """Agent name -> constructor taking the environment it will drive."""
@@ -184,9 +192,10 @@ DESCRIPTIONS: dict[str, str] = {
     "mpc": "default MPC",
     "mpc_udacity": "the classic lake-track formulation, 35 mph",
     "mpc_nocomp": "default MPC, latency compensation off",
-    "mpcc": "contouring MPC, racing (in progress)",
+    "mpcc": "contouring MPC, racing",
     "ppo": "shipped policy, learned from scratch",
     "ppo_bc": "warm-started by cloning pure pursuit",
+    "ppo_race": "racing: progress and track limits, learned from scratch",
     "pure_pursuit": "geometric baseline",
 }
 """A few words per agent for tables (the README's); an agent without an entry is shown by name."""

@@ -55,7 +55,7 @@ def _square_csv(path: Path, r: float = 100.0) -> Path:
 
 
 def test_registry_names_and_unknown():
-    assert agent_names() == ["mpc", "mpc_udacity", "mpc_nocomp", "mpcc", "ppo", "ppo_bc", "pure_pursuit"]
+    assert agent_names() == ["mpc", "mpc_udacity", "mpc_nocomp", "mpcc", "ppo", "ppo_bc", "ppo_race", "pure_pursuit"]
     with pytest.raises(ValueError, match="unknown agent"):
         make_agent("nope", None)
 
