@@ -179,12 +179,22 @@ def test_a_killed_worker_is_recorded_against_its_run(tmp_path):
 
     ``--resume`` keeps the dead run as finished (exit 1 again); ``--allow-errors`` makes it 0.
     """
-    out = tmp_path / "out"
-    proc = _start([*TINY, "--seeds", "5", "--jobs", "2", "--out", str(out)])
-    _wait_for_log(proc, out)
-    victim = next(iter(_workers(proc, 2)))
-    os.kill(victim, signal.SIGKILL)
-    _, err = proc.communicate(timeout=300)
+    # The kill can land in the instant between a worker being handed its next run and its saying
+    # it started it (most likely right after the log line the test waits for, and on a loaded
+    # machine): that run was never started, so it goes back to the queue and the suite ends clean
+    # (also checked here). Such an attempt is repeated: the death of a started run is the case under test.
+    for attempt in range(4):
+        out = tmp_path / f"out{attempt}"
+        proc = _start([*TINY, "--seeds", "5", "--jobs", "2", "--out", str(out)])
+        _wait_for_log(proc, out)
+        victim = next(iter(_workers(proc, 2)))
+        time.sleep(0.1)  # let the worker that logged take up its next run
+        os.kill(victim, signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
+        if proc.returncode != 0:
+            break
+        doc = _assert_consistent(out)
+        assert len(doc["runs"]) == 5 and not [r for r in doc["runs"] if r["error"]]
     assert proc.returncode == 1, err
     doc = _assert_consistent(out)
     errors = [r["error"] for r in doc["runs"] if r["error"]]
