@@ -457,6 +457,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     (run_dir / "command.txt").write_text((command or "python -m agents.train_ppo") + "\n")
     t0 = time.time()
+    start_steps = int(model.num_timesteps) if resume is not None else 0  # a resumed model counts its run's steps
     model.learn(total_timesteps=total, callback=callbacks, reset_num_timesteps=resume is None)
     wall = time.time() - t_pre
     model.save(run_dir / "final_model.zip")
@@ -466,7 +467,7 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
         venv.save(run_dir / "vecnormalize.pkl")
     learn_wall = time.time() - t0
     summary = {"wall_time_s": round(wall, 1), "timesteps": int(model.num_timesteps),
-               "steps_per_s": round(model.num_timesteps / learn_wall, 1), "best_score": float(callback.best),
+               "steps_per_s": round((model.num_timesteps - start_steps) / learn_wall, 1), "best_score": float(callback.best),
                "best_timesteps": int(callback.best_step), **bc_info}
     (run_dir / "summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
     plot_learning_curve(run_dir)

@@ -362,7 +362,10 @@ def test_resume_continues_a_finished_run(tmp_path):
     main(["--resume", str(first), "--out", str(second), "--timesteps", str(done + 512)])
     cfg = yaml.safe_load((second / "config.yaml").read_text())
     assert cfg["resumed_from"]["timesteps"] == done and cfg["task"] == "scratch"
-    assert yaml.safe_load((second / "summary.yaml").read_text())["timesteps"] >= done + 512
+    summary = yaml.safe_load((second / "summary.yaml").read_text())
+    assert summary["timesteps"] >= done + 512
+    # throughput counts the steps of this run only, not those of the run it continued
+    assert summary["steps_per_s"] * summary["wall_time_s"] <= 1.05 * (summary["timesteps"] - done) + 1.0
     evals = (second / "eval.csv").read_text().splitlines()[1:]
     assert all(int(row.split(",")[0]) > done for row in evals)   # the step count went on from the first run
     # from the best model, with another learning rate: the loaded model takes it
