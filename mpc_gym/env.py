@@ -503,14 +503,13 @@ class TrackFollowEnv(gym.Env):
             del self._trail[:100]
 
         off_track = self._is_off_track()
-        margin = (edge_margin(track, self._s, self._n, 0.5 * self.vehicle.width)
-                  if self.reward_weights.limits else None)  # measured only when the racing penalty is on
+        margin = edge_margin(track, self._s, self._n, 0.5 * self.vehicle.width)  # the limits term's and info's
         rewards = reward_terms(ds, self._n, d_steer, d_throttle, off_track, self.reward_weights, margin)
         reward = float(sum(rewards.values()))
         terminated = off_track
         truncated = episode_truncated(int(self._lap_timer.laps[0]), self.laps, self._time, self.max_time)
         obs = self._observation()
-        info = self._info(off_track, rewards)
+        info = self._info(off_track, rewards, margin)
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
@@ -624,7 +623,10 @@ class TrackFollowEnv(gym.Env):
             obs.update({key: value[0] for key, value in batch.items()})
         return obs
 
-    def _info(self, off_track: bool, rewards: dict[str, float]) -> dict[str, Any]:
+    def _info(self, off_track: bool, rewards: dict[str, float], margin: float | None = None) -> dict[str, Any]:
+        """The step's info; ``margin`` the edge margin (m) when the step already measured it."""
+        if margin is None:
+            margin = edge_margin(self.track, self._s, self._n, 0.5 * self.vehicle.width)
         return {
             "s": self._s,
             "cte": self._n,
@@ -633,7 +635,7 @@ class TrackFollowEnv(gym.Env):
             "lap": int(self._lap_timer.laps[0]),
             "lap_times": list(self._lap_timer.lap_times[0]),
             "off_track": off_track,
-            "edge_margin": edge_margin(self.track, self._s, self._n, 0.5 * self.vehicle.width),
+            "edge_margin": margin,
             "time": self._time,
             "added_delay": self._added_delay,
             "rewards": rewards,

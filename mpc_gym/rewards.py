@@ -66,8 +66,8 @@ def reward_terms(progress: Any, cte: Any, d_steer: Any, d_throttle: Any, off_tra
 
     ``progress`` in m along the centre line, ``cte`` in m, ``d_steer``/``d_throttle`` the change of
     the normalised command since the previous step, ``off_track`` bool (or bool array),
-    ``edge_margin`` m from the car body to the nearer edge (``mpc_gym.env.edge_margin``; None: not
-    measured, no ``limits`` penalty, as the callers do when its weight is zero).
+    ``edge_margin`` m from the car body to the nearer edge (``mpc_gym.env.edge_margin``; None: no
+    step driven, no ``limits`` penalty, as in the terms a reset reports).
     """
     off_line = 1.0 - np.exp(-np.abs(cte) / w.tracking_scale)
     return {

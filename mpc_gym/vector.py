@@ -533,8 +533,7 @@ class BatchedTrackSim:
         if rules is None:
             ds = arc_step(s_prev, self.s, self.track_length)
             off_track = is_off_track(view, self.s, self.cte)
-            margin = (edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width)
-                      if self.reward_weights.limits else None)  # measured only when the racing penalty is on
+            margin = edge_margin(view, self.s, self.cte, 0.5 * self.vehicle.width)  # the limits term's and info's
             rewards = reward_terms(ds, self.cte, delta_cmd[:, 0], delta_cmd[:, 1], off_track, self.reward_weights,
                                    margin)
             reward = sum(rewards.values())

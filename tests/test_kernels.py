@@ -186,9 +186,9 @@ def test_compiled_widths_at_breakpoints_and_bin_edges(pool_and_cars):
 @needs_cc
 def test_step_kernel_rules_are_the_numpy_episode_arithmetic():
     """Progress, off-track test, edge margin, heading error and every reward term (weights all non-zero: the
-    defaults leave the tracking and offset terms at 0) from the step kernel equal the NumPy path's functions."""
+    defaults leave the tracking, offset and limits terms at 0) from the step kernel equal the NumPy path's functions."""
     weights = RewardWeights(progress=0.2, cte=0.03, action_rate=0.07, off_track=5.0, tracking=0.08,
-                            tracking_scale=0.7, offset=0.04)
+                            tracking_scale=0.7, offset=0.04, limits=0.5)
     sims = [BatchedTrackSim(30, POOL, plant="dynamic", seed=9, resample_tracks=True, compiled=c,
                             reward_weights=weights) for c in (True, False)]
     assert sims[0]._step_kernel is not None and sims[1]._step_kernel is None
@@ -203,7 +203,7 @@ def test_step_kernel_rules_are_the_numpy_episode_arithmetic():
                                                  "reward_names": kernel.reward_names})()
     for sim in sims:
         sim.reset()
-    tracking = offset = 0.0
+    tracking = offset = limits = 0.0
     for k in range(150):
         actions = np.column_stack([0.4 * np.sin(0.13 * k + np.arange(30)), 0.5 + 0.4 * np.cos(0.07 * k + np.arange(30))])
         (_, rew_a, term_a, trunc_a, info_a), (_, rew_b, term_b, trunc_b, info_b) = (sim.step(actions) for sim in sims)
@@ -214,12 +214,13 @@ def test_step_kernel_rules_are_the_numpy_episode_arithmetic():
             np.testing.assert_allclose(info_a[key], info_b[key], rtol=0, atol=1e-9, err_msg=key)
         tracking += np.abs(info_a["reward_tracking"]).sum()
         offset += np.abs(info_a["reward_offset"]).sum()
+        limits += np.abs(info_a["reward_limits"]).sum()
         done = term_a | trunc_a
         if done.any():
             for sim in sims:
                 sim.reset(done)
     assert sum(b == 0 for b in bads) > 100, "most steps should take the kernel's rule rows"
-    assert tracking > 0.0 and offset > 0.0
+    assert tracking > 0.0 and offset > 0.0 and limits > 0.0
 
 
 @needs_cc
