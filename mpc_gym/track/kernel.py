@@ -285,31 +285,30 @@ class TrackKernel:
                             out.ctypes.data)
         return out
 
+    def _project_rows(self, coef: np.ndarray, cars: np.ndarray, xy: np.ndarray, s0: np.ndarray,
+                      max_iter: int) -> np.ndarray:
+        """The compiled ``project`` loop's output (11, K) for the points ``xy`` (2, K) m from ``s0`` (K,) m."""
+        out = np.empty((11, s0.shape[0]))
+        xy, s0, cars = _c_array(xy), _c_array(s0), _c_array(cars)
+        if self._lib.project(s0.shape[0], self._address(coef), cars.ctypes.data, xy.ctypes.data, s0.ctypes.data,
+                             int(max_iter), out.ctypes.data) < 0:
+            raise ValueError("cannot project non-finite points onto the track")
+        return out
+
     def project(self, coef: np.ndarray, cars: np.ndarray, xy: np.ndarray, guess: np.ndarray,
                 max_iter: int) -> tuple[np.ndarray, ...]:
         """`TrackPool.project`'s warm-started part (``coef``, ``cars`` as in `waypoints`; ``xy`` (2, K) m,
         ``guess`` (K,) m): (s, n, heading, bad) with ``bad`` the points to redo by a global search."""
-        k = guess.shape[0]
-        out = np.empty((11, k))
-        xy, guess, cars = _c_array(xy), _c_array(guess), _c_array(cars)
-        if self._lib.project(k, self._address(coef), cars.ctypes.data, xy.ctypes.data, guess.ctypes.data,
-                             int(max_iter), out.ctypes.data) < 0:
-            raise ValueError("cannot project non-finite points onto the track")
+        out = self._project_rows(coef, cars, xy, guess, max_iter)
         return out[0], out[1], out[2], out[3] != 0.0
 
     def newton(self, coef: np.ndarray, cars: np.ndarray, xy: np.ndarray, s0: np.ndarray,
                max_iter: int) -> tuple[np.ndarray, ...]:
         """`mpc_gym.track.spline.newton_many` of the points ``xy`` (2, K) from ``s0`` (K,) in [0, length) (m) on
         each car's track (``coef``, ``cars`` as in `waypoints`): (s, n, heading, |last step|), the compiled
-        `project` loop without its trust test."""
-        k = s0.shape[0]
-        out = np.empty((11, k))
-        xy, s0, cars = _c_array(xy), _c_array(s0), _c_array(cars)
-        if self._lib.project(k, self._address(coef), cars.ctypes.data, xy.ctypes.data, s0.ctypes.data,
-                             int(max_iter), out.ctypes.data) < 0:
-            raise ValueError("cannot project non-finite points onto the track")
+        `project` loop read without its trust test."""
+        out = self._project_rows(coef, cars, xy, s0, max_iter)
         return out[0], out[1], out[2], out[4]
-
 
     def frames(self, coef: np.ndarray, cars: np.ndarray, s: np.ndarray) -> np.ndarray:
         """(4, K) centre-line x, y (m) and d/ds at ``s`` (m) on each car's track (``coef``, ``cars`` as in
