@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import ctypes
 import warnings
-from functools import cached_property
+from functools import cached_property, lru_cache
 from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
@@ -231,6 +231,7 @@ RULE_ROWS: tuple[str, ...] = ("ds", "off_track", "edge_margin", "epsi")
 reward term (`mpc_gym.rewards.reward_terms`, in its order) and the reward (their sum, in that order)."""
 
 
+@lru_cache(maxsize=None)  # one per (weights, car width): the source and the reward names ask for it
 def _rules_function(weights: RewardWeights, half_width: float) -> tuple[Any, tuple[str, ...]]:
     """The episode arithmetic of one car's step as a CasADi function of (s_prev, s, n, track heading, psi,
     track length, width left, width right, d_steer, d_throttle), and the names of its reward terms.
