@@ -36,7 +36,28 @@ from mpc_gym.task import TaskSpec
 
 from .mpc_model import SlipModel, slip_model
 
-__all__ = ["DelayEstimator", "GripEstimator", "ModelGripEstimator"]
+__all__ = ["DelayEstimator", "GripEstimator", "ModelGripEstimator", "default_grip_grid"]
+
+
+def default_grip_grid(mu0: float) -> tuple[float, ...]:
+    """The candidate friction coefficients of the grip estimates: 0.4, 0.45, ..., ``mu0``."""
+    return tuple(float(m) for m in np.round(np.arange(0.4, mu0 + 1e-9, 0.05), 4)) or (float(mu0),)
+
+
+class _SlipTable:
+    """The steady-state slip of the nominal car at each candidate grip, built once (an understeer
+    feedforward asks for it at every control step)."""
+
+    def __init__(self, vehicle: VehicleParams, grid: np.ndarray) -> None:
+        from dataclasses import replace
+
+        self.grid = grid
+        self.slips = [slip_model(replace(vehicle, mu=float(m))) for m in grid]
+        """One slip model per candidate, in the grid's order."""
+
+    def at(self, mu: float) -> SlipModel:
+        """The slip of the highest candidate grip at or below ``mu``."""
+        return self.slips[max(int(np.searchsorted(self.grid, mu + 1e-9)) - 1, 0)]
 
 
 class DelayEstimator:
@@ -138,16 +159,10 @@ class GripEstimator:
                  min_accel: float = 3.0, sigma: float = 0.01, forget: float = 0.98, tie: float = 2.0,
                  persist: int = 6, recovery: float = 0.0, margin: float = 0.1, min_speed: float = 17.0,
                  max_long_accel: float = 1.5, max_steer_spread: float = 0.03) -> None:
-        from dataclasses import replace
-
-
         self.vehicle = task.vehicle
         self.control_dt = task.control_dt
-        mu0 = self.vehicle.mu
-        if grid is None:
-            grid = tuple(float(m) for m in np.round(np.arange(0.4, mu0 + 1e-9, 0.05), 4)) or (mu0,)
-        self.grid = np.array(sorted(grid))
-        self._slips = [slip_model(replace(self.vehicle, mu=float(m))) for m in self.grid]
+        self.grid = np.array(sorted(default_grip_grid(self.vehicle.mu) if grid is None else grid))
+        self._slip_table = _SlipTable(self.vehicle, self.grid)
         self.window, self.min_accel, self.sigma = int(window), float(min_accel), float(sigma)
         self.forget, self.tie = float(forget), float(tie)
         self.persist, self.recovery, self.min_speed = int(persist), float(recovery), float(min_speed)
@@ -179,8 +194,7 @@ class GripEstimator:
     @property
     def slip(self) -> "SlipModel":
         """The steady-state slip of the nominal car with the highest candidate grip at or below the estimate."""
-        i = max(int(np.searchsorted(self.grid, self.mu + 1e-9)) - 1, 0)
-        return self._slips[i]
+        return self._slip_table.at(self.mu)
 
     def observe(self, psi: float, v: float, steering: float) -> float:
         """One observation: heading (rad), speed (m/s), steering acting (normalised); returns :attr:`scale`."""
@@ -202,7 +216,7 @@ class GripEstimator:
         delta = float(np.mean(self._steer)) * veh.max_steer
         kinematic = math.atan(veh.wheelbase * a / v_mean ** 2)
         err = np.empty(len(self.grid))
-        for i, slip in enumerate(self._slips):
+        for i, slip in enumerate(self._slip_table.slips):
             if abs(a) > slip.a_max:
                 err[i] = 10.0  # this grip cannot corner that hard: far off
             else:
@@ -265,9 +279,7 @@ class ModelGripEstimator:
         self.vehicle = task.vehicle
         self.substeps, self.physics_dt = int(task.substeps), float(task.physics_dt)
         mu0 = float(self.vehicle.mu)
-        if grid is None:
-            grid = tuple(float(m) for m in np.round(np.arange(0.4, mu0 + 1e-9, 0.05), 4)) or (mu0,)
-        grid_arr = np.array(sorted(float(g) for g in grid))
+        grid_arr = np.array(sorted(float(g) for g in (default_grip_grid(mu0) if grid is None else grid)))
         if grid_arr.size == 0 or not np.all(np.isfinite(grid_arr)) or grid_arr[0] <= 0:
             raise ValueError(f"ModelGripEstimator grid must be positive friction coefficients, got {grid!r}")
         for name, value in (("sigma", sigma), ("tie", tie), ("cap", cap)):
@@ -279,6 +291,7 @@ class ModelGripEstimator:
             raise ValueError("ModelGripEstimator recovery, margin and min_speed must be >= 0")
         self.grid = grid_arr
         self._params = _candidate_params(self.vehicle, self.grid)
+        self._slip_table = _SlipTable(self.vehicle, self.grid)
         self.sigma, self.forget, self.tie, self.cap = float(sigma), float(forget), float(tie), float(cap)
         self.recovery, self.margin, self.min_speed = float(recovery), float(margin), float(min_speed)
         self._nominal = int(np.argmin(np.abs(self.grid - mu0)))
@@ -305,10 +318,7 @@ class ModelGripEstimator:
     @property
     def slip(self) -> SlipModel:
         """The steady-state slip of the nominal car with the highest candidate grip at or below the estimate."""
-        from dataclasses import replace
-
-        i = max(int(np.searchsorted(self.grid, self.mu + 1e-9)) - 1, 0)
-        return slip_model(replace(self.vehicle, mu=float(self.grid[i])))
+        return self._slip_table.at(self.mu)
 
     def observe(self, psi: float, v: float, steering: float, throttle: float) -> float:
         """One observation: heading (rad), speed (m/s) and the commands that acted over the period
