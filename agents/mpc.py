@@ -50,7 +50,7 @@ import numpy as np
 
 from mpc_gym.render import PREDICTION_COLOUR, TARGET_COLOUR
 from mpc_gym.task import TaskSpec
-from mpc_gym.vehicle import VehicleParams
+from mpc_gym.vehicle import ELLIPSE_CAP, SCALAR_OPS, VehicleParams, longitudinal_accel
 from mpc_gym.wrappers import CommandHistory
 
 from .adaptation import DelayEstimator, GripEstimator, ModelGripEstimator
@@ -67,9 +67,9 @@ __all__ = ["MPCWeights", "MPCConfig", "MPCAgent", "BadObservation", "read_observ
 MPH = 0.44704
 """One mile per hour in m/s."""
 
-ELLIPSE_FLOOR = math.sqrt(0.05)
+ELLIPSE_FLOOR = math.sqrt(1.0 - ELLIPSE_CAP)
 """The share of its lateral grip a tyre of the plant keeps however hard the car brakes or drives
-(:func:`mpc_gym.vehicle.dynamic_body_accel` caps ``(a_x / mu g)^2`` at 0.95)."""
+(:data:`mpc_gym.vehicle.ELLIPSE_CAP`)."""
 
 N_MAX = 100
 """Longest horizon :class:`MPCConfig` accepts, stages."""
@@ -606,7 +606,7 @@ class MPCAgent:
         radius = cfg.grip_ellipse_fraction * self._scale_here * veh.max_lateral_accel
         a_y = v * v * max(abs(self._kappa_apply), abs(math.tan(steering * veh.max_steer)) / veh.wheelbase)
         a_x_max = math.sqrt(max(radius * radius - a_y * a_y, 0.0))
-        drag = veh.drag_coefficient * v * v + veh.rolling_resistance
+        drag = -longitudinal_accel(v, 0.0, veh, SCALAR_OPS)  # drag and rolling resistance at v >= 0
         hi = (drag + a_x_max) / veh.max_drive_accel
         lo = -1.0 if a_y <= ELLIPSE_FLOOR * radius else (drag - max(a_x_max, 0.3 * radius)) / veh.max_brake_accel
         return float(min(max(throttle, min(lo, 0.0)), max(hi, 0.0)))

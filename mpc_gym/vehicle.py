@@ -42,6 +42,7 @@ __all__ = [
     "SCALAR_OPS",
     "NUMPY_OPS",
     "CASADI_OPS",
+    "ELLIPSE_CAP",
     "longitudinal_accel",
     "kinematic_rhs",
     "dynamic_rhs",
@@ -228,6 +229,12 @@ def _magic_formula(alpha: Any, stiffness: float, peak: Any, p: VehicleParams, op
     return peak * ops.sin(c * ops.atan(b * alpha))
 
 
+ELLIPSE_CAP = 0.95
+"""The most of a tyre's lateral grip that braking or driving takes (``(a_x / mu g)^2`` is capped at it
+in :func:`dynamic_body_accel`): the tyre keeps ``sqrt(1 - ELLIPSE_CAP)`` of its grip however hard the car
+brakes or drives."""
+
+
 def dynamic_body_accel(vx: Any, vy: Any, r: Any, delta: Any, cos_delta: Any, sin_delta: Any,
                        throttle: Any, p: VehicleParams, ops: Any) -> tuple:
     """Body-frame accelerations ``(vx', vy', r')`` of the single-track model, m/s^2 and rad/s^2.
@@ -242,7 +249,7 @@ def dynamic_body_accel(vx: Any, vy: Any, r: Any, delta: Any, cos_delta: Any, sin
     alpha_f = delta - ops.atan((vy + p.lf * r) / vx_safe)
     alpha_r = ops.atan((p.lr * r - vy) / vx_safe)
     ratio = ax * (1.0 / p.max_lateral_accel)
-    grip = ops.sqrt(1.0 - ops.fmin(ratio * ratio, 0.95))
+    grip = ops.sqrt(1.0 - ops.fmin(ratio * ratio, ELLIPSE_CAP))
     fyf = _magic_formula(alpha_f, p.cornering_stiffness_front, (p.mu * p.normal_load_front) * grip, p, ops)
     fyr = _magic_formula(alpha_r, p.cornering_stiffness_rear, (p.mu * p.normal_load_rear) * grip, p, ops)
     fyf_cos = fyf * cos_delta
