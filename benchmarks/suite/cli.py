@@ -20,7 +20,7 @@ from typing import NoReturn
 
 from agents.registry import external_url, is_external
 
-from .spec import ALL_AGENTS, Suite, SuiteError, default_suite, quick_suite, robustness_suite
+from .spec import ALL_AGENTS, Suite, SuiteError, comma_names, default_suite, quick_suite, robustness_suite
 
 __all__ = ["build_parser", "suite_from_args", "main", "SUITE_OPTIONS"]
 
@@ -48,10 +48,6 @@ def _floats(text: str) -> tuple[float, ...]:
     return values
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(v.strip() for v in text.split(",") if v.strip())
-
-
 def _defaults() -> tuple[Suite, Suite]:
     """The default and the quick suite of every agent: ``--help`` quotes their values."""
     return default_suite(ALL_AGENTS), quick_suite(ALL_AGENTS)
@@ -73,10 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                     f"{len(d.tracks)} tracks x {len(d.delays)} delays), the delay sweep "
                     f"({len(d.runs()) - len(d.agents) * len(d.tracks) * len(d.delays) * d.seeds} runs), "
                     "the highway-env check and a GIF.")
-    p.add_argument("--agents", type=_names, default=None,
+    p.add_argument("--agents", type=comma_names, default=None,
                    help=f"comma-separated subset of {', '.join(ALL_AGENTS)} (default: all), and external=ws://HOST:PORT "
                         "for a controller written for the Udacity simulator (run one at a time)")
-    p.add_argument("--tracks", type=_names, default=None,
+    p.add_argument("--tracks", type=comma_names, default=None,
                    help="comma-separated track names (built-ins and shipped circuits, e.g. lakeside,Spielberg,lake; "
                         "see mpc_gym.list_tracks()), random:<seed> or CSV paths (a CSV's name is its stem). "
                         f"Default: {', '.join(d.tracks)} (--quick: {', '.join(q.tracks)}). With --tracks only those tracks "
@@ -116,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     from mpc_gym.scenarios import SCENARIOS
 
     r = robustness_suite(ALL_AGENTS)
-    p.add_argument("--scenarios", type=_names, default=None,
+    p.add_argument("--scenarios", type=comma_names, default=None,
                    help=f"comma-separated robustness scenarios of the main grid, from {', '.join(SCENARIOS)} "
                         "(see mpc_gym.scenarios; default nominal), or 'robustness' for the robustness suite: "
                         f"every agent, {r.laps} laps of {', '.join(r.tracks)} at {_list(r.delays)} s in every "

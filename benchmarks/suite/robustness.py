@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from .scores import _mean, run_finished
+from .spec import comma_names
 
 __all__ = ["NOMINAL", "scenario_of", "scenario_runs", "RobustCell", "robustness_cells", "robustness_table",
            "least_degraded", "robustness_section", "plot_robustness", "ROBUSTNESS_PLOT", "ABLATION_VARIANTS",
@@ -325,19 +326,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", default=",".join(ABLATION_VARIANTS),
                    help=f"comma-separated variants of {', '.join(ABLATION_VARIANTS)} (default all)")
     args = p.parse_args(argv)
-    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    names = comma_names(args.variants)
     unknown = [v for v in names if v not in ABLATION_VARIANTS]
     if unknown or not names:
         p.error(f"unknown variants {unknown}; choose from {', '.join(ABLATION_VARIANTS)}")
     from mpc_gym.scenarios import get_scenario
 
-    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    scenarios = comma_names(args.scenarios)
     for s in scenarios:
         try:
             get_scenario(s)
         except ValueError as exc:
             p.error(str(exc))
-    records = ablation_records([t.strip() for t in args.tracks.split(",") if t.strip()], scenarios, args.laps,
+    records = ablation_records(comma_names(args.tracks), scenarios, args.laps,
                                {v: ABLATION_VARIANTS[v] for v in names})
     if args.out is not None:
         args.out.write_text(json.dumps(records, indent=1, default=str) + "\n")

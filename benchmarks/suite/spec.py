@@ -25,6 +25,7 @@ __all__ = [
     "SuiteError",
     "check_tracks",
     "track_label",
+    "comma_names",
     "default_suite",
     "quick_suite",
     "robustness_suite",
@@ -56,6 +57,11 @@ def _is_csv(spec: str) -> bool:
 def _track_key(spec: str) -> str:
     """What makes two track specs the same track: a CSV's real path, otherwise its name (any case)."""
     return os.path.realpath(spec) if _is_csv(spec) else track_name(spec).lower()
+
+
+def comma_names(text: str) -> tuple[str, ...]:
+    """The names of a comma-separated command-line list (``"lake, Spielberg,"`` -> ``("lake", "Spielberg")``)."""
+    return tuple(v.strip() for v in text.split(",") if v.strip())
 
 
 def track_labels(specs: tuple[str, ...]) -> dict[str, str]:
