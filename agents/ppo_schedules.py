@@ -111,10 +111,11 @@ class LogStdCeiling:
         """From ``run.log_std_ceiling`` (``{start, end, from_steps, to_steps}``; null: no ceiling)."""
         if cfg is None:
             return None
-        missing = {"start", "end", "from_steps", "to_steps"} - set(cfg)
+        keys = {"start", "end", "from_steps", "to_steps"}
+        missing = keys - set(cfg)
         if missing:
             raise ValueError(f"run.log_std_ceiling needs start, end, from_steps and to_steps; missing {sorted(missing)}")
-        unknown = set(cfg) - {"start", "end", "from_steps", "to_steps"}
+        unknown = set(cfg) - keys
         if unknown:
             raise ValueError(f"run.log_std_ceiling: unknown keys {sorted(unknown)} (start, end, from_steps, to_steps)")
         return cls(cfg["start"], cfg["end"], cfg["from_steps"], cfg["to_steps"])
