@@ -485,7 +485,8 @@ def evaluate_batched(
     tracks = list(tracks)
     if not tracks:
         raise ValueError("evaluate_batched needs at least one track")
+    # The widths too: the single env's whole observation, whatever features the driver reads.
     sim = BatchedTrackSim(len(tracks), tracks, plant=plant, delay=delay, laps=laps, randomize_start=False,
-                          resample_tracks=False, reward_weights=reward_weights)
+                          resample_tracks=False, reward_weights=reward_weights, observe_widths=True)
     return run_batch(act, sim, reset=reset, labels=[str(t) for t in tracks], max_steps=max_steps,
                      stall_time=stall_time)

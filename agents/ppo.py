@@ -180,10 +180,16 @@ def policy_spec(policy: Mapping[str, Any]) -> tuple[type, dict[str, Any]]:
     return policy_class, kwargs
 
 
+def _layout(wrap: Mapping[str, Any]) -> tuple[int, int, bool, bool]:
+    """The feature layout of a ``wrapper`` section: waypoints, pending slots, delay feature, edge feature
+    (the last two absent in older policies: off)."""
+    return (int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)),
+            bool(wrap.get("edge_feature", False)))
+
+
 def _features_of(config: Mapping[str, Any]) -> int:
     """Length of the feature vector the config's ``wrapper`` section describes."""
-    wrap = config["wrapper"]
-    return feature_size(int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)))
+    return feature_size(*_layout(config["wrapper"]))
 
 
 def build_policy(config: Mapping[str, Any]) -> Any:
@@ -196,7 +202,7 @@ def build_policy(config: Mapping[str, Any]) -> Any:
     from gymnasium import spaces
 
     wrap = config["wrapper"]
-    obs_space = features_space(int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)))
+    obs_space = features_space(*_layout(wrap))
     act_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
     policy_class, kwargs = policy_spec(config.get("policy") or {})
     try:
@@ -255,7 +261,8 @@ def _check_layout(policy: Any, stats: ObservationStats, config: Mapping[str, Any
     if shape != (expected,):
         raise ValueError(f"{where}: policy observation space {shape} does not match the wrapper config "
                          f"({expected} features for {wrap['waypoint_count']} waypoints, {wrap['slots']} slots, "
-                         f"delay feature {bool(wrap.get('delay_feature', False))})")
+                         f"delay feature {bool(wrap.get('delay_feature', False))}, "
+                         f"edge feature {bool(wrap.get('edge_feature', False))})")
     act = policy.action_space
     if tuple(act.shape or ()) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
         raise ValueError(f"{where}: policy action space {act} is not Box(-1, 1, (2,))")
@@ -321,6 +328,8 @@ class PPOAgent:
         self.waypoint_count = int(wrap["waypoint_count"])
         self.slots = int(wrap["slots"])
         self.delay_feature = bool(wrap.get("delay_feature", False))
+        self.edge_feature = bool(wrap.get("edge_feature", False))
+        """Whether the policy reads the track widths at the waypoints (the observation's ``widths``)."""
         self.control_dt = float(wrap.get("control_dt", CONTROL_DT))
         self.plant: str | None = config.get("run", {}).get("plant")
         """The plant the policy was trained on ("dynamic" / "kinematic"; None when the config does not say)."""
@@ -403,6 +412,10 @@ class PPOAgent:
         (read from its task contract, ``env.unwrapped.task``)."""
         task = env.unwrapped.task
         self.check_plant(task.plant)
+        space = getattr(env, "observation_space", None)
+        if self.edge_feature and hasattr(space, "spaces") and "widths" not in space.spaces:
+            raise ValueError("this policy reads the track widths at the waypoints (edge features); the env's "
+                             "observation has no 'widths' entry")
         if task.waypoint_count != self.waypoint_count:
             raise ValueError(f"env gives {task.waypoint_count} waypoints, the policy was trained with {self.waypoint_count}; "
                              f"make the env with waypoint_count={self.waypoint_count}")
@@ -454,10 +467,8 @@ class PPOAgent:
 
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Normalised policy input for a batched observation dict, (batch, features) float32."""
-        if self.delay_feature:
-            f = policy_features(obs, self.history.commands, self.delays, self.control_dt)
-        else:
-            f = policy_features(obs, self.history.commands)
+        delays = self.delays if self.delay_feature else None
+        f = policy_features(obs, self.history.commands, delays, self.control_dt, self.edge_feature)
         z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
@@ -466,7 +477,8 @@ class PPOAgent:
 
         A car's row is unusable when a value is NaN or infinite; every row is when a key is missing,
         a value is not numeric or has the wrong shape (waypoints (batch, waypoint_count, 2), pose
-        (batch, 3), speed/steering/throttle (batch, 1) or (batch,)). ValueError only when the pose
+        (batch, 3), speed/steering/throttle (batch, 1) or (batch,); widths (batch, waypoint_count, 2)
+        for a policy with edge features). ValueError only when the pose
         gives another batch size than the agent's (a caller error, not a bad observation).
         """
         n = self.history.batch
@@ -481,6 +493,8 @@ class PPOAgent:
                              f"load it with PPOAgent.load(path, batch={shape[0]})")
         shapes = {"waypoints": [(n, self.waypoint_count, 2)], "pose": [(n, 3)]}
         shapes.update({k: [(n, 1), (n,)] for k in ("speed", "steering", "throttle")})
+        if self.edge_feature:
+            shapes["widths"] = [(n, self.waypoint_count, 2)]
         arrays: dict[str, np.ndarray] = {}
         for key, allowed in shapes.items():
             try:

@@ -103,11 +103,17 @@ def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
 
 # Building blocks ----------------------------------------------------------------------------------
 def wrapper_kwargs(run: dict[str, Any]) -> dict[str, Any]:
-    """Observation layout of a run: pending slots and the delay feature (randomised delay only).
+    """Observation layout of a run: pending slots, the delay feature (randomised delay only) and the
+    edge feature (``run.edge_features``: the track widths at the waypoints).
 
     With ``run.delay_choices`` the delay is a feature and the slots are ``run.max_pending``
     (default: enough for the largest choice); otherwise ceil(delay / control_dt) slots, no delay feature.
     """
+    return {**_pending_layout(run), "edge_feature": bool(run.get("edge_features", False))}
+
+
+def _pending_layout(run: dict[str, Any]) -> dict[str, Any]:
+    """Pending slots and the delay feature of a run (`wrapper_kwargs`)."""
     from mpc_gym.task import CONTROL_DT
     from mpc_gym.wrappers import pending_slots
 
@@ -169,6 +175,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             raise ValueError("run.profile_starts (start speeds up to the reference lap's) needs run.vec_env: batched")
         if randomization.active:
             raise ValueError("run.randomization (domain randomisation) needs run.vec_env: batched")
+        if run.get("edge_features", False):
+            raise ValueError("run.edge_features (the track widths as features) needs run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]

@@ -235,6 +235,7 @@ def observation_space(task: TaskSpec) -> spaces.Dict:
     return spaces.Dict(
         {
             "waypoints": spaces.Box(-big, big, shape=(task.waypoint_count, 2), dtype=np.float64),
+            "widths": spaces.Box(0.0, big, shape=(task.waypoint_count, 2), dtype=np.float64),
             "pose": spaces.Box(-big, big, shape=(3,), dtype=np.float64),
             "speed": spaces.Box(0.0, speed_bound(task.vehicle), shape=(1,), dtype=np.float64),
             "steering": spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64),
@@ -270,6 +271,7 @@ class TrackFollowEnv(gym.Env):
     | Key         | Shape  | Meaning                                                         |
     |-------------|--------|-----------------------------------------------------------------|
     | `waypoints` | (M, 2) | centre-line points ahead, from the car's projection, m          |
+    | `widths`    | (M, 2) | left and right widths at those points (centre line to edge), m  |
     | `pose`      | (3,)   | x (m), y (m), psi (rad, heading, counter-clockwise from +x)     |
     | `speed`     | (1,)   | longitudinal speed, m/s                                         |
     | `steering`  | (1,)   | steering acting on the car now (after the delay), normalised    |
@@ -277,7 +279,8 @@ class TrackFollowEnv(gym.Env):
 
     M = `waypoint_count` (20) spaced `waypoint_spacing` (5 m), i.e. 95 m ahead: more than 2 s at
     the 44.7 m/s top speed. The pose is the model's reference point: rear axle for the kinematic
-    plant, centre of gravity for the dynamic one.
+    plant, centre of gravity for the dynamic one. The widths are the track map a racing controller
+    has (the `mpcc` agent's edges); they are exact under the `noise` scenario, as the map is.
 
     ## Actuation Delay
     Commands pass through a FIFO at the physics resolution (`PHYSICS_DT`, 0.01 s): a command issued
@@ -611,6 +614,7 @@ class TrackFollowEnv(gym.Env):
         x, y, psi = self._state[0], self._state[1], self._state[2]
         obs = {
             "waypoints": self.track.waypoints_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
+            "widths": self.track.widths_ahead(self._s, self.waypoint_count, self.waypoint_spacing),
             "pose": np.array((x, y, psi)),
             "speed": np.array((self._state[3],)),
             "steering": np.array((self._applied[0],)),

@@ -44,7 +44,8 @@ class BatchedSB3VecEnv(VecEnv):
     ``slots``: pending-command slots (default ceil(delay / control_dt)). ``delay_feature``: the
     layout for one policy across delays (each car's own delay as a feature, its older slots
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
-    ``slots`` = max_pending. ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
+    ``slots`` = max_pending. ``edge_feature``: the track widths at the waypoints as features too (the
+    simulation then observes them). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
     is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
     pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
     """
@@ -58,6 +59,7 @@ class BatchedSB3VecEnv(VecEnv):
         refresh_every: int = 0,
         slots: int | None = None,
         delay_feature: bool = False,
+        edge_feature: bool = False,
         seed: int = 0,
         stall_time: float | None = None,
         **sim_kwargs: Any,
@@ -73,6 +75,9 @@ class BatchedSB3VecEnv(VecEnv):
         self.refresh_every = int(refresh_every)
         sim_kwargs.setdefault("randomize_start", True)
         sim_kwargs.setdefault("resample_tracks", len(pool) > 1)
+        self.edge_feature = bool(edge_feature)
+        if self.edge_feature:
+            sim_kwargs["observe_widths"] = True
         self.sim = BatchedTrackSim(num_envs, pool, seed=seed, **sim_kwargs)
         need = pending_slots(max(self.sim.delay, self.sim.steer_delay, self.sim.throttle_delay), self.sim.control_dt)
         self.slots = need if slots is None else int(slots)
@@ -80,7 +85,7 @@ class BatchedSB3VecEnv(VecEnv):
             raise ValueError(f"slots={self.slots} < {need} commands in a {self.sim.delay} s pipeline")
         self.history = CommandHistory(num_envs, self.slots)
         self.delay_feature = bool(delay_feature)
-        obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature)
+        obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature, self.edge_feature)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         super().__init__(num_envs, obs_space, act_space)
         self._stall = None
@@ -103,10 +108,10 @@ class BatchedSB3VecEnv(VecEnv):
     def features(self, obs: dict[str, np.ndarray], rows: np.ndarray | None = None) -> np.ndarray:
         """The policy features of a (batched) raw observation of the cars ``rows`` (all when None)."""
         hist = self.history.commands if rows is None else self.history.commands[rows]
-        if not self.delay_feature:
-            return policy_features(obs, hist)
-        delays = self.sim.delays if rows is None else self.sim.delays[rows]
-        return policy_features(obs, hist, delays, self.sim.control_dt)
+        delays = None
+        if self.delay_feature:
+            delays = self.sim.delays if rows is None else self.sim.delays[rows]
+        return policy_features(obs, hist, delays, self.sim.control_dt, self.edge_feature)
 
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:

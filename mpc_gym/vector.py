@@ -192,7 +192,9 @@ class BatchedTrackSim:
     env's are (numbers are numbers, the control period and every delay, per-car and
     ``delay_choices`` included, fit in the shortest car's episode). ``randomization`` (a
     `mpc_gym.randomization.Randomization`, None: none) draws each car's plant at its resets.
-    ``compiled=False`` runs the
+    ``observe_widths`` adds the single env's ``widths`` entry (left and right widths at the waypoints, m) to
+    the observation; off by default, as it costs one width lookup per waypoint and car (policies with
+    edge features ask for it, `mpc_gym.sb3_vec_env`). ``compiled=False`` runs the
     physics in NumPy instead of the compiled kernel (`mpc_gym.kernels.PhysicsKernel`; the same
     model, equal to rounding); without a working C compiler that is what runs.
     """
@@ -220,6 +222,7 @@ class BatchedTrackSim:
         recovery_starts: float = 0.0,
         profile_starts: bool = False,
         randomization: Randomization | None = None,
+        observe_widths: bool = False,
         compiled: bool = True,
     ) -> None:
         self.num_envs = whole_number(num_envs, "num_envs", 1)
@@ -228,6 +231,8 @@ class BatchedTrackSim:
         if not isinstance(randomization, Randomization):
             raise ValueError("randomization must be a mpc_gym.randomization.Randomization (or None); build one "
                              f"from a mapping with Randomization.from_config, got {type(randomization).__name__}")
+        self.observe_widths = bool(observe_widths)
+        """Whether the observation has ``widths`` (m, left and right at each waypoint)."""
         self.randomization = randomization
         """What each car draws at its resets (`mpc_gym.randomization`); the default draws nothing."""
         offsets = randomization.offset_steps
@@ -341,6 +346,7 @@ class BatchedTrackSim:
         """Each car's change of command in the last step (the action-rate term's), read by the step kernel."""
         self._delta_cmd_address = self._delta_cmd.ctypes.data
         self._last_waypoints: np.ndarray | None = None
+        self._last_widths: np.ndarray | None = None
         self._addresses: tuple[tuple[np.ndarray, ...], tuple[int, ...]] | None = None
         self._last_noisy: dict[str, np.ndarray] | None = None
         self._refresh_track_arrays()
@@ -597,6 +603,7 @@ class BatchedTrackSim:
         self._last_waypoints = waypoints
         obs = {
             "waypoints": waypoints,
+            **({"widths": self._widths_ahead(rows)} if self.observe_widths else {}),
             "pose": self._state[:3].T.copy(),
             "speed": st[3][:, None].copy(),
             "steering": self.applied[:, :1].copy(),
@@ -605,6 +612,17 @@ class BatchedTrackSim:
         if self.randomization.has_noise:
             obs = self._noisy_observation(obs, rows)
         return obs
+
+    def _widths_ahead(self, rows: np.ndarray | None) -> np.ndarray:
+        """The widths at every car's waypoints (K, M, 2), m; with ``rows`` only theirs recomputed (as the waypoints)."""
+        count, spacing = self.waypoint_count, self.waypoint_spacing
+        if rows is None or self._last_widths is None:
+            widths = self._pool.widths_ahead(self._cars, self.s, count, spacing)
+        else:
+            widths = self._last_widths.copy()
+            widths[rows] = self._pool.widths_ahead(self._cars.subset(rows), self.s[rows], count, spacing)
+        self._last_widths = widths
+        return widths
 
     def _noisy_observation(self, obs: dict[str, np.ndarray], rows: np.ndarray | None) -> dict[str, np.ndarray]:
         """``obs`` with each car's sensor noise (`add_sensor_noise`, from `rng`; the kept waypoints stay exact).

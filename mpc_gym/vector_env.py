@@ -33,7 +33,7 @@ class TrackFollowVectorEnv(VectorEnv):
     rewards, episode ends and lap timing, to 1e-9), simulated as one batch.
 
     ## Spaces
-    `single_observation_space` is the single env's `Dict` (waypoints, pose, speed, steering,
+    `single_observation_space` is the single env's `Dict` (waypoints, widths, pose, speed, steering,
     throttle, SI units) and `observation_space` the same `Dict` with a leading ``num_envs`` axis:
     the raw observation rather than the PPO features, so that any agent of the single env
     (the MPC, pure pursuit) drives it and observations compare one to one with the single env's;
@@ -86,7 +86,7 @@ class TrackFollowVectorEnv(VectorEnv):
             raise ValueError(f"TrackFollowVectorEnv does not render (got render_mode={render_mode!r}); use "
                              "gym.make_vec(..., vectorization_mode='sync', render_mode=...) or the single env")
         self.sim = BatchedTrackSim(num_envs, track, plant=plant, delay=delay, laps=laps,
-                                   randomize_start=randomize_start, seed=seed, **sim_kwargs)
+                                   randomize_start=randomize_start, seed=seed, observe_widths=True, **sim_kwargs)
         """The batched simulation (per-car state, tracks, delays, lap timer)."""
         self.task = self.sim.task
         """What an agent may know about the task (`mpc_gym.task.TaskSpec`, the largest per-car delay)."""

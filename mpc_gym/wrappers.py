@@ -6,7 +6,8 @@ not Markov. :func:`policy_features` turns the observation *and the agent's own l
 into one flat ``float32`` vector, so the policy sees nothing the MPC agent could not see (the MPC
 keeps the same history to predict through the latency).
 
-Feature vector (``feature_size(M, K, delay_feature)`` = 5 + 2 M + (M - 2) + 2 K (+ 1) entries, in
+Feature vector (``feature_size(M, K, delay_feature, edge_feature)`` = 5 + 2 M + (M - 2) + 2 K (+ 1)
+(+ 2 M) entries, in
 this order):
 
 ==============  =========  ==================================================================
@@ -23,6 +24,9 @@ actuators       2          steering and throttle acting now (from the observatio
 pending         2 K        the last K commands sent (clipped to [-1, 1]), oldest first: the
                            commands still in the delay pipeline, K = ceil(delay / control_dt)
 delay           0 or 1     only with ``delay_feature``: the car's actuation delay / 0.1 s
+widths          0 or 2 M   only with ``edge_feature``: the left and right track widths at the M
+                           waypoints (the observation's ``widths``), / 5 m: the track map a
+                           racing controller has
 ==============  =========  ==================================================================
 
 One policy for many delays (``delay_feature``): K is then a fixed number of slots ``max_pending``
@@ -74,12 +78,14 @@ DELAY_SCALE = 0.1
 """Delay divisor, s (so 100 ms reads 1)."""
 
 
-def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False) -> int:
+def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False, edge_feature: bool = False) -> int:
     """Length of the feature vector for ``waypoint_count`` waypoints and ``slots`` pending commands."""
-    return 5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots + int(bool(delay_feature))
+    return (5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots + int(bool(delay_feature))
+            + 2 * waypoint_count * int(bool(edge_feature)))
 
 
-def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False) -> list[str]:
+def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False,
+                  edge_feature: bool = False) -> list[str]:
     """Names of the feature vector's entries, in order (for logs and docs)."""
     names = ["speed", "cte", "epsi"]
     names += [f"point{i}_{ax}" for i in range(waypoint_count) for ax in ("x", "y")]
@@ -88,6 +94,8 @@ def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False) 
     names += [f"pending{k}_{a}" for k in range(slots) for a in ("steer", "throttle")]
     if delay_feature:
         names.append("delay")
+    if edge_feature:
+        names += [f"width{i}_{side}" for i in range(waypoint_count) for side in ("left", "right")]
     return names
 
 
@@ -140,15 +148,16 @@ class CommandHistory:
 
 
 def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.ndarray | float | None = None,
-                   control_dt: float = CONTROL_DT) -> np.ndarray:
+                   control_dt: float = CONTROL_DT, edge_feature: bool = False) -> np.ndarray:
     """Flat car-frame features of a batch of observations, (n, feature_size) float32.
 
     ``obs`` is the environment's observation dictionary with a leading batch axis n (waypoints
     (n, M, 2) m, pose (n, 3) m/m/rad, speed/steering/throttle (n, 1)); ``pending`` (n, K, 2) the
     agents' last K commands, oldest first (:class:`CommandHistory`). With ``delay`` (s, a scalar
     or (n,)) the layout is the delay-feature one: slots older than each car's delay zeroed
-    (:func:`mask_pending`, ``control_dt`` s) and delay / ``DELAY_SCALE`` appended. See the module
-    docstring.
+    (:func:`mask_pending`, ``control_dt`` s) and delay / ``DELAY_SCALE`` appended. ``edge_feature``
+    appends the observation's ``widths`` (n, M, 2) / ``CTE_SCALE`` (a clear error when it has none). See
+    the module docstring.
     """
     wp = np.asarray(obs["waypoints"], dtype=float)
     pose = np.asarray(obs["pose"], dtype=float)
@@ -169,6 +178,11 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
         pending = mask_pending(pending, delay, control_dt)
     pend = np.asarray(pending, dtype=float).reshape(n, -1)
     extra = [] if delay is None else [np.broadcast_to(np.asarray(delay, dtype=float), (n,))[:, None] / DELAY_SCALE]
+    if edge_feature:
+        if "widths" not in obs:
+            raise ValueError("this policy reads the track widths (edge features) but the observation has no 'widths' "
+                             "entry; use TrackFollowEnv, or BatchedTrackSim(observe_widths=True)")
+        extra.append(np.asarray(obs["widths"], dtype=float).reshape(n, -1) / CTE_SCALE)
     out = np.concatenate(
         [
             np.asarray(obs["speed"], dtype=float).reshape(n, 1) / SPEED_SCALE,
@@ -186,9 +200,11 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
     return out.astype(np.float32)
 
 
-def features_space(waypoint_count: int, slots: int, delay_feature: bool = False) -> spaces.Box:
+def features_space(waypoint_count: int, slots: int, delay_feature: bool = False,
+                   edge_feature: bool = False) -> spaces.Box:
     """The Box of the feature vector, float32 (the scaled features stay far inside +-100)."""
-    return spaces.Box(-100.0, 100.0, shape=(feature_size(waypoint_count, slots, delay_feature),), dtype=np.float32)
+    size = feature_size(waypoint_count, slots, delay_feature, edge_feature)
+    return spaces.Box(-100.0, 100.0, shape=(size,), dtype=np.float32)
 
 
 class DelayFeatureObservation(gym.Wrapper):
@@ -196,12 +212,13 @@ class DelayFeatureObservation(gym.Wrapper):
 
     ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env. ``delay_feature``
     selects the layout for one policy across delays (see the module docstring; ``slots`` is then
-    ``max_pending``, e.g. 6). ``reset_options`` are used when ``reset`` gets none (e.g.
-    ``{"randomize": True}`` for training).
+    ``max_pending``, e.g. 6). ``edge_feature`` appends the track widths at the waypoints. ``reset_options``
+    are used when ``reset`` gets none (e.g. ``{"randomize": True}`` for training).
     """
 
     def __init__(self, env: gym.Env, slots: int | None = None,
-                 reset_options: dict[str, Any] | None = None, delay_feature: bool = False) -> None:
+                 reset_options: dict[str, Any] | None = None, delay_feature: bool = False,
+                 edge_feature: bool = False) -> None:
         super().__init__(env)
         task = env.unwrapped.task
         self.task = task
@@ -217,7 +234,9 @@ class DelayFeatureObservation(gym.Wrapper):
         self.delay_feature = bool(delay_feature)
         if self.delay_feature and not task.equal_delays:
             raise ValueError("delay_feature needs equal steering and throttle delays")
-        self.observation_space = features_space(self.waypoint_count, self.slots, self.delay_feature)
+        self.edge_feature = bool(edge_feature)
+        self.observation_space = features_space(self.waypoint_count, self.slots, self.delay_feature,
+                                                self.edge_feature)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options if options is not None else self.reset_options)
@@ -231,6 +250,5 @@ class DelayFeatureObservation(gym.Wrapper):
 
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
-        if self.delay_feature:
-            return policy_features(batch, self.history.commands, self.task.delay, self.task.control_dt)[0]
-        return policy_features(batch, self.history.commands)[0]
+        delay = self.task.delay if self.delay_feature else None
+        return policy_features(batch, self.history.commands, delay, self.task.control_dt, self.edge_feature)[0]

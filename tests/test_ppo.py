@@ -387,3 +387,22 @@ def test_quiet_phases_of_training_say_what_they_do(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "behaviour cloning: 8 steps of demonstrations x 8 cars" in err and "behaviour cloning: done in" in err
     assert "evaluating 1 tracks, 1 laps" in err
+
+
+def test_a_policy_with_edge_features_trains_reloads_and_reads_the_widths(tmp_path):
+    from agents.ppo import PPOAgent, export_policy
+    from agents.train_ppo import main
+
+    run = tmp_path / "edges"
+    main(["--task", "smoke", "--out", str(run), "--timesteps", "256", "--set", "run.edge_features=true"])
+    agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=TrackFollowEnv("Spielberg"))
+    assert agent.edge_feature and agent.obs_rms.mean.shape == (D + 2 * 20,)
+    obs, _ = TrackFollowEnv("Spielberg").reset(seed=0)
+    agent.reset()
+    action, _ = agent.predict(obs)
+    narrow = dict(obs, widths=0.5 * obs["widths"])
+    agent.reset()
+    assert not np.allclose(agent.predict(narrow)[0], action)  # the widths reach the network
+    no_widths = {k: v for k, v in obs.items() if k != "widths"}
+    agent.reset()
+    assert np.all(np.isfinite(agent.predict(no_widths)[0]))  # an unusable observation: the fallback, no crash

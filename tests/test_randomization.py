@@ -81,7 +81,7 @@ def test_each_randomised_car_matches_the_single_env_under_its_scenario(compiled:
     """Friction, mass, patch and delay offset drawn per car: car i is `TrackFollowEnv(scenario=...)` with car
     i's values, step for step (observations, rewards, episode ends at 1e-9, as the nominal agreement test)."""
     sim = BatchedTrackSim(3, "lakeside", plant="dynamic", delay=0.1, randomize_start=False, randomization=WIDE,
-                          compiled=compiled)
+                          compiled=compiled, observe_widths=True)
     sim.reset(options=STARTS, seed=86)  # seed 86: three different delay offsets, two cars cross their patches
     singles = [TrackFollowEnv("lakeside", plant="dynamic", delay=0.1, scenario=scenario_of(sim, i)) for i in range(3)]
     for i, env in enumerate(singles):
@@ -107,7 +107,7 @@ def test_a_degenerate_range_is_the_named_scenario(name: str, randomization: Rand
     """A range of one value sets every car like the named scenario (the puddle's start is still drawn: the
     single env gets the car's)."""
     sim = BatchedTrackSim(3, "lakeside", plant="dynamic", delay=0.1, randomize_start=False,
-                          randomization=randomization)
+                          randomization=randomization, observe_widths=True)
     sim.reset(options=STARTS, seed=2)
     named = {"wet": Scenario("wet", mu=0.7), "heavy": Scenario("heavy", mass_scale=1.2),
              "mismatch": Scenario("mismatch", delay_error=0.05)}

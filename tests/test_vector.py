@@ -27,7 +27,7 @@ def follow(obs: dict[str, np.ndarray], k: int) -> np.ndarray:
 
 def drive_side_by_side(sim: BatchedTrackSim, singles: list[TrackFollowEnv], steps: int,
                        check: Callable[[int, int], None] | None = None) -> np.ndarray:
-    """Drive car i of ``sim`` and ``singles[i]`` with the same actions from `STARTS`, comparing observations,
+    """Drive car i of ``sim`` and ``singles[i]`` with the same actions from `STARTS`, comparing observations (the sim observing the widths),
     rewards, episode ends, cte, edge margin and laps at 1e-9 while each lives (``check(step, car)`` adds checks);
     returns which cars are still alive."""
     obs_b = sim.reset(options=STARTS)
@@ -55,7 +55,7 @@ def drive_side_by_side(sim: BatchedTrackSim, singles: list[TrackFollowEnv], step
 
 @pytest.mark.parametrize("plant", ["kinematic", "dynamic"])
 def test_batched_matches_single_env_over_a_long_rollout(plant):
-    sim = BatchedTrackSim(3, "lakeside", plant=plant, delay=0.1, randomize_start=False)
+    sim = BatchedTrackSim(3, "lakeside", plant=plant, delay=0.1, randomize_start=False, observe_widths=True)
     singles = [TrackFollowEnv("lakeside", plant=plant, delay=0.1) for _ in range(3)]
     assert drive_side_by_side(sim, singles, 400).all(), "the test drives should stay on the track for the whole rollout"
 
@@ -63,7 +63,7 @@ def test_batched_matches_single_env_over_a_long_rollout(plant):
 def test_a_mixed_pool_matches_single_envs_on_each_track():
     """Cars on three tracks at once (one whose widths vary along it): each is its track's single env (1e-9)."""
     tracks = ["lakeside", "Austin", "random:3"]
-    sim = BatchedTrackSim(3, tracks, plant="dynamic", delay=0.1, randomize_start=False)
+    sim = BatchedTrackSim(3, tracks, plant="dynamic", delay=0.1, randomize_start=False, observe_widths=True)
     singles = [TrackFollowEnv(t, plant="dynamic", delay=0.1) for t in tracks]
     assert drive_side_by_side(sim, singles, 200).all(), "the test drives should stay on their tracks"
 
@@ -105,7 +105,7 @@ def test_bad_batched_actions():
 
 def test_per_car_delays_match_single_envs_with_those_delays():
     delays = [0.0, 0.1, 0.25]
-    sim = BatchedTrackSim(3, "lakeside", plant="dynamic", delay=delays, randomize_start=False)
+    sim = BatchedTrackSim(3, "lakeside", plant="dynamic", delay=delays, randomize_start=False, observe_widths=True)
     np.testing.assert_allclose(sim.delays, delays)
     assert sim.delay == pytest.approx(0.25)
     singles = [TrackFollowEnv("lakeside", plant="dynamic", delay=d) for d in delays]
@@ -123,7 +123,7 @@ def test_per_car_delays_match_single_envs_with_those_delays():
 def test_separate_steering_and_throttle_delays_match_single_envs():
     """Both channels ride one delay line (`CommandLine`); with unequal lags it keeps each channel's own."""
     sim = BatchedTrackSim(2, "lakeside", plant="kinematic", delay=0.1, steer_delay=0.05, throttle_delay=0.15,
-                          randomize_start=False)
+                          randomize_start=False, observe_widths=True)
     singles = [TrackFollowEnv("lakeside", plant="kinematic", delay=0.1, steer_delay=0.05, throttle_delay=0.15)
                for _ in range(2)]
     starts = {k: v[:2] for k, v in STARTS.items()}

@@ -171,3 +171,44 @@ def test_policy_features_keep_the_numbers_policies_were_trained_on():
     for _ in range(30):
         obs, *_ = sim.step(np.tile([0.1, 0.6], (4, 1)))
     np.testing.assert_array_equal(policy_features(obs, pending), _features_as_first_trained(obs, pending))
+
+
+def test_widths_are_the_tracks_at_each_waypoint_across_the_start_line():
+    env = TrackFollowEnv("Spielberg")
+    track = env.unwrapped.track
+    s0 = track.length - 12.0  # the waypoints run over the start line
+    obs, _ = env.reset(options={"s": s0, "n": 0.0, "speed": 5.0})
+    at = np.mod(s0 + 5.0 * np.arange(M), track.length)
+    np.testing.assert_allclose(obs["widths"][:, 0], [track.width_left(v) for v in at], atol=1e-9)
+    np.testing.assert_allclose(obs["widths"][:, 1], [track.width_right(v) for v in at], atol=1e-9)
+    assert np.ptp(obs["widths"]) > 0.1  # Spielberg's widths vary: not a constant passed through
+    assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_batched_widths_equal_the_single_envs(compiled):
+    tracks = ["Spielberg", "random:5", "circle"]
+    sim = BatchedTrackSim(3, tracks, randomize_start=True, seed=2, observe_widths=True, compiled=compiled)
+    obs = sim.reset()
+    for _ in range(40):
+        obs, *_ = sim.step(np.tile([0.05, 0.7], (3, 1)))
+    for i, spec in enumerate(tracks):
+        env = TrackFollowEnv(spec)
+        single, _ = env.reset(options={"s": float(sim.s[i]), "n": 0.0, "speed": 1.0})
+        np.testing.assert_allclose(obs["widths"][i], single["widths"], atol=1e-9)
+    assert "widths" not in BatchedTrackSim(1, "circle").reset()  # off by default: it costs a lookup per point
+
+
+def test_edge_feature_appends_the_widths_over_the_cte_scale():
+    sim = BatchedTrackSim(2, ["Spielberg", "oval"], seed=1, observe_widths=True)
+    obs = sim.reset()
+    pending = np.zeros((2, 6, 2))
+    plain = policy_features(obs, pending, np.array([0.1, 0.2]))
+    edged = policy_features(obs, pending, np.array([0.1, 0.2]), edge_feature=True)
+    assert edged.shape == (2, feature_size(M, 6, True, True)) == (2, plain.shape[1] + 2 * M)
+    assert len(feature_names(M, 6, True, True)) == edged.shape[1]
+    np.testing.assert_array_equal(edged[:, :plain.shape[1]], plain)
+    np.testing.assert_allclose(edged[:, plain.shape[1]:], (obs["widths"] / CTE_SCALE).reshape(2, -1), rtol=1e-6)
+    del obs["widths"]
+    with pytest.raises(ValueError, match="observe_widths"):
+        policy_features(obs, pending, edge_feature=True)

@@ -42,6 +42,8 @@ default:
                                 # extra uniform on 0..jitter in 0.01 s steps, never reordering), e.g. [0.0, 0.04]
     log_std_ceiling: null       # {start, end, from_steps, to_steps}: cap the policy's log std (normalised action)
                                 # on a schedule of env steps, linear from start to end (agents.ppo_schedules)
+    edge_features: false        # true: the policy also reads the track's left and right widths at its 20 waypoints
+                                # (the observation's `widths`, the track map the mpcc agent has; mpc_gym.wrappers)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
@@ -147,6 +149,13 @@ race:
   extends: scratch
   run:
     reward_weights: {tracking: 0.0, offset: 0.0, limits: 1.0, off_track: 200.0}
+
+# Racing with the track map (issue 12): `race` plus the widths at the waypoints as features, what the
+# contouring MPC (`mpcc`) knows of the edges.
+race_edges:
+  extends: race
+  run:
+    edge_features: true
 
 # A few hundred steps with a tiny network (tests, CI).
 smoke:

@@ -258,6 +258,13 @@ class TrackPool:
             right = np.where(const, cars.width_right, right)
         return left, right
 
+    def widths_ahead(self, cars: CarTables, s: np.ndarray, count: int, spacing: float) -> np.ndarray:
+        """``(K, count, 2)`` left and right widths (m) at the points of `waypoints_ahead`, per car."""
+        out = np.empty((s.shape[0], count, 2))
+        for j in range(count):  # one lookup per station keeps the cars' tables as they are (no copies)
+            out[:, j, 0], out[:, j, 1] = self.widths(cars, s + spacing * j)
+        return out
+
     def half_width(self, cars: CarTables, s: np.ndarray) -> np.ndarray:
         """The narrower half width (m) at ``s`` of the cars' tracks (random starts keep within it)."""
         left, right = self.widths(cars, s)

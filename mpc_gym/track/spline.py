@@ -405,6 +405,12 @@ class Track:
         out[:, 1] = y
         return out
 
+    def widths_ahead(self, s: float, count: int, spacing: float) -> np.ndarray:
+        """``(count, 2)`` left and right widths (m, centre line to each edge) at the points of
+        `waypoints_ahead` (``s + k * spacing``, k = 0..count-1)."""
+        at = float(s) + spacing * np.arange(count)
+        return np.stack([self.width_left(at), self.width_right(at)], axis=1)
+
     def waypoints_ahead_many(self, s: np.ndarray, count: int, spacing: float) -> np.ndarray:
         """``(K, count, 2)`` centre-line points ahead of each of ``K`` arc lengths ``s`` (m)."""
         s = np.asarray(s, dtype=float).reshape(-1, 1)
