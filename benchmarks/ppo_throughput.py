@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from typing import Any
+from typing import Any, Sequence
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -25,8 +25,8 @@ import numpy as np
 from agents.train_ppo import load_config, make_model, make_training_env
 
 
-def _config(task: str, vec_env: str, n_envs: int, n_steps: int | None) -> dict[str, Any]:
-    cfg = load_config(task=task)
+def _config(task: str, vec_env: str, n_envs: int, n_steps: int | None, sets: Sequence[str] = ()) -> dict[str, Any]:
+    cfg = load_config(task=task, sets=sets)
     cfg["run"]["delay_choices"] = cfg["run"]["delay_choices"] if vec_env == "batched" else None
     cfg["run"]["vec_env"] = vec_env
     cfg["run"]["n_envs"] = n_envs
@@ -37,12 +37,14 @@ def _config(task: str, vec_env: str, n_envs: int, n_steps: int | None) -> dict[s
     return cfg
 
 
-def measure(task: str, vec_env: str, n_envs: int, steps: float, n_steps: int | None = None) -> dict[str, Any]:
-    """PPO env-steps/s (learn) and the per-step cost of simulation, policy forward and update."""
+def measure(task: str, vec_env: str, n_envs: int, steps: float, n_steps: int | None = None,
+            sets: Sequence[str] = ()) -> dict[str, Any]:
+    """PPO env-steps/s (learn) and the per-step cost of simulation, policy forward and update
+    (``sets``: overrides as `agents.train_ppo`'s ``--set``)."""
     import torch
 
     torch.set_num_threads(1)
-    cfg = _config(task, vec_env, n_envs, n_steps)
+    cfg = _config(task, vec_env, n_envs, n_steps, sets)
     venv = make_training_env(cfg)
     venv.reset()
     rng = np.random.default_rng(0)
@@ -81,12 +83,14 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p.add_argument("--dummy-steps", type=float, default=1.2e5, help="timed env steps for the DummyVecEnv")
     p.add_argument("--n-envs", type=int, nargs="+", default=None, help="batched VecEnv sizes (default: the task's)")
     p.add_argument("--no-dummy", action="store_true", help="skip the DummyVecEnv baseline")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override as in train_ppo, e.g. --set run.edge_features=true (repeatable)")
     args = p.parse_args(argv)
     sizes = args.n_envs or [int(load_config(task=args.task)["run"]["n_envs"])]
-    rows = [measure(args.task, "batched", n, args.steps) for n in sizes]
+    rows = [measure(args.task, "batched", n, args.steps, sets=args.set) for n in sizes]
     if not args.no_dummy:
         rows.append(measure(args.task, "dummy", 8, args.dummy_steps, n_steps=512))
-    print(f"task {args.task}; per env step, us: sim = simulation + features + VecNormalize, forward = policy, "
+    print(f"task {args.task} {' '.join('--set ' + s for s in args.set)}; per env step, us: sim = simulation + features + VecNormalize, forward = policy, "
           "update = PPO train() / samples")
     print("| VecEnv | envs | n_steps | batch | epochs | timed steps | PPO env-steps/s | sim us | forward us | "
           "update us | sim + forward + update us | env only steps/s |")
