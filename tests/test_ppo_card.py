@@ -1,0 +1,26 @@
+"""The policy card's tables: the racing columns count what the issue asks (zero limit time where the baseline has none)."""
+
+from __future__ import annotations
+
+from benchmarks.ppo_card import tables
+
+
+def _record(laps: int, best: float | None, cte: float, over: float) -> dict:
+    return {"laps_completed": laps, "best_lap_time": best, "mean_abs_cte": cte, "track_limit_time": over}
+
+
+def test_racing_columns_count_clean_runs_only_where_the_baseline_is_clean():
+    baseline = {"a": _record(3, 50.0, 0.5, 0.0), "b": _record(3, 60.0, 0.5, 0.0), "c": _record(3, 40.0, 0.5, 1.2)}
+    seed = {"a": _record(3, 55.0, 1.0, 0.0), "b": _record(3, 66.0, 1.0, 0.5), "c": _record(3, 44.0, 1.0, 0.3)}
+    text = tables({"g": ["a", "b", "c"]}, baseline, [seed], laps=3, baseline="mpcc", limits=True)
+    summary = text.splitlines()[2]
+    # a: clean on both; b: 0.5 s over (counts against it); c: the baseline itself is over (not counted)
+    assert summary.startswith("| g | 3 | 3/3 (100%) | 3/3 | 3/3 | 2.00 | 1.10 |")
+    assert summary.endswith(" 1/2 | 0.80 |")
+    assert "mpcc best lap (s)" in text and "| b | 60.00 | 0.500 | 3 | 66.00 | 1.000 | 0.00 | 0.50 |" in text
+
+
+def test_tracking_tables_have_no_racing_columns():
+    rec = {"a": _record(3, 50.0, 0.1, 0.0)}
+    text = tables({"g": ["a"]}, rec, [rec], laps=3)
+    assert "limit time" not in text and "MPC best lap (s)" in text
