@@ -252,62 +252,98 @@ class ModelGripEstimator:
     (:func:`mpc_gym.vehicle.dynamic_step`, ``task.substeps`` physics steps of ``task.physics_dt``
     per control period) on the commands the observation says acted over the period (its
     ``steering`` and ``throttle``). Its longitudinal speed is set to the observed speed at every
-    observation; its lateral velocity and yaw rate are its own (started kinematic). Per control
-    period the innovation of candidate k is
+    observation; its lateral velocity and yaw rate are its own (started kinematic). The innovation
+    of candidate k is the observed heading change over the last ``span`` control periods less the
+    candidate's predictions for them, per period:
 
-        e_k = wrap(psi_t - psi_{t-1}) - dpsi_k        (rad)
+        e_k = (wrap(psi_t - psi_{t-span}) - sum of dpsi_k over the span) / span     (rad)
 
-    the observed heading change less the candidate's prediction. Below the tyres' limit every
-    candidate predicts the same (the tyre's initial slope, the cornering stiffness, does not
-    depend on ``mu``), so the costs move together and nothing is learned; near and beyond the
-    limit a candidate with more grip than the plant predicts more yaw than the car makes.
-    The cost ``J_k = forget * J_k + min((e_k / sigma)^2, cap)`` (``cap`` bounds what one period
-    can say, e.g. a kerb or a spin) is compared across candidates: the estimate :attr:`mu` moves
-    to the best candidate when its cost is below the current estimate's by more than ``tie``
+    (over a span the heading noise of the periods in between cancels: the noise of ``e_k`` is that
+    of two headings over ``span``, while a grip error adds up period after period). Below the
+    tyres' limit every candidate predicts the same (the tyre's initial slope, the cornering
+    stiffness, does not depend on ``mu``), so the costs move together and nothing is learned; near
+    and beyond the limit a candidate with more grip than the plant predicts more yaw than the car
+    makes.
+
+    **Sensor noise, learned.** The agent is not told how noisy its heading is; it measures it: in
+    periods where every candidate predicts the same heading change (within ``agree`` rad per
+    period) the innovation is noise (and model error) only, and its mean square, averaged over
+    about ``noise_window`` such periods, is the noise variance ``s^2`` (:attr:`noise`). The
+    innovation is weighed against ``sigma_eff = sqrt(sigma^2 + s^2)`` (``sigma`` rad, what the
+    model alone gets wrong), so noise is not taken for lost grip: without noise ``s`` is nearly 0
+    and ``sigma`` alone decides; with more noise more evidence is needed for the same decision.
+    No cost is added before ``noise_min`` such periods have been seen (the sensor's noise is not
+    yet known).
+
+    The cost ``J_k = forget * J_k + min((e_k / sigma_eff)^2, cap)`` (``cap`` bounds what one
+    period can say, e.g. a kerb or a spin) is compared across candidates: the estimate :attr:`mu`
+    moves to the best candidate when its cost is below the current estimate's by more than ``tie``
     (hysteresis: evidence, not noise, moves it). Falling is immediate; rising is rate-limited to
     ``recovery`` per control period (grip found again is used gradually).
 
     :attr:`scale` (what a planner multiplies its grip limits by) is ``(mu - margin) / mu_nominal``
     once the estimate is below the nominal grip (the grid spacing and the forgetting bias the
-    estimate high), else 1. Units: rad, m/s; ``sigma`` rad; ``forget`` per control period.
+    estimate high), else 1. Units: rad, m/s; ``sigma`` and ``agree`` rad; ``forget`` per control
+    period; ``span``, ``noise_window`` and ``noise_min`` control periods.
     The plant is assumed dynamic (the kinematic plant has no tyres: there is nothing to estimate).
     """
 
     def __init__(self, task: TaskSpec, grid: tuple[float, ...] | None = None, sigma: float = 0.002,
                  forget: float = 0.9, tie: float = 4.0, cap: float = 25.0, recovery: float = 0.01,
-                 margin: float = 0.05, min_speed: float = 5.0) -> None:
+                 margin: float = 0.05, min_speed: float = 5.0, span: int = 5, agree: float = 0.0005,
+                 noise_window: int = 200, noise_min: int = 20) -> None:
         self.vehicle = task.vehicle
         self.substeps, self.physics_dt = int(task.substeps), float(task.physics_dt)
         mu0 = float(self.vehicle.mu)
         grid_arr = np.array(sorted(float(g) for g in (default_grip_grid(mu0) if grid is None else grid)))
         if grid_arr.size == 0 or not np.all(np.isfinite(grid_arr)) or grid_arr[0] <= 0:
             raise ValueError(f"ModelGripEstimator grid must be positive friction coefficients, got {grid!r}")
-        for name, value in (("sigma", sigma), ("tie", tie), ("cap", cap)):
+        for name, value in (("sigma", sigma), ("tie", tie), ("cap", cap), ("agree", agree)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ModelGripEstimator.{name} must be a finite number > 0, got {value!r}")
         if not 0.0 <= forget < 1.0:
             raise ValueError(f"ModelGripEstimator.forget must be in [0, 1), got {forget!r}")
         if not (recovery >= 0 and margin >= 0 and min_speed >= 0):
             raise ValueError("ModelGripEstimator recovery, margin and min_speed must be >= 0")
+        for name, value in (("span", span), ("noise_window", noise_window), ("noise_min", noise_min)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"ModelGripEstimator.{name} must be a whole number of control periods >= 1, got {value!r}")
         self.grid = grid_arr
         self._params = _candidate_params(self.vehicle, self.grid)
         self._slip_table = _SlipTable(self.vehicle, self.grid)
         self.sigma, self.forget, self.tie, self.cap = float(sigma), float(forget), float(tie), float(cap)
         self.recovery, self.margin, self.min_speed = float(recovery), float(margin), float(min_speed)
+        self.span, self.agree = int(span), float(agree)
+        self.noise_window, self.noise_min = int(noise_window), int(noise_min)
         self._nominal = int(np.argmin(np.abs(self.grid - mu0)))
         self.reset()
 
     def reset(self) -> None:
-        """Forget the episode; the estimate goes back to the nominal car's grip."""
+        """Forget the episode; the estimate goes back to the nominal car's grip (the noise level
+        is learned again: a new episode may be a new sensor)."""
         k = len(self.grid)
         self._cost = np.zeros(k)
         self._vy = np.zeros(k)
         self._r = np.zeros(k)
         self._prev: tuple[float, float] | None = None  # (psi, speed) of the last observation
+        self._seen: deque[float] = deque(maxlen=self.span)  # observed heading changes of the span, rad
+        self._pred: deque[np.ndarray] = deque(maxlen=self.span)  # the candidates' predictions (K,), rad
+        self._noise_var = 0.0
+        self._noise_n = 0
         self.mu = float(self.vehicle.mu)
         """The estimate of the plant's friction coefficient."""
         self.innovation = np.zeros(k)
-        """The last period's innovations e_k, rad (for traces and tests)."""
+        """The last innovations e_k (per period, over the span), rad (for traces and tests)."""
+
+    @property
+    def noise(self) -> float:
+        """The learned standard deviation of the innovation's noise, rad per period (0 before any evidence)."""
+        return math.sqrt(self._noise_var)
+
+    @property
+    def sigma_eff(self) -> float:
+        """What an innovation is weighed against: ``sqrt(sigma^2 + noise^2)``, rad."""
+        return math.sqrt(self.sigma ** 2 + self._noise_var)
 
     @property
     def scale(self) -> float:
@@ -342,11 +378,22 @@ class ModelGripEstimator:
         self._vy = np.clip(np.nan_to_num(state[4]), -v - 1.0, v + 1.0)
         self._r = np.clip(np.nan_to_num(state[5]), -5.0, 5.0)
         self._prev = (psi, v)
-        self.innovation = wrap_angle(psi - psi_prev) - np.asarray(state[2])
-        if v_prev < self.min_speed:
-            return self.scale  # slip is ill-defined at walking pace (the model blends to kinematic)
-        self._cost = self.forget * self._cost + np.minimum((self.innovation / self.sigma) ** 2, self.cap)
+        self._seen.append(float(wrap_angle(psi - psi_prev)))
+        self._pred.append(np.asarray(state[2], dtype=float))
+        n = len(self._seen)
+        pred = np.sum(self._pred, axis=0) / n
+        self.innovation = sum(self._seen) / n - pred
+        if n < self.span:
+            return self.scale
         cur = int(np.argmin(np.abs(self.grid - self.mu)))
+        if float(np.ptp(pred)) < self.agree:
+            # Every candidate says the same: what is left is the sensor's noise (and model error).
+            sample = min(float(self.innovation[cur]) ** 2, self.cap * self.sigma_eff ** 2)
+            self._noise_n += 1
+            self._noise_var += (sample - self._noise_var) / min(self._noise_n, self.noise_window)
+        if v_prev < self.min_speed or self._noise_n < self.noise_min:
+            return self.scale  # slip is ill-defined at walking pace; the noise is not known yet
+        self._cost = self.forget * self._cost + np.minimum((self.innovation / self.sigma_eff) ** 2, self.cap)
         best = int(np.argmin(self._cost))
         if self._cost[best] < self._cost[cur] - self.tie:
             target = float(self.grid[best])

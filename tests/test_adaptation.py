@@ -13,19 +13,25 @@ from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import SCALAR_OPS, VehicleParams, dynamic_step
 
 
-def _steady_circle(mu: float, v: float, steering: float, seconds: float = 6.0) -> list[tuple[float, float, float, float]]:
+def _steady_circle(mu: float, v: float, steering: float, seconds: float = 6.0, run_in: float = 2.0,
+                   heading_noise: float = 0.0, seed: int = 0) -> list[tuple[float, float, float, float]]:
     """Observations (psi, speed, steering, throttle) of the dynamic plant with friction ``mu`` driven
-    at a constant steering (normalised) and the throttle that holds ``v`` m/s against drag."""
+    straight for ``run_in`` s, then at a constant steering (normalised) for ``seconds``, at the
+    throttle that holds ``v`` m/s against drag; ``heading_noise`` rad (std) of Gaussian noise on the
+    observed heading, seeded. (A car drives straight before it corners: the estimator learns its
+    sensor's noise there.)"""
     task = TaskSpec()
     car = replace(task.vehicle, mu=mu)
     throttle = (car.drag_coefficient * v * v + car.rolling_resistance) / car.max_drive_accel
-    r0 = v * math.tan(steering * car.max_steer) / car.wheelbase
-    state = (0.0, 0.0, 0.0, v, car.lr * r0, r0)
-    out = [(0.0, v, steering, throttle)]
-    for _ in range(int(round(seconds / task.control_dt))):
+    rng = np.random.default_rng(seed)
+    state = (0.0, 0.0, 0.0, v, 0.0, 0.0)
+    out = [(0.0, v, 0.0, throttle)]
+    n_in = int(round(run_in / task.control_dt))
+    for i in range(n_in + int(round(seconds / task.control_dt))):
+        steer = 0.0 if i < n_in else steering
         for _ in range(task.substeps):
-            state = dynamic_step(state, steering * car.max_steer, throttle, task.physics_dt, car, SCALAR_OPS)
-        out.append((state[2], state[3], steering, throttle))
+            state = dynamic_step(state, steer * car.max_steer, throttle, task.physics_dt, car, SCALAR_OPS)
+        out.append((state[2] + heading_noise * rng.standard_normal(), state[3], steer, throttle))
     return out
 
 
@@ -38,10 +44,10 @@ def _estimate(observations: list[tuple[float, float, float, float]]) -> ModelGri
 
 @pytest.mark.parametrize("mu", [0.6, 0.7])
 def test_steady_circle_beyond_the_grip_reads_the_plants_mu(mu: float) -> None:
-    # 20 m/s at 0.15 of the lock (3.75 degrees): the kinematic circle asks
-    # v^2 tan(delta) / L = 400 * 0.0655 / 2.67 = 9.8 m/s^2, more than mu g (5.9 and 6.9 m/s^2):
+    # 20 m/s at 0.25 of the lock (6.25 degrees) after a straight: the kinematic circle asks
+    # v^2 tan(delta) / L = 400 * 0.1095 / 2.67 = 16 m/s^2, far more than mu g (5.9 and 6.9 m/s^2):
     # the front tyres saturate and only the candidate with the plant's grip predicts the heading.
-    est = _estimate(_steady_circle(mu, 20.0, 0.15))
+    est = _estimate(_steady_circle(mu, 20.0, 0.25))
     assert est.mu == pytest.approx(mu, abs=0.051)
     assert est.scale == pytest.approx((est.mu - est.margin) / 1.0)
 
@@ -56,6 +62,49 @@ def test_dry_circle_and_gentle_wet_circle_keep_the_nominal_grip() -> None:
     assert _estimate(_steady_circle(0.6, 20.0, gentle)).scale == 1.0
 
 
+def test_noise_level_is_learned_on_the_straight() -> None:
+    # Heading noise of 0.01 rad (std) per observation: over a span of 5 periods the per-period
+    # innovation carries the noise of two headings, sqrt(2) * 0.01 / 5 = 0.0028 rad. The agent is
+    # not told it; it measures it where every candidate predicts the same (the straight), and
+    # without noise it measures (nearly) none.
+    noisy = ModelGripEstimator(TaskSpec())
+    for obs in _steady_circle(1.0, 20.0, 0.0, seconds=20.0, heading_noise=0.01, seed=3):
+        noisy.observe(*obs)
+    assert noisy.noise == pytest.approx(math.sqrt(2) * 0.01 / noisy.span, rel=0.2)
+    assert noisy.sigma_eff == pytest.approx(math.hypot(noisy.sigma, noisy.noise))
+    clean = _estimate(_steady_circle(1.0, 20.0, 0.0, seconds=20.0))
+    assert clean.noise < 1e-4 and clean.sigma_eff == pytest.approx(clean.sigma, rel=0.01)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_heading_noise_on_the_dry_car_is_not_lost_grip(seed: int) -> None:
+    # The dry car (the nominal grip) on the 0.25 circle corners at about 7.6 m/s^2, 77 % of its
+    # grip, where the low-grip candidates predict less yaw; 0.01 rad of heading noise per
+    # observation (14 times the 0.002 rad the model is trusted to) must not read as lost grip:
+    # over 20 s (400 periods) the estimate stays at the nominal grip, within the grid's 0.05.
+    est = ModelGripEstimator(TaskSpec())
+    lowest = 1.0
+    for obs in _steady_circle(1.0, 20.0, 0.25, seconds=20.0, heading_noise=0.01, seed=seed):
+        est.observe(*obs)
+        lowest = min(lowest, est.mu)
+    assert lowest >= 0.95 - 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lost_grip_is_still_found_under_heading_noise(seed: int) -> None:
+    # mu = 0.7 on the same circle: beyond its grip the car makes less yaw than the dry candidates
+    # predict, by far more than the noise; the estimate falls to the plant's grip (within the grid's
+    # spacing and the noise: 0.6 to 0.75) within 1.5 s of turning in.
+    est = ModelGripEstimator(TaskSpec())
+    obs = _steady_circle(0.7, 20.0, 0.25, seconds=6.0, heading_noise=0.01, seed=seed)
+    turn_in = int(round(2.0 / TaskSpec().control_dt))
+    for i, o in enumerate(obs):
+        est.observe(*o)
+        if i == turn_in + 30:
+            assert est.mu <= 0.75 + 1e-9
+    assert 0.6 - 1e-9 <= est.mu <= 0.75 + 1e-9
+
+
 def test_estimate_ignores_bad_input_and_resets() -> None:
     est = _estimate(_steady_circle(0.6, 20.0, 0.15))
     low = est.mu
@@ -66,6 +115,8 @@ def test_estimate_ignores_bad_input_and_resets() -> None:
         ModelGripEstimator(TaskSpec(), forget=1.0)
     with pytest.raises(ValueError, match="grid"):
         ModelGripEstimator(TaskSpec(), grid=(0.0, 1.0))
+    with pytest.raises(ValueError, match="span"):
+        ModelGripEstimator(TaskSpec(), span=0)
 
 
 def test_ellipse_throttle_leaves_the_lateral_grip() -> None:
