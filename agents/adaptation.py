@@ -16,7 +16,9 @@ An agent is told the delay and the car (`mpc_gym.task.TaskSpec`); the robustness
   control period: each candidate ``mu`` runs the nominal single-track model
   (:func:`mpc_gym.vehicle.dynamic_step`, the plant's own equations) with that grip on the commands
   seen acting, so braking, driving and yaw transients are in the comparison (not only steady
-  cornering), and the grip is read within a control period or two of the tyres saturating.
+  cornering), and the grip is read within a few control periods of the tyres saturating. It
+  learns how noisy the heading it is given is (where every candidate agrees, what is left is
+  noise) and weighs the evidence against that, so sensor noise does not read as lost grip.
 
 Units: seconds, radians, m/s, m/s^2; commands normalised as the environment's actions.
 """

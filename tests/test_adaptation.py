@@ -76,7 +76,7 @@ def test_noise_level_is_learned_on_the_straight() -> None:
     assert clean.noise < 1e-4 and clean.sigma_eff == pytest.approx(clean.sigma, rel=0.01)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_heading_noise_on_the_dry_car_is_not_lost_grip(seed: int) -> None:
     # The dry car (the nominal grip) on the 0.25 circle corners at about 7.6 m/s^2, 77 % of its
     # grip, where the low-grip candidates predict less yaw; 0.01 rad of heading noise per

@@ -77,3 +77,20 @@ def test_mpc_plans_unknown_road_at_the_prior() -> None:
     assert len(mapped.grip_map) == 9  # the car's cell and its neighbours are driven now
     mapped.reset()
     assert len(mapped.grip_map) == 0
+
+
+def test_grip_map_agent_does_not_read_sensor_noise_as_lost_grip() -> None:
+    # The `noise` scenario on the nominal car (heading 0.01 rad, position 0.1 m, speed 0.1 m/s,
+    # waypoints 0.05 m, std): the grip is nominal, so the online estimate must stay at the nominal
+    # grip; the agent is not told the noise, its estimate measures it.
+    from agents.evaluation import run_episode
+    from agents.mpc import MPCAgent, MPCConfig
+    from benchmarks.suite.robustness import ABLATION_VARIANTS
+    from mpc_gym.env import TrackFollowEnv
+
+    env = TrackFollowEnv("circle", scenario="noise", laps=1, max_time=15.0)
+    agent = MPCAgent.for_env(env, MPCConfig.default(**ABLATION_VARIANTS["grip_map"]))
+    lowest = []
+    run_episode(agent, env, seed=0, on_step=lambda env, agent, obs, info: lowest.append(agent.grip_estimate.mu))
+    assert len(lowest) > 200 and min(lowest) >= 0.95 - 1e-9
+    assert agent.grip_estimate.noise > 0.001  # it saw the noise (about sqrt(2) * 0.01 / 5 rad per period)
