@@ -255,14 +255,13 @@ def _load_state_dict(policy: Any, path: Path, config_path: Path) -> None:
 
 def _check_layout(policy: Any, stats: ObservationStats, config: Mapping[str, Any], where: Path) -> None:
     """ValueError unless policy, statistics and config agree on the feature vector and the action."""
-    wrap = config["wrapper"]
-    expected = _features_of(config)
+    count, slots, delay_feature, edge_feature = _layout(config["wrapper"])
+    expected = feature_size(count, slots, delay_feature, edge_feature)
     shape = tuple(policy.observation_space.shape or ())
     if shape != (expected,):
         raise ValueError(f"{where}: policy observation space {shape} does not match the wrapper config "
-                         f"({expected} features for {wrap['waypoint_count']} waypoints, {wrap['slots']} slots, "
-                         f"delay feature {bool(wrap.get('delay_feature', False))}, "
-                         f"edge feature {bool(wrap.get('edge_feature', False))})")
+                         f"({expected} features for {count} waypoints, {slots} slots, "
+                         f"delay feature {delay_feature}, edge feature {edge_feature})")
     act = policy.action_space
     if tuple(act.shape or ()) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
         raise ValueError(f"{where}: policy action space {act} is not Box(-1, 1, (2,))")
@@ -325,11 +324,9 @@ class PPOAgent:
         self.clip_obs = float(clip_obs)
         self.epsilon = float(epsilon)
         wrap = config["wrapper"]
-        self.waypoint_count = int(wrap["waypoint_count"])
-        self.slots = int(wrap["slots"])
-        self.delay_feature = bool(wrap.get("delay_feature", False))
-        self.edge_feature = bool(wrap.get("edge_feature", False))
-        """Whether the policy reads the track widths at the waypoints (the observation's ``widths``)."""
+        self.waypoint_count, self.slots, self.delay_feature, self.edge_feature = _layout(wrap)
+        """The feature layout (`_layout`): waypoints, pending slots, whether the delay is a feature, whether
+        the policy reads the track widths at the waypoints (the observation's ``widths``)."""
         self.control_dt = float(wrap.get("control_dt", CONTROL_DT))
         self.plant: str | None = config.get("run", {}).get("plant")
         """The plant the policy was trained on ("dynamic" / "kinematic"; None when the config does not say)."""

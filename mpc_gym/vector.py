@@ -47,7 +47,7 @@ Resetting is explicit (`reset(mask)`); the Stable-Baselines3 `VecEnv` adapter in
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -587,23 +587,18 @@ class BatchedTrackSim:
     def observation(self, rows: np.ndarray | None = None, *, fresh: bool = False) -> dict[str, np.ndarray]:
         """The single env's observation dictionary with a leading batch axis.
 
-        With ``rows`` (indices), only those cars' waypoints are recomputed and the others are
+        With ``rows`` (indices), only those cars' waypoints (and widths) are recomputed and the others are
         taken from the last observation: a reset of a few cars then costs a few cars' work.
         ``fresh``: the last waypoints were computed at the current s (by the step kernel) and are used as they are.
         """
         st = self.state
-        count, spacing = self.waypoint_count, self.waypoint_spacing
-        if fresh:
-            waypoints = self._last_waypoints
-        elif rows is None or self._last_waypoints is None:
-            waypoints = self._pool.waypoints_ahead(self._cars, self.s, count, spacing)
-        else:
-            waypoints = self._last_waypoints.copy()
-            waypoints[rows] = self._pool.waypoints_ahead(self._cars.subset(rows), self.s[rows], count, spacing)
+        waypoints = self._last_waypoints if fresh else self._ahead(self._pool.waypoints_ahead, self._last_waypoints, rows)
         self._last_waypoints = waypoints
+        if self.observe_widths:
+            self._last_widths = self._ahead(self._pool.widths_ahead, self._last_widths, rows)
         obs = {
             "waypoints": waypoints,
-            **({"widths": self._widths_ahead(rows)} if self.observe_widths else {}),
+            **({"widths": self._last_widths} if self.observe_widths else {}),
             "pose": self._state[:3].T.copy(),
             "speed": st[3][:, None].copy(),
             "steering": self.applied[:, :1].copy(),
@@ -613,16 +608,16 @@ class BatchedTrackSim:
             obs = self._noisy_observation(obs, rows)
         return obs
 
-    def _widths_ahead(self, rows: np.ndarray | None) -> np.ndarray:
-        """The widths at every car's waypoints (K, M, 2), m; with ``rows`` only theirs recomputed (as the waypoints)."""
+    def _ahead(self, lookup: Callable[[CarTables, np.ndarray, int, float], np.ndarray], last: np.ndarray | None,
+               rows: np.ndarray | None) -> np.ndarray:
+        """``lookup(cars, s, waypoint_count, waypoint_spacing)`` (the pool's waypoints or widths ahead, (K, M, 2))
+        for every car; with ``rows`` only those cars', the others kept from ``last``."""
         count, spacing = self.waypoint_count, self.waypoint_spacing
-        if rows is None or self._last_widths is None:
-            widths = self._pool.widths_ahead(self._cars, self.s, count, spacing)
-        else:
-            widths = self._last_widths.copy()
-            widths[rows] = self._pool.widths_ahead(self._cars.subset(rows), self.s[rows], count, spacing)
-        self._last_widths = widths
-        return widths
+        if rows is None or last is None:
+            return lookup(self._cars, self.s, count, spacing)
+        out = last.copy()
+        out[rows] = lookup(self._cars.subset(rows), self.s[rows], count, spacing)
+        return out
 
     def _noisy_observation(self, obs: dict[str, np.ndarray], rows: np.ndarray | None) -> dict[str, np.ndarray]:
         """``obs`` with each car's sensor noise (`add_sensor_noise`, from `rng`; the kept waypoints stay exact).
