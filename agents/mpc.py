@@ -18,9 +18,17 @@ adds, each behind its own switch:
   (``pose_offset``, set from the plant by :meth:`MPCAgent.from_task`);
 * ``adapt_delay=True``: the delay predicted through is learned online from the commands seen
   acting (:class:`agents.adaptation.DelayEstimator`; the told delay while it explains them);
-* ``adapt_grip=True``: the grip limits (``a_lat_ref``, ``a_brake_ref``, ``a_lat_max``) are scaled
-  by a grip estimate learned online from the yaw rate the steering achieves
-  (:class:`agents.adaptation.GripEstimator`; 1 on the nominal car).
+* ``adapt_grip=True``, ``grip_estimator="model"``: the grip limits (``a_lat_ref``, ``a_brake_ref``,
+  ``a_lat_max``) are scaled by a grip estimate learned online from the heading change each
+  candidate friction coefficient predicts through the plant's single-track model, with the
+  sensor's noise learned too (:class:`agents.adaptation.ModelGripEstimator`; 1 on the nominal car);
+* ``grip_ellipse=True``: the throttle leaves the lateral acceleration inside the friction circle
+  of that grip (:meth:`MPCAgent._ellipse_throttle`);
+* ``grip_map=True``: a map of the road driven (:class:`agents.grip_map.GripMap`): road not yet
+  driven in the episode is planned at ``grip_prior`` (0.6) of the nominal grip, road driven before
+  at the least grip estimated there and at most ``grip_explore`` (0.2) more per earlier visit, so
+  the first lap is slower (about 20%), the second a little, and a puddle or a wet road is met at a
+  pace its grip allows (the ablation: ``python -m benchmarks.suite.robustness``).
 
 The agent is built from the task contract (:class:`mpc_gym.task.TaskSpec`: vehicle, plant,
 control and physics periods, steering and throttle delays): ``MPCAgent.from_task(task)``, or
@@ -42,12 +50,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
+from mpc_gym.geometry import wrap_angle
 from mpc_gym.render import PREDICTION_COLOUR, TARGET_COLOUR
 from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import ELLIPSE_CAP, SCALAR_OPS, VehicleParams, longitudinal_accel
@@ -70,6 +80,9 @@ MPH = 0.44704
 ELLIPSE_FLOOR = math.sqrt(1.0 - ELLIPSE_CAP)
 """The share of its lateral grip a tyre of the plant keeps however hard the car brakes or drives
 (:data:`mpc_gym.vehicle.ELLIPSE_CAP`)."""
+YAW_SPAN = 2
+"""Control periods over which the friction-circle throttle measures the car's yaw rate from its
+headings (longer: less noise, later)."""
 
 N_MAX = 100
 """Longest horizon :class:`MPCConfig` accepts, stages."""
@@ -206,12 +219,12 @@ class MPCConfig:
     adapt_grip: bool = True
     """Scale the grip limits by a grip estimate learned online from the yaw rate the steering
     achieves (``grip_estimator``)."""
-    grip_estimator: str = "steady"
+    grip_estimator: str = "model"
     """Which online grip estimate ``adapt_grip`` uses: "steady" (the steady-state understeer of
     hard, steady cornering, :class:`agents.adaptation.GripEstimator`) or "model" (the heading change
     each candidate grip predicts through the plant's single-track model, braking, driving and
     transients included, :class:`agents.adaptation.ModelGripEstimator`)."""
-    grip_ellipse: bool = False
+    grip_ellipse: bool = True
     """Limit the command's longitudinal acceleration so that it leaves the lateral acceleration
     the plan corners with inside the friction circle of the (estimated) grip:
     ``|a_x| <= sqrt(R^2 - a_y^2)`` with ``R = grip_ellipse_fraction * grip_scale * mu g`` (the
@@ -220,7 +233,7 @@ class MPCConfig:
     :meth:`MPCAgent._ellipse_throttle`)."""
     grip_ellipse_fraction: float = 0.9
     """The share of the grip ``mu g`` the friction circle of ``grip_ellipse`` allows, in (0, 1]."""
-    grip_map: bool = False
+    grip_map: bool = True
     """Remember the road driven and the least grip estimated on it (:class:`agents.grip_map.GripMap`):
     plan with the grip remembered on road driven before (a puddle found on the last lap is slowed
     for this lap) and with at most ``grip_prior`` on road not driven yet in the episode."""
@@ -228,6 +241,11 @@ class MPCConfig:
     """With ``grip_map``: the grip scale (a factor on the nominal car's grip limits) assumed on road
     not yet driven, in (0, 1]. Low grip is only observable once the car corners on it, so a corner
     met for the first time is driven as if the road were this slippery."""
+    grip_explore: float | None = 0.2
+    """With ``grip_map``: the rise of the grip scale planned with on road driven before, per earlier
+    visit (``grip_prior + grip_explore * visits``, at most 1; :class:`agents.grip_map.GripMap`), so
+    a lap that showed nothing (driven at the prior's pace, below the limit of a wet road) is not
+    followed by one at full grip; None: road driven before at the least grip estimated there."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -265,6 +283,9 @@ class MPCConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1):
                 bad(name, "must be in (0, 1]")
+        v = self.grip_explore
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            bad("grip_explore", "must be a finite number >= 0 or None")
         choices = {"solver": ("sqp_c", "sqp", "ipopt"), "qp_solver": ("daqp", "qrqp"),
                    "grip_estimator": ("steady", "model"),
                    "target": ("path", "poly3"), "longitudinal": ("throttle_map", "classic")}
@@ -299,6 +320,10 @@ class MPCConfig:
             weights=MPCWeights(),
             steer_rate_speed=0.0,
             ref_v=35 * MPH,
+            grip_estimator="steady",  # no model-based estimate, friction circle or road map: as first shipped
+            grip_ellipse=False,
+            grip_map=False,
+            grip_explore=None,
         )
         return replace(base, **overrides)
 
@@ -306,8 +331,16 @@ class MPCConfig:
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
                       poly_fit_distance=1.0, min_waypoints=2, adapt_delay=True, adapt_grip=True,
                       grip_estimator="steady", grip_ellipse=False, grip_ellipse_fraction=0.9, grip_map=False,
-                      grip_prior=0.6)
+                      grip_prior=0.6, grip_explore=None)
 """Configuration fields that only change parameter values, not the compiled problem."""
+
+
+def _circle_room(radius: float, a_y: float) -> float:
+    """The longitudinal acceleration left inside a friction circle of ``radius`` by the lateral
+    ``a_y`` (both m/s^2): ``sqrt(radius^2 - a_y^2)``, 0 outside it."""
+    return math.sqrt(max(radius * radius - a_y * a_y, 0.0))
+
+
 _BUILT: dict[tuple[MPCConfig, VehicleParams], tuple[Any, Any]] = {}  # the config's class tells the builders apart
 
 
@@ -421,7 +454,7 @@ class MPCAgent:
         estimator = ModelGripEstimator if cfg.grip_estimator == "model" else GripEstimator
         self.grip_estimate = estimator(self.task) if cfg.adapt_grip and self.task.plant == "dynamic" else None
         """The online grip estimate (None when ``adapt_grip`` is off or the plant is kinematic: no tyres)."""
-        self.grip_map = GripMap(cfg.grip_prior) if cfg.grip_map else None
+        self.grip_map = GripMap(cfg.grip_prior, explore=cfg.grip_explore) if cfg.grip_map else None
         """The road driven and the least grip estimated on it (None without ``grip_map``)."""
         self.reset()
 
@@ -468,6 +501,7 @@ class MPCAgent:
                 estimator.reset()
         self._clock = 0.0  # episode time of the current observation, s (for the grip map)
         self._scale_here = 1.0  # grip scale planned with where the next command acts
+        self._headings: deque[float] = deque(maxlen=YAW_SPAN + 1)  # the last headings observed, rad
         if not hasattr(self, "_times"):
             self.reset_stats()
 
@@ -530,6 +564,7 @@ class MPCAgent:
         self._clock += self.task.control_dt
         try:
             pose, speed, waypoints = read_observation(obs, self.config.min_waypoints)
+            self._headings.append(pose[2])
             self._learn(obs, pose, speed)
         except BadObservation as exc:
             self._statuses.append("bad_observation")
@@ -587,10 +622,19 @@ class MPCAgent:
         ``R = grip_ellipse_fraction * scale * mu g`` (``MPCConfig.grip_ellipse``; ``scale`` the grip
         scale planned with where the command acts: :attr:`grip_scale`, or the grip map's).
 
-        The lateral acceleration asked for is the larger of the target path's ``v^2 kappa`` and the
-        model's steering ``v^2 tan(delta) / L`` (``steering`` normalised, without the understeer
-        feedforward): a car steering harder than the road bends (running wide, on less grip than
-        planned for) gets no drive that would take more of its grip.
+        The lateral acceleration that limits driving is the larger of the target path's
+        ``v^2 kappa`` and the model's steering ``v^2 tan(delta) / L`` (``steering`` normalised,
+        without the understeer feedforward), and the car's own ``v r`` (yaw rate ``r`` measured
+        from the headings of the last ``YAW_SPAN`` periods): a car steering harder than the road
+        bends (running wide, on less grip than planned for), or turning harder than it steers (its
+        tail sliding out on a low-grip patch), gets no drive that would take more of its grip.
+        Braking is limited by the path's alone: slowing down is how a car running wide gets back
+        to the road, and the steering is the noisiest input there is (it answers every error of
+        the heading measured; under sensor noise its spikes would take the brakes away on the
+        approach to a corner). And braking's circle is the grip estimated (:attr:`grip_scale`),
+        not the grip planned with where the command acts: the grip map's caution on road not yet
+        driven (``grip_prior``) belongs in the speed planned, and a circle that small took the
+        brakes away at every turn-in (off in lap 1 at Nuerburgring, MexicoCity and Melbourne).
 
         The throttle map is :func:`mpc_gym.vehicle.longitudinal_accel`: driving gives
         ``max_drive_accel * u - drag(v)``, braking ``max_brake_accel * u - drag(v)``, so the
@@ -604,12 +648,21 @@ class MPCAgent:
         veh, cfg = self.vehicle, self.config
         v = max(self._v_apply, 0.0)
         radius = cfg.grip_ellipse_fraction * self._scale_here * veh.max_lateral_accel
-        a_y = v * v * max(abs(self._kappa_apply), abs(math.tan(steering * veh.max_steer)) / veh.wheelbase)
-        a_x_max = math.sqrt(max(radius * radius - a_y * a_y, 0.0))
+        a_road = v * v * abs(self._kappa_apply)
+        a_drive = max(a_road, v * v * abs(math.tan(steering * veh.max_steer)) / veh.wheelbase,
+                      v * abs(self._yaw_rate()))
         drag = -longitudinal_accel(v, 0.0, veh, SCALAR_OPS)  # drag and rolling resistance at v >= 0
-        hi = (drag + a_x_max) / veh.max_drive_accel
-        lo = -1.0 if a_y <= ELLIPSE_FLOOR * radius else (drag - max(a_x_max, 0.3 * radius)) / veh.max_brake_accel
+        hi = (drag + _circle_room(radius, a_drive)) / veh.max_drive_accel
+        brake_radius = cfg.grip_ellipse_fraction * self.grip_scale * veh.max_lateral_accel
+        lo = (-1.0 if a_road <= ELLIPSE_FLOOR * brake_radius
+              else (drag - max(_circle_room(brake_radius, a_road), 0.3 * brake_radius)) / veh.max_brake_accel)
         return float(min(max(throttle, min(lo, 0.0)), max(hi, 0.0)))
+
+    def _yaw_rate(self) -> float:
+        """The yaw rate measured over the last ``YAW_SPAN`` control periods, rad/s (0 before that)."""
+        if len(self._headings) <= YAW_SPAN:
+            return 0.0
+        return float(wrap_angle(self._headings[-1] - self._headings[0])) / (YAW_SPAN * self.task.control_dt)
 
     @property
     def grip_scale(self) -> float:

@@ -119,6 +119,12 @@ class MPCCConfig(MPCConfig):
     shrinks as it brakes; the kinematic model does not know)."""
     progress_boost: float = 1.0
     """Progress target above the speed cap, m/s (the push: the cap and the grip decide)."""
+    grip_estimator: str = "steady"
+    """The tracking MPC's grip handling as it was before its road map: the contouring MPC keeps its
+    own margin (``grip_scale``) and was tuned without the friction-circle throttle or the map."""
+    grip_ellipse: bool = False
+    grip_map: bool = False
+    grip_explore: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()

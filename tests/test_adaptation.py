@@ -132,10 +132,33 @@ def test_ellipse_throttle_leaves_the_lateral_grip() -> None:
     drag = veh.drag_coefficient * 400.0 + veh.rolling_resistance
     left = math.sqrt((0.9 * veh.max_lateral_accel) ** 2 - 64.0)
     assert agent._ellipse_throttle(0.0, 1.0) == pytest.approx((drag + left) / veh.max_drive_accel)
-    # Steering at the lock asks more than the circle: no drive beyond the drag, braking at 0.3 R.
+    # Steering at the lock asks more than the circle: no drive beyond the drag; braking is limited
+    # by the road's 8 m/s^2 alone (what is left of the circle, 3.74 m/s^2, more than 0.3 R = 2.65).
     assert agent._ellipse_throttle(1.0, 1.0) == pytest.approx(drag / veh.max_drive_accel)
-    assert agent._ellipse_throttle(1.0, -1.0) == pytest.approx((drag - 0.3 * 0.9 * veh.max_lateral_accel)
+    assert agent._ellipse_throttle(1.0, -1.0) == pytest.approx((drag - left) / veh.max_brake_accel)
+    # A road bending more than the circle allows: braking keeps 0.3 R.
+    agent._kappa_apply = 1 / 30.0
+    assert agent._ellipse_throttle(0.0, -1.0) == pytest.approx((drag - 0.3 * 0.9 * veh.max_lateral_accel)
                                                                / veh.max_brake_accel)
+    # On a straight, a steering spike (sensor noise) takes no brakes away: full braking.
+    agent._kappa_apply = 0.0
+    assert agent._ellipse_throttle(1.0, -1.0) == -1.0
+    assert agent._ellipse_throttle(1.0, 1.0) == pytest.approx(drag / veh.max_drive_accel)
+    # A car yawing at 0.4 rad/s on a straight road with the wheels straight (its tail sliding out):
+    # v r = 8 m/s^2 of its grip in use, so the drive is limited as in the 50 m corner.
+    dt = agent.task.control_dt
+    for k in range(3):
+        agent._headings.append(0.4 * dt * k)
+    assert agent._yaw_rate() == pytest.approx(0.4)
+    assert agent._ellipse_throttle(0.0, 1.0) == pytest.approx((drag + left) / veh.max_drive_accel)
+    assert agent._ellipse_throttle(0.0, -1.0) == -1.0  # braking: the road's straight, so not limited
+    agent.reset()
+    assert agent._yaw_rate() == 0.0 and agent._ellipse_throttle(0.0, 1.0) == 1.0
+    # Planned at 0.6 of the grip where the command acts (the grip map's prior) with the estimate at
+    # the nominal grip: the drive keeps to the small circle, braking has the estimated one.
+    agent._v_apply, agent._kappa_apply, agent._scale_here = 20.0, 1 / 50.0, 0.6
+    assert agent._ellipse_throttle(0.0, 1.0) == pytest.approx(drag / veh.max_drive_accel)  # 8 > 0.6 * 8.83
+    assert agent._ellipse_throttle(0.0, -1.0) == pytest.approx((drag - left) / veh.max_brake_accel)
 
 
 def test_grip_agent_drives_a_wet_episode_without_raising() -> None:

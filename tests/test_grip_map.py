@@ -29,8 +29,36 @@ def test_unknown_road_is_planned_at_the_prior_and_known_road_at_what_was_found()
     assert len(road) == 0 and road.scale_at(ahead, 1.0, 60.0) == pytest.approx([0.6, 0.6])
 
 
+def test_known_road_is_trusted_a_step_more_per_visit_with_explore() -> None:
+    # prior 0.6, explore 0.2: 0.6 on the first visit, 0.8 on the second, 1.0 (the most) on the third,
+    # whatever the estimate said on a visit that showed nothing; the least found still wins.
+    road = GripMap(prior=0.6, cell=5.0, memory=10.0, explore=0.2)
+    here, elsewhere = np.array([[2.0, 2.0]]), np.array([[40.0, 2.0]])
+    lap = 60.0  # s between visits
+    for t in np.arange(0.0, 3.0, 0.1):  # lap 1: 3 s around the origin, estimate at the nominal grip
+        road.record(2.0, 2.0, 1.0, t)
+    road.record(40.0, 2.0, 0.7, 5.0)  # a slippery spot further on
+    assert road.scale_at(here, 1.0, 2.0) == pytest.approx([0.6])  # still there: unknown road
+    assert road.scale_at(here, 1.0, lap) == pytest.approx([0.8])  # one visit before: 0.6 + 0.2
+    assert road.scale_at(elsewhere, 1.0, lap) == pytest.approx([0.7])  # the least found is lower
+    road.record(2.0, 2.0, 1.0, lap)  # lap 2 begins its visit: it does not count while under way
+    assert road.scale_at(here, 1.0, lap + 1.0) == pytest.approx([0.8])
+    assert road.scale_at(here, 1.0, 2 * lap) == pytest.approx([1.0])  # two visits before: capped at 1
+    assert road.scale_at(here, 0.5, 2 * lap) == pytest.approx([0.5])  # the estimate now lower
+    # A car standing in a cell for longer than the memory makes one visit, not several.
+    parked = GripMap(prior=0.6, memory=10.0, explore=0.2)
+    for t in np.arange(0.0, 30.0, 0.5):
+        parked.record(2.0, 2.0, 1.0, t)
+    assert parked.scale_at(here, 1.0, 100.0) == pytest.approx([0.8])
+    # Without explore, known road is planned at the least found (the estimate's 1.0 here).
+    plain = GripMap(prior=0.6, memory=10.0)
+    plain.record(2.0, 2.0, 1.0, 0.0)
+    assert plain.scale_at(here, 1.0, lap) == pytest.approx([1.0])
+
+
 def test_grip_map_checks_its_arguments() -> None:
-    for bad in (dict(prior=0.0), dict(prior=1.2), dict(cell=0.0), dict(memory=-1.0), dict(prior=float("nan"))):
+    for bad in (dict(prior=0.0), dict(prior=1.2), dict(cell=0.0), dict(memory=-1.0), dict(prior=float("nan")),
+                dict(explore=-0.1), dict(explore=float("inf"))):
         with pytest.raises(ValueError, match="GripMap"):
             GripMap(**bad)
     road = GripMap()
@@ -65,7 +93,7 @@ def test_mpc_plans_unknown_road_at_the_prior() -> None:
 
     cfg = dict(grip_estimator="model", grip_ellipse=True, tyre_slip=False)
     mapped = MPCAgent.from_task(TaskSpec(), MPCConfig.default(grip_map=True, grip_prior=0.5, **cfg))
-    plain = MPCAgent.from_task(TaskSpec(), MPCConfig.default(**cfg))
+    plain = MPCAgent.from_task(TaskSpec(), MPCConfig.default(grip_map=False, **cfg))
     for a in (mapped, plain):
         a.predict(_circle_obs(20.0))
     lay = mapped.layout

@@ -227,7 +227,10 @@ def test_fallback_on_forced_solver_failure(agent: MPCAgent, monkeypatch: pytest.
     np.testing.assert_allclose(a1, plan[0], atol=1e-6)
     actions = [agent.predict(obs)[0] for _ in range(2 * n)]
     np.testing.assert_allclose(actions[0], plan[1], atol=1e-6)  # shifted by a stage (0.1 s)
-    assert actions[-1][1] == pytest.approx(agent.config.brake_fallback)  # then safe braking
+    # Then safe braking: brake_fallback, less what the friction circle keeps for this corner.
+    brake = actions[-1][1]
+    assert agent.config.grip_ellipse and agent.config.brake_fallback <= brake < 0
+    assert brake == pytest.approx(agent._ellipse_throttle(float(agent._plan[0][0]), agent.config.brake_fallback), abs=1e-6)
     stats = agent.solve_stats()
     assert stats["failures"] >= 2 * n and stats["fallbacks"] > 0 and stats["brakes"] > 0
 
@@ -288,7 +291,7 @@ def test_poly3_fit_and_path() -> None:
     dict(N=1), dict(N=2.5), dict(dt=0.0), dict(dt=-0.1), dict(ref_v=float("nan")),
     dict(throttle_bounds=(0.5, -0.5)), dict(steer_bound=0.0), dict(steer_bound=1.5), dict(pose_offset=-0.1),
     dict(solver="osqp"), dict(qp_solver="gurobi"), dict(target="spline"), dict(longitudinal="x"),
-    dict(max_iter=0), dict(tol=0.0),
+    dict(max_iter=0), dict(tol=0.0), dict(grip_prior=0.0), dict(grip_explore=-0.2), dict(grip_explore=float("nan")),
 ])
 def test_bad_config_raises(overrides: dict) -> None:
     with pytest.raises(ValueError):
@@ -375,10 +378,13 @@ def test_solve_statistics_summary(agent: MPCAgent) -> None:
 
 @pytest.mark.slow
 def test_default_laps_lakeside_fast_and_close() -> None:
-    """Two laps of the lakeside track on the dynamic plant with 100 ms delay (the second flying)."""
+    """Three laps of the lakeside track on the dynamic plant with 100 ms delay: the first on road
+    not yet driven (planned at the grip map's prior), the second at the prior and one step more,
+    the third at the full grip."""
     from benchmarks.mpc_quality import mpc_run
 
-    r = mpc_run("lakeside", MPCConfig.default(), laps=2)
-    assert r["laps_completed"] == 2 and not r["off_track"]
+    r = mpc_run("lakeside", MPCConfig.default(), laps=3)
+    assert r["laps_completed"] == 3 and not r["off_track"]
+    assert r["lap_times"][0] > r["lap_times"][1] > r["lap_times"][2]  # faster as the road becomes known
     assert r["mean_abs_cte"] < 0.3
     assert r["best_lap_ratio"] < 1.10

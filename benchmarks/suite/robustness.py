@@ -255,17 +255,22 @@ def plot_robustness(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
 
 
 # The ablation of the MPC's online estimates ----------------------------------------------------------------
+_STEADY = {"grip_estimator": "steady", "grip_ellipse": False, "grip_map": False, "grip_explore": None}
+
 ABLATION_VARIANTS: dict[str, dict[str, Any]] = {
-    "adaptive": {"adapt_delay": True, "adapt_grip": True},
-    "fixed": {"adapt_delay": False, "adapt_grip": False},
-    "grip_model": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True},
     "grip_map": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True,
-                 "grip_map": True, "grip_prior": 0.6},
+                 "grip_map": True, "grip_prior": 0.6, "grip_explore": 0.2},
+    "grip_model": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True,
+                   "grip_map": False},
+    "adaptive": {"adapt_delay": True, "adapt_grip": True, **_STEADY},
+    "fixed": {"adapt_delay": False, "adapt_grip": False, **_STEADY},
 }
-"""The default MPC with its online delay and grip estimates (as shipped), without them, with
-the model-based grip estimate and the friction-circle throttle limit, and with those and a map of
-the road driven (road not yet driven planned at 0.6 of the nominal grip, road driven at the least
-grip estimated there: :class:`agents.grip_map.GripMap`)."""
+"""The default MPC (``grip_map``: the model-based grip estimate, the friction-circle throttle and a
+map of the road driven, road not yet driven planned at 0.6 of the nominal grip and road driven
+before at the least grip estimated there, at most 0.2 more per earlier visit:
+:class:`agents.grip_map.GripMap`), without the map (``grip_model``), the earlier default with the
+steady-state grip estimate and no friction circle (``adaptive``), and that without its online delay
+and grip estimates (``fixed``)."""
 
 
 def ablation_records(tracks: Iterable[str], scenarios: Iterable[str], laps: int = 2,
