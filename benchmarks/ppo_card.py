@@ -64,6 +64,21 @@ def _baseline_one(args: tuple[str, str, float, int]) -> dict[str, Any]:
     return dict(record, track=track)
 
 
+def baseline_config(agent: str = "mpc") -> str:
+    """The configuration of the registry's ``agent`` as text (its ``config``'s repr; "" for an agent
+    without one): a cache of its records written under another configuration is stale."""
+    import gymnasium as gym
+
+    import mpc_gym  # noqa: F401  (registers the env id)
+    from agents.registry import make_agent
+
+    env = gym.make("mpc_gym/TrackFollow-v0", track="circle")
+    try:
+        return repr(getattr(make_agent(agent, env), "config", ""))
+    finally:
+        env.close()
+
+
 def mpc_records(tracks: Sequence[str], delay: float, laps: int, jobs: int, agent: str = "mpc") -> list[dict[str, Any]]:
     """The baseline ``agent``'s record per track (single env, start line at rest), ``jobs`` processes."""
     work = [(agent, t, delay, laps) for t in tracks]
@@ -145,14 +160,18 @@ def tables(groups: dict[str, list[str]], mpc: dict[str, dict], ppo: list[dict[st
 
 
 def _cached_mpc(path: Path | None, tracks: Sequence[str], delay: float, laps: int,
-                agent: str = "mpc") -> dict[str, dict] | None:
-    """The ``agent``'s records of ``path`` when it covers ``tracks`` at ``delay`` s and ``laps`` (else None;
-    a cache without an agent is the MPC's)."""
+                agent: str = "mpc", config: str | None = None) -> dict[str, dict] | None:
+    """The ``agent``'s records of ``path`` when it covers ``tracks`` at ``delay`` s and ``laps`` and was
+    written by the agent's configuration ``config`` (:func:`baseline_config`; None: not checked), else
+    None (a cache without an agent is the MPC's; one without a configuration is stale)."""
     if path is None or not path.is_file():
         return None
     doc = json.loads(path.read_text())
     if (doc.get("delay") != delay or doc.get("laps") != laps or doc.get("agent", "mpc") != agent
             or not set(tracks) <= set(doc.get("mpc", {}))):
+        return None
+    if config is not None and doc.get("config") != config:
+        print(f"{path}: written by another configuration of {agent}: running it again")
         return None
     return doc["mpc"]
 
@@ -177,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--json", type=Path, default=None, help="also write every record here")
     p.add_argument("--mpc-cache", type=Path, default=None,
                    help="JSON of the baseline's records: read when it holds every track at this delay and laps "
-                        "(and is the --against agent's), else written")
+                        "(and is the --against agent's, in its present configuration), else written")
     args = p.parse_args(argv)
     if not args.policies and not args.records:
         p.error("give --policies and/or --records")
@@ -197,12 +216,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.pick is not None:
         names, ppo = [names[i] for i in args.pick], [ppo[i] for i in args.pick]
     t_ppo = time.time() - t0
-    mpc = _cached_mpc(args.mpc_cache, tracks, args.delay, args.laps, args.against)
+    config = baseline_config(args.against)
+    mpc = _cached_mpc(args.mpc_cache, tracks, args.delay, args.laps, args.against, config)
     if mpc is None:
         mpc = {r["track"]: r for r in mpc_records(tracks, args.delay, args.laps, args.jobs, args.against)}
         if args.mpc_cache:
-            args.mpc_cache.write_text(json.dumps({"agent": args.against, "delay": args.delay, "laps": args.laps,
-                                                  "mpc": mpc}, indent=1, default=float))
+            args.mpc_cache.write_text(json.dumps({"agent": args.against, "config": config, "delay": args.delay,
+                                                  "laps": args.laps, "mpc": mpc}, indent=1, default=float))
     print(f"PPO policies {', '.join(names)}; {len(tracks)} tracks, PPO driven in {t_ppo:.0f} s, {args.against} in "
           f"{time.time() - t0 - t_ppo:.0f} s; delay {args.delay} s, {args.laps} laps\n")
     label = "MPC" if args.against == "mpc" else args.against

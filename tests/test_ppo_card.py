@@ -24,3 +24,20 @@ def test_tracking_tables_have_no_racing_columns():
     rec = {"a": _record(3, 50.0, 0.1, 0.0)}
     text = tables({"g": ["a"]}, rec, [rec], laps=3)
     assert "limit time" not in text and "MPC best lap (s)" in text
+
+
+def test_a_cache_written_by_another_configuration_of_the_baseline_is_not_read(tmp_path):
+    import json
+
+    from benchmarks.ppo_card import _cached_mpc, baseline_config
+
+    config = baseline_config("mpc")
+    assert "MPCConfig(" in config and "grip_map=True" in config
+    path = tmp_path / "cache.json"
+    records = {"a": _record(3, 50.0, 0.1, 0.0)}
+    path.write_text(json.dumps({"agent": "mpc", "config": config, "delay": 0.1, "laps": 3, "mpc": records}))
+    assert _cached_mpc(path, ["a"], 0.1, 3, "mpc", config) == records
+    assert _cached_mpc(path, ["a"], 0.1, 3, "mpc", config.replace("grip_map=True", "grip_map=False")) is None
+    assert _cached_mpc(path, ["a", "b"], 0.1, 3, "mpc", config) is None  # a track it does not hold
+    path.write_text(json.dumps({"agent": "mpc", "delay": 0.1, "laps": 3, "mpc": records}))  # written before configs
+    assert _cached_mpc(path, ["a"], 0.1, 3, "mpc", config) is None
