@@ -472,14 +472,19 @@ def evaluate_batched(
     max_steps: int | None = None,
     reward_weights: Any = None,
     stall_time: float | None = STALL_TIME,
+    scenario: str | None = None,
+    seed: int = 0,
 ) -> list[EpisodeRecord]:
     """Drive one car per track from the start line at rest until ``laps`` laps, off track, a stall
     or the time limit, all at once on the batched simulation (the single env's physics).
 
     ``act`` maps a batched observation dict to actions (n, 2) (e.g. ``PPOAgent.act_batch``),
-    ``reset`` clears its history; ``delay`` (s) is one value or one per track. Returns one
+    ``reset`` clears its history; ``delay`` (s) is one value or one per track. ``scenario``: every
+    car under this named robustness scenario (`mpc_gym.randomization.Randomization.from_scenario`;
+    None: nominal; not ``realtime``), its noise and jitter drawn from ``seed``. Returns one
     :class:`EpisodeRecord` per track, ``track`` the spec as given (``str(tracks[i])``).
     """
+    from mpc_gym.randomization import Randomization
     from mpc_gym.vector import BatchedTrackSim
 
     tracks = list(tracks)
@@ -487,6 +492,7 @@ def evaluate_batched(
         raise ValueError("evaluate_batched needs at least one track")
     # The widths too: the single env's whole observation, whatever features the driver reads.
     sim = BatchedTrackSim(len(tracks), tracks, plant=plant, delay=delay, laps=laps, randomize_start=False,
-                          resample_tracks=False, reward_weights=reward_weights, observe_widths=True)
+                          resample_tracks=False, reward_weights=reward_weights, observe_widths=True, seed=seed,
+                          randomization=None if scenario is None else Randomization.from_scenario(scenario))
     return run_batch(act, sim, reset=reset, labels=[str(t) for t in tracks], max_steps=max_steps,
                      stall_time=stall_time)

@@ -6,7 +6,10 @@ run (``RUN/checkpoints/model_<steps>.zip``, saved at each evaluation) drives eve
 (by default the built-ins, the lake track and the training circuits of :mod:`agents.tracksets`;
 never the held-out ones) for 3 laps at the training delay, on the batched simulation, and the
 checkpoint with the most tracks driven cleanly (every lap completed) wins, ties broken by the
-training score (:func:`agents.train_ppo.eval_score`) and then by the earlier step. Writes
+training score (:func:`agents.train_ppo.eval_score`) and then by the earlier step. With
+``--scenarios nominal,wet,puddle`` each track is driven under each of those robustness scenarios
+(every car under it: `mpc_gym.randomization.Randomization.from_scenario`) and clean tracks are
+counted over all of them: a choice for a policy that must also drive in the wet. Writes
 ``RUN/selection.csv`` (one row per checkpoint) and prints the choice and the command that exports it.
 
 The checkpoints are SB3 pickles of your own run: they are loaded with ``allow_pickle`` (see
@@ -21,6 +24,8 @@ import re
 import warnings
 from pathlib import Path
 from typing import Any, Sequence
+
+import numpy as np
 
 DEFAULT_GROUPS = ("builtin", "lake", "train_circuits")
 """Track groups of :mod:`agents.tracksets` a checkpoint is chosen on: the training tracks."""
@@ -52,9 +57,12 @@ def top_checkpoints(run_dir: Path, count: int) -> list[int]:
 
 
 def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: int, ref: dict[str, float],
-                        delay: float | None = None) -> dict[str, Any]:
-    """Drive checkpoint ``steps`` of ``run_dir`` on ``tracks``; its selection row (clean tracks, score, ...).
+                        delay: float | None = None, scenarios: Sequence[str] = ("nominal",)) -> dict[str, Any]:
+    """Drive checkpoint ``steps`` of ``run_dir`` on ``tracks`` under each of ``scenarios``; its selection row.
 
+    The row counts clean tracks over every scenario (``clean_tracks`` of ``tracks`` = tracks x scenarios, and
+    ``clean_<scenario>`` per scenario when there are several); ``score`` is the mean training score over the
+    scenarios; ``failed`` names ``track`` (or ``track@scenario``) where a lap was missed.
     ``ref``: the tracks' reference lap times, s (:func:`agents.train_ppo.reference_times`, computed once per run).
     """
     from agents.evaluation import evaluate_batched
@@ -67,16 +75,24 @@ def evaluate_checkpoint(run_dir: Path, steps: int, tracks: Sequence[str], laps: 
     run = agent.config["run"]
     delay = float(run["delay"] if delay is None else delay)
     agent.set_delay(delay)
-    results = evaluate_batched(agent.act_batch, agent.reset, list(tracks), plant=run["plant"], delay=delay, laps=laps)
-    return {
-        "steps": int(steps),
-        "clean_tracks": sum(r["laps_completed"] >= laps for r in results),
-        "tracks": len(results),
-        "off_track": sum(bool(r["off_track"]) for r in results),
-        "stalled": sum(bool(r["stalled"]) for r in results),
-        "score": round(eval_score(results, ref), 4),
-        "failed": " ".join(r["track"] for r in results if r["laps_completed"] < laps),
-    }
+    row: dict[str, Any] = {"steps": int(steps), "clean_tracks": 0, "tracks": 0, "off_track": 0, "stalled": 0}
+    scores, failed = [], []
+    for scenario in scenarios:
+        results = evaluate_batched(agent.act_batch, agent.reset, list(tracks), plant=run["plant"], delay=delay,
+                                   laps=laps, scenario=None if scenario == "nominal" else scenario)
+        clean = sum(r["laps_completed"] >= laps for r in results)
+        if len(scenarios) > 1:
+            row[f"clean_{scenario}"] = clean
+        row["clean_tracks"] += clean
+        row["tracks"] += len(results)
+        row["off_track"] += sum(bool(r["off_track"]) for r in results)
+        row["stalled"] += sum(bool(r["stalled"]) for r in results)
+        scores.append(eval_score(results, ref))
+        failed += [r["track"] if len(scenarios) == 1 else f"{r['track']}@{scenario}"
+                   for r in results if r["laps_completed"] < laps]
+    row["score"] = round(float(np.mean(scores)), 4)
+    row["failed"] = " ".join(failed)
+    return row
 
 
 def best_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -85,16 +101,17 @@ def best_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def select(run_dir: str | Path, tracks: Sequence[str], laps: int = 3, delay: float | None = None,
-           progress: bool = True, top: int | None = None) -> dict[str, Any]:
+           progress: bool = True, top: int | None = None, scenarios: Sequence[str] = ("nominal",)) -> dict[str, Any]:
     """Evaluate every checkpoint of ``run_dir`` (or the ``top`` best by in-training score,
-    :func:`top_checkpoints`), write ``selection.csv`` there, return the chosen row."""
+    :func:`top_checkpoints`) under each of ``scenarios`` (:func:`evaluate_checkpoint`), write
+    ``selection.csv`` there, return the chosen row."""
     from agents.train_ppo import reference_times
 
     run_dir = Path(run_dir)
     ref = reference_times(list(tracks))  # the same for every checkpoint
     rows = []
     for steps in run_checkpoints(run_dir) if top is None else top_checkpoints(run_dir, top):
-        rows.append(evaluate_checkpoint(run_dir, steps, tracks, laps, ref, delay))
+        rows.append(evaluate_checkpoint(run_dir, steps, tracks, laps, ref, delay, scenarios))
         if progress:
             r = rows[-1]
             print(f"  {run_dir.name} {steps:>10,}: {r['clean_tracks']}/{r['tracks']} clean, score {r['score']:.3f}"
@@ -117,7 +134,17 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     p.add_argument("--delay", type=float, default=None, help="s (default: the run's training delay)")
     p.add_argument("--top", type=int, default=None,
                    help="evaluate only the K checkpoints with the best in-training score (default: every one)")
+    p.add_argument("--scenarios", default="nominal",
+                   help="comma-separated robustness scenarios of mpc_gym.scenarios to drive each track under, "
+                        "clean tracks counted over all of them, e.g. nominal,wet,puddle (not realtime)")
     args = p.parse_args(argv)
+    from mpc_gym.scenarios import scenario_names
+
+    scenarios = [name.strip() for name in args.scenarios.split(",") if name.strip()]
+    unknown = [name for name in scenarios if name not in scenario_names()]
+    if not scenarios or unknown or "realtime" in scenarios:
+        p.error(f"--scenarios takes names of {[n for n in scenario_names() if n != 'realtime']} (realtime needs "
+                f"the single env), got {args.scenarios!r}")
     if args.laps < 1:
         p.error(f"--laps must be >= 1, got {args.laps}")
     if args.top is not None and args.top < 1:
@@ -127,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict[str, Any]]:
     tracks = [t for g in args.groups for t in track_group(g)]
     chosen = []
     for run in args.runs:
-        best = select(run, tracks, args.laps, args.delay, top=args.top)
+        best = select(run, tracks, args.laps, args.delay, top=args.top, scenarios=scenarios)
         chosen.append(dict(best, run=str(run)))
         print(f"{run}: checkpoint {best['steps']} ({best['clean_tracks']}/{best['tracks']} training tracks clean, "
               f"score {best['score']:.3f}); export: python -m agents.ppo export {run} DEST --checkpoint {best['steps']}",

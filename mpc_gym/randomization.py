@@ -16,7 +16,7 @@ field               each car, at each reset                                     
 ``mu``              tyre-road friction ~ U(lo, hi), dimensionless (None: the car's)  wet
 ``mass_scale``      mass and yaw inertia times ~ U(lo, hi)                           heavy
 ``patch_share``     with this probability a low-grip patch on its lap: start         puddle
-                    ~ U(0, 1) of the lap, length ~ U(``patch_length``) of the lap,
+                    ~ U(``patch_start``) of the lap (default [0, 1)), length ~ U(``patch_length``) of the lap,
                     friction on it ~ U(``patch_mu``) (replacing the car's ``mu``
                     there; the grip of the station a control period starts at)
 ``delay_offsets``   the plant's delay minus the delay the agent is told, s, one of   mismatch
@@ -41,6 +41,10 @@ From a config (``run.randomization`` of ``agents/configs/ppo.yaml``)::
 
     Randomization.from_config({"mu": [0.6, 1.0], "mass_scale": [1.0, 1.25],
                                "delay_offsets": [-0.05, 0.0, 0.05, 0.1]})
+
+From a named scenario, every car under it (to evaluate many tracks at once under, e.g., ``wet``)::
+
+    Randomization.from_scenario("puddle")
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ import numpy as np
 from .checks import finite_number
 from .delay import PHYSICS_DT, delay_steps
 from .geometry import wrap_angle
-from .scenarios import GripPatch, SensorNoise
+from .scenarios import GripPatch, Scenario, SensorNoise, get_scenario
 
 __all__ = ["Randomization", "CarDraws", "GripPatches", "add_sensor_noise"]
 
@@ -120,6 +124,8 @@ class Randomization:
     """Range of the factor on each car's mass and yaw inertia, > 0 (1: the nominal car)."""
     patch_share: float = 0.0
     """Probability that a car's lap has a low-grip patch, in [0, 1]."""
+    patch_start: tuple[float, float] = (0.0, 1.0)
+    """Range of where the patch begins, fraction of the lap in [0, 1] (the default: anywhere)."""
     patch_length: tuple[float, float] = (0.1, 0.1)
     """Range of the patch's length, fraction of the lap in (0, 1]."""
     patch_mu: tuple[float, float] = (0.5, 0.5)
@@ -145,6 +151,7 @@ class Randomization:
         if not 0.0 <= share <= 1.0:
             raise ValueError(f"Randomization.patch_share is a probability in [0, 1], got {self.patch_share!r}")
         set_(self, "patch_share", share)
+        set_(self, "patch_start", _pair(self.patch_start, "patch_start", "fraction of the lap", upper=1.0))
         length = _pair(self.patch_length, "patch_length", "fraction of the lap", positive=True, upper=1.0)
         set_(self, "patch_length", length)
         set_(self, "patch_mu", _pair(self.patch_mu, "patch_mu", "dimensionless", positive=True))
@@ -196,6 +203,26 @@ class Randomization:
         elif noise is None:
             kwargs.pop("noise", None)
         return cls(**kwargs)
+
+    @classmethod
+    def from_scenario(cls, scenario: "str | Scenario") -> "Randomization":
+        """Every car under the named `mpc_gym.scenarios` scenario (or a `Scenario`): one-value ranges.
+
+        ValueError for a ``realtime`` scenario: its delay comes from an agent's measured compute time, which a
+        batched policy does not have per car (run it on the single env).
+        """
+        sc = get_scenario(scenario)
+        if sc.realtime:
+            raise ValueError(f"scenario {sc.name!r} adds each agent's measured compute time to its delay; the "
+                             "batched simulation cannot: evaluate it on the single env (run_benchmark --scenarios)")
+        patch = sc.grip_patch
+        return cls(
+            mu=None if sc.mu is None else (sc.mu, sc.mu), mass_scale=(sc.mass_scale, sc.mass_scale),
+            patch_share=0.0 if patch is None else 1.0,
+            patch_start=(0.0, 1.0) if patch is None else (patch.start, patch.start),
+            patch_length=(0.1, 0.1) if patch is None else (patch.length, patch.length),
+            patch_mu=(0.5, 0.5) if patch is None else (patch.mu, patch.mu),
+            delay_offsets=(sc.delay_error,), noise=sc.noise, jitter=(sc.jitter,))
 
     # What varies (derived once: a simulation asks at every reset) ----------------------------------
     @cached_property
@@ -260,7 +287,7 @@ class Randomization:
         mass_scale = uniform(self.mass_scale)
         if self.has_patches:
             on = rng.uniform(0.0, 1.0, k) < self.patch_share if self.patch_share < 1.0 else np.ones(k, dtype=bool)
-            start = rng.uniform(0.0, 1.0, k)
+            start = uniform(self.patch_start) % 1.0  # the default's draws as before: rng.uniform(0, 1, k)
             length = np.where(on, uniform(self.patch_length), 0.0)
             patch_mu = uniform(self.patch_mu)
         else:

@@ -30,6 +30,30 @@ def test_every_checkpoint_is_evaluated_and_the_best_row_chosen(smoke_run: Path) 
     assert chosen["steps"] == best_row(rows)["steps"]
 
 
+def test_scenarios_count_clean_tracks_over_each_of_them(smoke_run: Path) -> None:
+    """Two scenarios: twice the tracks, a clean count per scenario that sums to the total, and the nominal
+    scenario's count is the nominal selection's (the same checkpoint, the same deterministic drive)."""
+    from agents.ppo_select import evaluate_checkpoint, run_checkpoints
+    from agents.train_ppo import reference_times
+
+    tracks, first = ["circle", "oval"], run_checkpoints(smoke_run)[0]
+    ref = reference_times(tracks)
+    both = evaluate_checkpoint(smoke_run, first, tracks, 1, ref, scenarios=("nominal", "wet"))
+    alone = evaluate_checkpoint(smoke_run, first, tracks, 1, ref)
+    assert both["tracks"] == 4 and alone["tracks"] == 2
+    assert both["clean_nominal"] + both["clean_wet"] == both["clean_tracks"]
+    assert both["clean_nominal"] == alone["clean_tracks"]
+    assert all(name.endswith(("@nominal", "@wet")) for name in both["failed"].split())
+
+
+def test_the_cli_refuses_unknown_and_realtime_scenarios(smoke_run: Path) -> None:
+    from agents.ppo_select import main
+
+    for bad in ("nominal,dry", "realtime", ","):
+        with pytest.raises(SystemExit):
+            main([str(smoke_run), "--scenarios", bad])
+
+
 def test_top_checkpoints_are_the_best_scored_saved_ones(tmp_path: Path) -> None:
     from agents.ppo_select import top_checkpoints
 

@@ -119,6 +119,40 @@ def test_a_degenerate_range_is_the_named_scenario(name: str, randomization: Rand
     assert drive_side_by_side(sim, singles, 200).all()
 
 
+@pytest.mark.parametrize("name", ["nominal", "wet", "heavy", "mismatch", "puddle"])
+def test_from_scenario_is_the_named_scenario_on_every_car(name: str) -> None:
+    """`Randomization.from_scenario`: every car is the single env under that very scenario (the puddle's
+    start included), step for step."""
+    sim = BatchedTrackSim(3, "lakeside", plant="dynamic", delay=0.1, randomize_start=False,
+                          randomization=Randomization.from_scenario(name), observe_widths=True)
+    sim.reset(options=STARTS, seed=5)
+    if name == "puddle":
+        np.testing.assert_allclose(sim.grip_patches.start, SCENARIOS["puddle"].grip_patch.start)
+    singles = [TrackFollowEnv("lakeside", plant="dynamic", delay=0.1, scenario=name) for _ in range(3)]
+    sim.rng = np.random.default_rng(5)
+    assert drive_side_by_side(sim, singles, 200).all()
+
+
+def test_from_scenario_carries_noise_and_jitter_and_refuses_realtime() -> None:
+    noise = Randomization.from_scenario("noise")
+    assert noise.noise == SCENARIOS["noise"].noise and noise.noise_scale == (1.0, 1.0) and noise.has_noise
+    jitter = Randomization.from_scenario(SCENARIOS["jitter"])
+    assert jitter.jitter == (0.04,) and jitter.jitters and not jitter.varies_car
+    assert not Randomization.from_scenario("nominal").active
+    with pytest.raises(ValueError, match="compute time"):
+        Randomization.from_scenario("realtime")
+    with pytest.raises(ValueError, match="unknown scenario|known"):
+        Randomization.from_scenario("dry")
+
+
+def test_patch_start_range_is_checked_and_drawn_within() -> None:
+    r = Randomization(patch_share=1.0, patch_start=(0.2, 0.3))
+    draws = r.draw(np.random.default_rng(0), 500, 1.0)
+    assert draws.patch_start.min() >= 0.2 and draws.patch_start.max() <= 0.3
+    with pytest.raises(ValueError, match="patch_start"):
+        Randomization(patch_start=(0.5, 1.5))
+
+
 # Draws ---------------------------------------------------------------------------------------------
 def test_draws_lie_in_their_ranges_and_follow_the_seed() -> None:
     sims = [BatchedTrackSim(512, "circle", delay_choices=[0.0, 0.1, 0.2], randomization=WIDE, seed=s)
