@@ -180,11 +180,11 @@ def policy_spec(policy: Mapping[str, Any]) -> tuple[type, dict[str, Any]]:
     return policy_class, kwargs
 
 
-def _layout(wrap: Mapping[str, Any]) -> tuple[int, int, bool, bool]:
-    """The feature layout of a ``wrapper`` section: waypoints, pending slots, delay feature, edge feature
-    (the last two absent in older policies: off)."""
+def _layout(wrap: Mapping[str, Any]) -> tuple[int, int, bool, bool, bool]:
+    """The feature layout of a ``wrapper`` section: waypoints, pending slots, delay feature, edge feature,
+    motion feature (the last three absent in older policies: off)."""
     return (int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)),
-            bool(wrap.get("edge_feature", False)))
+            bool(wrap.get("edge_feature", False)), bool(wrap.get("motion_feature", False)))
 
 
 def _features_of(config: Mapping[str, Any]) -> int:
@@ -255,13 +255,13 @@ def _load_state_dict(policy: Any, path: Path, config_path: Path) -> None:
 
 def _check_layout(policy: Any, stats: ObservationStats, config: Mapping[str, Any], where: Path) -> None:
     """ValueError unless policy, statistics and config agree on the feature vector and the action."""
-    count, slots, delay_feature, edge_feature = _layout(config["wrapper"])
-    expected = feature_size(count, slots, delay_feature, edge_feature)
+    count, slots, delay_feature, edge_feature, motion_feature = _layout(config["wrapper"])
+    expected = feature_size(count, slots, delay_feature, edge_feature, motion_feature)
     shape = tuple(policy.observation_space.shape or ())
     if shape != (expected,):
         raise ValueError(f"{where}: policy observation space {shape} does not match the wrapper config "
                          f"({expected} features for {count} waypoints, {slots} slots, "
-                         f"delay feature {delay_feature}, edge feature {edge_feature})")
+                         f"delay feature {delay_feature}, edge feature {edge_feature}, motion feature {motion_feature})")
     act = policy.action_space
     if tuple(act.shape or ()) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
         raise ValueError(f"{where}: policy action space {act} is not Box(-1, 1, (2,))")
@@ -324,9 +324,10 @@ class PPOAgent:
         self.clip_obs = float(clip_obs)
         self.epsilon = float(epsilon)
         wrap = config["wrapper"]
-        self.waypoint_count, self.slots, self.delay_feature, self.edge_feature = _layout(wrap)
+        self.waypoint_count, self.slots, self.delay_feature, self.edge_feature, self.motion_feature = _layout(wrap)
         """The feature layout (`_layout`): waypoints, pending slots, whether the delay is a feature, whether
-        the policy reads the track widths at the waypoints (the observation's ``widths``)."""
+        the policy reads the track widths at the waypoints (the observation's ``widths``), whether it reads how
+        the car moved since its previous observation (the history keeps that observation's features)."""
         self.control_dt = float(wrap.get("control_dt", CONTROL_DT))
         self.plant: str | None = config.get("run", {}).get("plant")
         """The plant the policy was trained on ("dynamic" / "kinematic"; None when the config does not say)."""
@@ -465,7 +466,9 @@ class PPOAgent:
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Normalised policy input for a batched observation dict, (batch, features) float32."""
         delays = self.delays if self.delay_feature else None
-        f = policy_features(obs, self.history.commands, delays, self.control_dt, self.edge_feature)
+        previous = self.history.previous if self.motion_feature else None
+        f = policy_features(obs, self.history.commands, delays, self.control_dt, self.edge_feature, previous)
+        self.history.remember(f)
         z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
@@ -541,6 +544,7 @@ class PPOAgent:
             self._blind[ok] = 0
         if not ok.all():
             action[~ok] = self._fallback(~ok)
+            self.history.previous[~ok] = np.nan  # no usable features to take rates from next time
         self.history.push(action)
         self._times.append(time.perf_counter() - t0)
         return action

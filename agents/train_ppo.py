@@ -103,13 +103,15 @@ def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
 
 # Building blocks ----------------------------------------------------------------------------------
 def wrapper_kwargs(run: dict[str, Any]) -> dict[str, Any]:
-    """Observation layout of a run: pending slots, the delay feature (randomised delay only) and the
-    edge feature (``run.edge_features``: the track widths at the waypoints).
+    """Observation layout of a run: pending slots, the delay feature (randomised delay only), the
+    edge feature (``run.edge_features``: the track widths at the waypoints) and the motion feature
+    (``run.motion_features``: how speed, cte and epsi changed since the previous observation).
 
     With ``run.delay_choices`` the delay is a feature and the slots are ``run.max_pending``
     (default: enough for the largest choice); otherwise ceil(delay / control_dt) slots, no delay feature.
     """
-    return {**_pending_layout(run), "edge_feature": bool(run.get("edge_features", False))}
+    return {**_pending_layout(run), "edge_feature": bool(run.get("edge_features", False)),
+            "motion_feature": bool(run.get("motion_features", False))}
 
 
 def _pending_layout(run: dict[str, Any]) -> dict[str, Any]:
@@ -177,6 +179,9 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             raise ValueError("run.randomization (domain randomisation) needs run.vec_env: batched")
         if run.get("edge_features", False):
             raise ValueError("run.edge_features (the track widths as features) needs run.vec_env: batched")
+        if run.get("motion_features", False):
+            raise ValueError("run.motion_features (how the car moved since its previous observation) needs "
+                             "run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]

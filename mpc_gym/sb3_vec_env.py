@@ -45,7 +45,8 @@ class BatchedSB3VecEnv(VecEnv):
     layout for one policy across delays (each car's own delay as a feature, its older slots
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
     ``slots`` = max_pending. ``edge_feature``: the track widths at the waypoints as features too (the
-    simulation then observes them). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
+    simulation then observes them). ``motion_feature``: the motion features too (how speed, cte and epsi changed
+    since each car's previous observation, `mpc_gym.wrappers`). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
     is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
     pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
     """
@@ -60,6 +61,7 @@ class BatchedSB3VecEnv(VecEnv):
         slots: int | None = None,
         delay_feature: bool = False,
         edge_feature: bool = False,
+        motion_feature: bool = False,
         seed: int = 0,
         stall_time: float | None = None,
         **sim_kwargs: Any,
@@ -85,7 +87,9 @@ class BatchedSB3VecEnv(VecEnv):
             raise ValueError(f"slots={self.slots} < {need} commands in a {self.sim.delay} s pipeline")
         self.history = CommandHistory(num_envs, self.slots)
         self.delay_feature = bool(delay_feature)
-        obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature, self.edge_feature)
+        self.motion_feature = bool(motion_feature)
+        obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature, self.edge_feature,
+                                   self.motion_feature)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         super().__init__(num_envs, obs_space, act_space)
         self._stall = None
@@ -106,12 +110,18 @@ class BatchedSB3VecEnv(VecEnv):
                 continue
 
     def features(self, obs: dict[str, np.ndarray], rows: np.ndarray | None = None) -> np.ndarray:
-        """The policy features of a (batched) raw observation of the cars ``rows`` (all when None)."""
+        """The policy features of a (batched) raw observation of the cars ``rows`` (all when None); they become
+        those cars' previous features (the motion features' reference)."""
         hist = self.history.commands if rows is None else self.history.commands[rows]
         delays = None
         if self.delay_feature:
             delays = self.sim.delays if rows is None else self.sim.delays[rows]
-        return policy_features(obs, hist, delays, self.sim.control_dt, self.edge_feature)
+        previous = None
+        if self.motion_feature:
+            previous = self.history.previous if rows is None else self.history.previous[rows]
+        out = policy_features(obs, hist, delays, self.sim.control_dt, self.edge_feature, previous)
+        self.history.remember(out, rows)
+        return out
 
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:

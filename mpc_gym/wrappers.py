@@ -6,9 +6,8 @@ not Markov. :func:`policy_features` turns the observation *and the agent's own l
 into one flat ``float32`` vector, so the policy sees nothing the MPC agent could not see (the MPC
 keeps the same history to predict through the latency).
 
-Feature vector (``feature_size(M, K, delay_feature, edge_feature)`` = 5 + 2 M + (M - 2) + 2 K (+ 1)
-(+ 2 M) entries, in
-this order):
+Feature vector (``feature_size(M, K, delay_feature, edge_feature, motion_feature)`` = 5 + 2 M + (M - 2)
++ 2 K (+ 1) (+ 2 M) (+ 3) entries, in this order):
 
 ==============  =========  ==================================================================
 name            entries    meaning (scaled so values are of order one)
@@ -27,6 +26,13 @@ delay           0 or 1     only with ``delay_feature``: the car's actuation dela
 widths          0 or 2 M   only with ``edge_feature``: the left and right track widths at the M
                            waypoints (the observation's ``widths``), / 5 m: the track map a
                            racing controller has
+motion          0 or 3     only with ``motion_feature``: how the speed, cte and epsi entries
+                           changed since the previous observation, per second (speed's as
+                           acceleration / 10 m/s^2, cte's / 5 m/s, epsi's in rad/s); zero at
+                           an episode's first observation. The car's own response to what
+                           it was told (the MPC's grip estimate reads the same headings): a
+                           car sliding on a wet road shows as a heading error that grows
+                           while the steering asks it to shrink
 ==============  =========  ==================================================================
 
 One policy for many delays (``delay_feature``): K is then a fixed number of slots ``max_pending``
@@ -76,16 +82,22 @@ CURVATURE_SCALE = 10.0
 """Curvature multiplier, m (so a 10 m radius reads 1)."""
 DELAY_SCALE = 0.1
 """Delay divisor, s (so 100 ms reads 1)."""
+MOTION_SCALES = np.array([SPEED_SCALE / 10.0, CTE_SCALE / 5.0, 1.0])
+"""Factors from the per-second change of the (speed, cte, epsi) features to the motion features:
+acceleration / 10 m/s^2, cte rate / 5 m/s, epsi rate in rad/s (each of order one)."""
+MOTION_BASE = 3
+"""The motion features are the rates of the first this many features (speed, cte, epsi)."""
 
 
-def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False, edge_feature: bool = False) -> int:
+def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False, edge_feature: bool = False,
+                 motion_feature: bool = False) -> int:
     """Length of the feature vector for ``waypoint_count`` waypoints and ``slots`` pending commands."""
     return (5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots + int(bool(delay_feature))
-            + 2 * waypoint_count * int(bool(edge_feature)))
+            + 2 * waypoint_count * int(bool(edge_feature)) + MOTION_BASE * int(bool(motion_feature)))
 
 
 def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False,
-                  edge_feature: bool = False) -> list[str]:
+                  edge_feature: bool = False, motion_feature: bool = False) -> list[str]:
     """Names of the feature vector's entries, in order (for logs and docs)."""
     names = ["speed", "cte", "epsi"]
     names += [f"point{i}_{ax}" for i in range(waypoint_count) for ax in ("x", "y")]
@@ -96,6 +108,8 @@ def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False,
         names.append("delay")
     if edge_feature:
         names += [f"width{i}_{side}" for i in range(waypoint_count) for side in ("left", "right")]
+    if motion_feature:
+        names += ["speed_rate", "cte_rate", "epsi_rate"]
     return names
 
 
@@ -118,7 +132,9 @@ class CommandHistory:
 
     This mirrors the environment's delay line at control resolution: right after a step the
     line holds exactly the last ``slots`` commands (the oldest possibly only partly, when the
-    delay is not a multiple of the control period).
+    delay is not a multiple of the control period). It also keeps each agent's previous
+    (speed, cte, epsi) features, ``previous`` (batch, 3), NaN after reset: what the motion
+    features (:func:`policy_features` with ``previous``) are the change of.
     """
 
     def __init__(self, batch: int, slots: int) -> None:
@@ -127,13 +143,19 @@ class CommandHistory:
         self.batch = int(batch)
         self.slots = int(slots)
         self.commands = np.zeros((self.batch, self.slots, 2))
+        self.previous = np.full((self.batch, MOTION_BASE), np.nan)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        """Refill the history of the agents in ``mask`` (bool (batch,); all when None) with zeros."""
-        if mask is None:
-            self.commands[:] = 0.0
-        else:
-            self.commands[np.asarray(mask, dtype=bool)] = 0.0
+        """Refill the history of the agents in ``mask`` (bool (batch,); all when None) with zeros (and
+        forget their previous features)."""
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self.commands[rows] = 0.0
+        self.previous[rows] = np.nan
+
+    def remember(self, features: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Keep the (speed, cte, epsi) entries of ``features`` (rows, >= 3), the policy features just made for
+        the agents ``rows`` (index or bool mask; all when None), as their ``previous``."""
+        self.previous[slice(None) if rows is None else rows] = np.asarray(features)[:, :MOTION_BASE]
 
     def push(self, actions: np.ndarray) -> None:
         """Record the commands just sent, (batch, 2), clipped to [-1, 1] as the env applies them."""
@@ -148,7 +170,8 @@ class CommandHistory:
 
 
 def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.ndarray | float | None = None,
-                   control_dt: float = CONTROL_DT, edge_feature: bool = False) -> np.ndarray:
+                   control_dt: float = CONTROL_DT, edge_feature: bool = False,
+                   previous: np.ndarray | None = None) -> np.ndarray:
     """Flat car-frame features of a batch of observations, (n, feature_size) float32.
 
     ``obs`` is the environment's observation dictionary with a leading batch axis n (waypoints
@@ -156,8 +179,10 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
     agents' last K commands, oldest first (:class:`CommandHistory`). With ``delay`` (s, a scalar
     or (n,)) the layout is the delay-feature one: slots older than each car's delay zeroed
     (:func:`mask_pending`, ``control_dt`` s) and delay / ``DELAY_SCALE`` appended. ``edge_feature``
-    appends the observation's ``widths`` (n, M, 2) / ``CTE_SCALE`` (a clear error when it has none). See
-    the module docstring.
+    appends the observation's ``widths`` (n, M, 2) / ``CTE_SCALE`` (a clear error when it has none).
+    ``previous`` (n, 3), the (speed, cte, epsi) features of each car's previous observation
+    (``CommandHistory.previous``, NaN rows: none, the episode's first) appends the motion
+    features, their change per second times :data:`MOTION_SCALES` (zero where NaN). See the module docstring.
     """
     wp = np.asarray(obs["waypoints"], dtype=float)
     pose = np.asarray(obs["pose"], dtype=float)
@@ -197,13 +222,16 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
         ],
         axis=1,
     )
+    if previous is not None:
+        rates = (out[:, :MOTION_BASE] - np.asarray(previous, dtype=float).reshape(n, MOTION_BASE)) / control_dt
+        out = np.concatenate([out, np.nan_to_num(rates * MOTION_SCALES, nan=0.0)], axis=1)
     return out.astype(np.float32)
 
 
 def features_space(waypoint_count: int, slots: int, delay_feature: bool = False,
-                   edge_feature: bool = False) -> spaces.Box:
+                   edge_feature: bool = False, motion_feature: bool = False) -> spaces.Box:
     """The Box of the feature vector, float32 (the scaled features stay far inside +-100)."""
-    size = feature_size(waypoint_count, slots, delay_feature, edge_feature)
+    size = feature_size(waypoint_count, slots, delay_feature, edge_feature, motion_feature)
     return spaces.Box(-100.0, 100.0, shape=(size,), dtype=np.float32)
 
 
@@ -212,13 +240,14 @@ class DelayFeatureObservation(gym.Wrapper):
 
     ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env. ``delay_feature``
     selects the layout for one policy across delays (see the module docstring; ``slots`` is then
-    ``max_pending``, e.g. 6). ``edge_feature`` appends the track widths at the waypoints. ``reset_options``
+    ``max_pending``, e.g. 6). ``edge_feature`` appends the track widths at the waypoints, ``motion_feature``
+    the motion features (see the module docstring). ``reset_options``
     are used when ``reset`` gets none (e.g. ``{"randomize": True}`` for training).
     """
 
     def __init__(self, env: gym.Env, slots: int | None = None,
                  reset_options: dict[str, Any] | None = None, delay_feature: bool = False,
-                 edge_feature: bool = False) -> None:
+                 edge_feature: bool = False, motion_feature: bool = False) -> None:
         super().__init__(env)
         task = env.unwrapped.task
         self.task = task
@@ -235,8 +264,9 @@ class DelayFeatureObservation(gym.Wrapper):
         if self.delay_feature and not task.equal_delays:
             raise ValueError("delay_feature needs equal steering and throttle delays")
         self.edge_feature = bool(edge_feature)
+        self.motion_feature = bool(motion_feature)
         self.observation_space = features_space(self.waypoint_count, self.slots, self.delay_feature,
-                                                self.edge_feature)
+                                                self.edge_feature, self.motion_feature)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options if options is not None else self.reset_options)
@@ -251,4 +281,7 @@ class DelayFeatureObservation(gym.Wrapper):
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
         delay = self.task.delay if self.delay_feature else None
-        return policy_features(batch, self.history.commands, delay, self.task.control_dt, self.edge_feature)[0]
+        previous = self.history.previous if self.motion_feature else None
+        out = policy_features(batch, self.history.commands, delay, self.task.control_dt, self.edge_feature, previous)
+        self.history.remember(out)
+        return out[0]

@@ -406,3 +406,57 @@ def test_a_policy_with_edge_features_trains_reloads_and_reads_the_widths(tmp_pat
     no_widths = {k: v for k, v in obs.items() if k != "widths"}
     agent.reset()
     assert np.all(np.isfinite(agent.predict(no_widths)[0]))  # an unusable observation: the fallback, no crash
+
+
+@pytest.mark.parametrize("motion", [False, True])
+def test_batched_vec_env_with_motion_features_matches_the_wrapper(motion):
+    """The VecEnv and the single-env wrapper keep the same previous features, across an auto-reset too."""
+    start = {"s": 50.0, "n": 0.5, "heading": 0.02, "speed": 8.0}
+    venv = BatchedSB3VecEnv(1, ["circle"], seed=0, randomize_start=False, motion_feature=motion, max_time=3.0)
+    single = DelayFeatureObservation(TrackFollowEnv("circle", max_time=3.0), motion_feature=motion)
+    assert venv.observation_space.shape == single.observation_space.shape == (D + 3 * motion,)
+    venv.reset()
+    obs_b = venv.sim.reset(options={k: np.array([v]) for k, v in start.items()})
+    venv.history.reset()
+    f_b = venv.features(obs_b)
+    f_s, _ = single.reset(options=start)
+    np.testing.assert_allclose(f_b[0], f_s, atol=1e-6)
+    if motion:
+        np.testing.assert_array_equal(f_s[-3:], 0.0)  # no previous observation yet
+    moved = False
+    for _ in range(80):
+        a = pursuit(f_b)
+        f_b, _, d_b, _ = venv.step(a)
+        f_s, _, term, trunc, _ = single.step(a[0])
+        if term or trunc:
+            f_s, _ = single.reset(options=start)
+            venv.sim.reset(d_b, options={k: np.array([v]) for k, v in start.items()})
+            break
+        np.testing.assert_allclose(f_b[0], f_s, atol=1e-5)
+        moved |= motion and bool(np.abs(f_s[-3:]).max() > 0.05)
+    assert moved or not motion
+
+
+def test_a_policy_with_motion_features_trains_reloads_and_reads_the_motion(tmp_path):
+    from agents.ppo import PPOAgent, export_policy
+    from agents.train_ppo import main
+
+    run = tmp_path / "motion"
+    main(["--task", "smoke", "--out", str(run), "--timesteps", "256", "--set", "run.motion_features=true"])
+    agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=TrackFollowEnv("oval"))
+    assert agent.motion_feature and agent.obs_rms.mean.shape == (D + 3,)
+    obs, _ = TrackFollowEnv("oval").reset(seed=0)
+    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+    agent.reset()
+    first = agent.features(batch)
+    np.testing.assert_array_equal(agent.features(batch), first)  # the same observation again: the same zero rates
+    agent.reset()
+    agent.features(dict(batch, speed=batch["speed"] + 2.0))
+    after_faster = agent.features(batch)  # the same observation after a faster one: a speed rate
+    np.testing.assert_array_equal(after_faster[:, :-3], first[:, :-3])
+    assert after_faster[0, -3] < first[0, -3] - 1.0
+    assert not np.allclose(agent.policy.predict(after_faster, deterministic=True)[0],
+                           agent.policy.predict(first, deterministic=True)[0])  # it reaches the network
+    agent.reset()
+    np.testing.assert_array_equal(agent.features(batch), first)  # reset forgets the previous observation
+    assert np.all(np.isfinite(agent.predict(obs)[0]))

@@ -212,3 +212,35 @@ def test_edge_feature_appends_the_widths_over_the_cte_scale():
     del obs["widths"]
     with pytest.raises(ValueError, match="observe_widths"):
         policy_features(obs, pending, edge_feature=True)
+
+
+def test_motion_features_are_the_feature_rates_with_hand_computed_values():
+    """speed 10 -> 11 m/s in 0.05 s: 20 m/s^2, read 2.0; cte 0 -> 0.1 m: 2 m/s, read 0.4; epsi rate in rad/s."""
+    from mpc_gym.wrappers import MOTION_SCALES, SPEED_SCALE
+
+    obs = TrackFollowEnv("oval").reset(seed=0)[0]
+    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+    pending = np.zeros((1, 2, 2))
+    base = policy_features(batch, pending)
+    assert feature_size(M, 2, motion_feature=True) == base.shape[1] + 3
+    assert feature_names(M, 2, motion_feature=True)[-3:] == ["speed_rate", "cte_rate", "epsi_rate"]
+    previous = base[:, :3].astype(float) - np.array([[1.0 / SPEED_SCALE, 0.1 / CTE_SCALE, 0.02]])
+    moved = policy_features(batch, pending, previous=previous)
+    np.testing.assert_array_equal(moved[:, :-3], base)
+    np.testing.assert_allclose(moved[0, -3:], [2.0, 0.4, 0.4], rtol=1e-5)
+    assert MOTION_SCALES[0] * (1.0 / SPEED_SCALE) / 0.05 == pytest.approx(2.0)
+    fresh = policy_features(batch, pending, previous=np.full((1, 3), np.nan))
+    np.testing.assert_array_equal(fresh[0, -3:], 0.0)
+
+
+def test_command_history_remembers_and_forgets_previous_features():
+    from mpc_gym.wrappers import CommandHistory
+
+    h = CommandHistory(3, 2)
+    assert np.isnan(h.previous).all()
+    h.remember(np.arange(15.0).reshape(3, 5))
+    np.testing.assert_array_equal(h.previous, [[0, 1, 2], [5, 6, 7], [10, 11, 12]])
+    h.remember(np.full((1, 4), -1.0), np.array([False, True, False]))
+    np.testing.assert_array_equal(h.previous[1], -1.0)
+    h.reset(np.array([True, False, False]))
+    assert np.isnan(h.previous[0]).all() and not np.isnan(h.previous[1:]).any()

@@ -44,6 +44,8 @@ default:
                                 # on a schedule of env steps, linear from start to end (agents.ppo_schedules)
     edge_features: false        # true: the policy also reads the track's left and right widths at its 20 waypoints
                                 # (the observation's `widths`, the track map the mpcc agent has; mpc_gym.wrappers)
+    motion_features: false      # true: the policy also reads how its speed, cte and epsi changed since its previous
+                                # observation, per second (mpc_gym.wrappers): a car sliding on a wet road shows
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
