@@ -12,6 +12,8 @@ a shipped circuit's name     :func:`~mpc_gym.track.shipped.shipped_track`: ``"la
                              (the Udacity lake track) and the 20 TUM circuits
                              (``"Spielberg"``, ``"BrandsHatch"``, ...), package data
 ``"random:<seed>"``          :func:`procedural_track` (deterministic per integer seed)
+``"hairpin:<seed>"``         :func:`procedural_track` with ``hairpin=True``: a long
+                             straight into a tight hairpin (R 9-14 m) in every loop
 ``"racetrack-v0"``,          :func:`highway_env_track`: highway-env's racetracks,
 ``"racetrack-large-v0"``,    converted at run time from highway-env's own road network
 ``"racetrack-oval-v0"``
@@ -255,8 +257,19 @@ def builtin_track(name: str) -> Track:
 
 
 # Procedural tracks -----------------------------------------------------------------------------
-def procedural_track(seed: int) -> Track:
+HAIRPIN_RADIUS = (9.0, 14.0)
+"""Range of a hairpin track's hairpin radius, m (the shipped circuits' tightest corners: 9.6-14 m)."""
+HAIRPIN_APPROACH = (300.0, 900.0)
+"""Range of the straight before a hairpin track's hairpin, m."""
+
+
+def procedural_track(seed: int, hairpin: bool = False) -> Track:
     """A random closed track, deterministic per ``seed``: 0.8-2.5 km, 8-12 m wide, R >= 15 m.
+
+    ``hairpin=True`` (the ``"hairpin:<seed>"`` spec, its own family of seeds) turns the design's
+    sharpest left corner into a hairpin of radius :data:`HAIRPIN_RADIUS` after a straight of
+    :data:`HAIRPIN_APPROACH` (up to 3.5 km then): the braking from speed into a tight corner that
+    real circuits have and the plain designs rarely do.
 
     Drawn in the same straights-and-arcs language as the built-ins: 5-10 corners (mostly left,
     some right; radii log-uniform 15-150 m; angles scaled so the loop turns +360 degrees),
@@ -266,20 +279,26 @@ def procedural_track(seed: int) -> Track:
     excludes crossings) is redrawn from the same generator, so the track depends on ``seed``
     only. About 10 ms to build (median; rarely over 50 ms).
     """
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x6D7063]))
+    salt = 0x6D7068 if hairpin else 0x6D7063
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), salt]))
+    longest = 3500.0 if hairpin else 2500.0
     for _ in range(500):
         width = float(rng.uniform(8.0, 12.0))
         segments = _random_design(rng)
         if segments is None:
             continue
+        if hairpin:
+            segments = _with_hairpin(segments, rng)
+            if segments is None:
+                continue
         try:
             xy = segments_to_xy(segments, sample=2.0)
         except ValueError:
             continue
         length = float(np.sum(np.hypot(*np.diff(np.vstack([xy, xy[:1]]), axis=0).T)))
-        if not 800.0 <= length <= 2500.0 or not _loop_is_clear(xy, width + 6.0):
+        if not 800.0 <= length <= longest or not _loop_is_clear(xy, width + 6.0):
             continue
-        return Track(xy, 0.5 * width, 0.5 * width, name=f"random:{seed}")
+        return Track(xy, 0.5 * width, 0.5 * width, name=f"{'hairpin' if hairpin else 'random'}:{seed}")
     raise RuntimeError(f"no valid procedural track found for seed {seed}")  # not seen in practice
 
 
@@ -312,6 +331,27 @@ def _random_design(rng: np.random.Generator) -> list[Segment] | None:
     # Rotate so the lap starts on a straight: the start line should not sit in a corner.
     first = next(k for k, s in enumerate(segments) if s[0] == "S")
     return segments[first:] + segments[:first]
+
+
+def _with_hairpin(segments: list[Segment], rng: np.random.Generator) -> list[Segment] | None:
+    """``segments`` with its sharpest left corner (>= 120 degrees) made a hairpin after a long straight
+    (:data:`HAIRPIN_RADIUS`, :data:`HAIRPIN_APPROACH`); None when it has no such corner or the straight
+    before it is one the loop's closure solves."""
+    corners = [k for k, seg in enumerate(segments) if seg[0] == "L" and seg[2] >= 120.0]
+    if not corners:
+        return None
+    k = max(corners, key=lambda c: segments[c][2])
+    out = list(segments)
+    out[k] = ("L", float(rng.uniform(*HAIRPIN_RADIUS)), segments[k][2])
+    before = out[k - 1]
+    approach = ("S", float(rng.uniform(*HAIRPIN_APPROACH)))
+    if before[0] == "S":
+        if before[1] is None:  # a free straight: its length closes the loop
+            return None
+        out[k - 1] = approach
+    else:
+        out.insert(k, approach)
+    return out
 
 
 def _loop_is_clear(xy: np.ndarray, gap: float) -> bool:
@@ -454,7 +494,7 @@ def make_track(spec: Track | str | os.PathLike[str], *, close: bool = False) -> 
     if isinstance(spec, os.PathLike):
         return Track.from_csv(spec, close=bool(close))
     if isinstance(spec, str) and spec.lower() not in _NAMES and spec not in HIGHWAY_ENV_TRACKS \
-            and not spec.startswith("random:") and _is_csv_path(spec):
+            and not spec.startswith(("random:", "hairpin:")) and _is_csv_path(spec):
         return Track.from_csv(spec, close=bool(close))
     if close:
         raise ValueError(f"close=True applies to CSV files only, not to {spec!r}: built-in, shipped, "
@@ -469,17 +509,18 @@ def make_track(spec: Track | str | os.PathLike[str], *, close: bool = False) -> 
             return shipped_track(name)
         if spec in HIGHWAY_ENV_TRACKS:
             return highway_env_track(spec)
-        if spec.startswith("random:"):
-            tail = spec.split(":", 1)[1]
+        if spec.startswith(("random:", "hairpin:")):
+            family, tail = spec.split(":", 1)
             try:
                 seed = int(tail)
             except ValueError:
                 seed = -1
             if seed < 0:
-                raise ValueError(f"procedural track spec {spec!r} needs a non-negative integer seed, e.g. 'random:42'")
-            return procedural_track(seed)
+                raise ValueError(f"procedural track spec {spec!r} needs a non-negative integer seed, e.g. "
+                                 f"'{family}:42'")
+            return procedural_track(seed, hairpin=family == "hairpin")
     raise ValueError(
         f"unknown track {spec!r}; valid choices: a Track, a built-in name ({', '.join(BUILTIN_TRACKS)}), "
         f"a shipped circuit ({', '.join(SHIPPED_TRACKS)}), "
-        f"'random:<seed>', a highway-env racetrack ({', '.join(HIGHWAY_ENV_TRACKS)}), or a path to a CSV file"
+        f"'random:<seed>', 'hairpin:<seed>', a highway-env racetrack ({', '.join(HIGHWAY_ENV_TRACKS)}), or a path to a CSV file"
     )
