@@ -393,15 +393,37 @@ def test_procedural_tracks_are_valid(seed):
     np.testing.assert_allclose(track.position(0.0), track.position(track.length), atol=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(0, 12))
+def test_hairpin_tracks_brake_from_a_long_straight_into_a_tight_hairpin(seed):
+    """hairpin:<seed>: valid like the plain designs, its tightest corner within HAIRPIN_RADIUS (the joins
+    blend the arc, so its radius is never below the drawn one) and a straight of at least the shortest
+    approach somewhere on the lap; its own family of seeds."""
+    from mpc_gym.track_library import HAIRPIN_APPROACH, HAIRPIN_RADIUS
+
+    track = make_track(f"hairpin:{seed}")
+    assert track.name == f"hairpin:{seed}" and 800.0 <= track.length <= 3500.0
+    assert HAIRPIN_RADIUS[0] - 1e-6 <= track.min_radius() <= HAIRPIN_RADIUS[1] + 0.5
+    assert not track.is_self_intersecting() and track.clearance >= track.width_left(0.0)
+    s = np.arange(0.0, track.length, 1.0)
+    straight = np.abs(np.asarray(track.curvature(s))) < 1e-4
+    runs, run = [], 0
+    for flat in np.r_[straight, straight]:  # twice round: a straight across the start line counts whole
+        run = run + 1 if flat else 0
+        runs.append(run)
+    assert max(runs) >= HAIRPIN_APPROACH[0] - 30.0  # the transitions into the arcs take a few tens of m
+    np.testing.assert_array_equal(make_track(f"hairpin:{seed}").table_xy, track.table_xy)
+    assert track.length != pytest.approx(cached_random(seed).length)
+
+
 # make_track ----------------------------------------------------------------------------------
 def test_make_track_dispatch_and_errors():
     track = Track(circle_xy())
     assert make_track(track) is track
     assert make_track("circle").length == pytest.approx(2 * np.pi * 50.0, abs=1e-2)
-    for bad in ("nonexistent", "random:x", "random:-3", 42, "racetrack-v9"):
+    for bad in ("nonexistent", "random:x", "random:-3", "hairpin:y", 42, "racetrack-v9"):
         with pytest.raises(ValueError) as info:
             make_track(bad)
-        if not str(bad).startswith("random:"):
+        if not str(bad).startswith(("random:", "hairpin:")):
             message = str(info.value)
             assert "lakeside" in message and "random:<seed>" in message and "racetrack-oval-v0" in message
     with pytest.raises(ValueError, match="does not exist"):
