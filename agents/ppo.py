@@ -52,7 +52,7 @@ import numpy as np
 import yaml
 
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
-from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, policy_features
+from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots
 
 __all__ = ["PPOAgent", "ObservationStats", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "RACE_POLICY", "export_policy",
            "build_policy", "policy_spec", "FALLBACK_BRAKE", "FALLBACK_HOLD", "main"]
@@ -466,9 +466,7 @@ class PPOAgent:
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Normalised policy input for a batched observation dict, (batch, features) float32."""
         delays = self.delays if self.delay_feature else None
-        previous = self.history.previous if self.motion_feature else None
-        f = policy_features(obs, self.history.commands, delays, self.control_dt, self.edge_feature, previous)
-        self.history.remember(f)
+        f = self.history.features(obs, delays, self.control_dt, self.edge_feature, self.motion_feature)
         z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 

@@ -31,7 +31,7 @@ from .stall import StallWatch
 from .track import Track
 from .track_library import make_track
 from .vector import BatchedTrackSim
-from .wrappers import CommandHistory, DelayFeatureObservation, features_space, pending_slots, policy_features
+from .wrappers import CommandHistory, DelayFeatureObservation, features_space, pending_slots
 
 __all__ = ["BatchedSB3VecEnv", "make_single_vec_env"]
 
@@ -112,16 +112,10 @@ class BatchedSB3VecEnv(VecEnv):
     def features(self, obs: dict[str, np.ndarray], rows: np.ndarray | None = None) -> np.ndarray:
         """The policy features of a (batched) raw observation of the cars ``rows`` (all when None); they become
         those cars' previous features (the motion features' reference)."""
-        hist = self.history.commands if rows is None else self.history.commands[rows]
         delays = None
         if self.delay_feature:
             delays = self.sim.delays if rows is None else self.sim.delays[rows]
-        previous = None
-        if self.motion_feature:
-            previous = self.history.previous if rows is None else self.history.previous[rows]
-        out = policy_features(obs, hist, delays, self.sim.control_dt, self.edge_feature, previous)
-        self.history.remember(out, rows)
-        return out
+        return self.history.features(obs, delays, self.sim.control_dt, self.edge_feature, self.motion_feature, rows)
 
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:

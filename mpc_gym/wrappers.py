@@ -157,6 +157,21 @@ class CommandHistory:
         the agents ``rows`` (index or bool mask; all when None), as their ``previous``."""
         self.previous[slice(None) if rows is None else rows] = np.asarray(features)[:, :MOTION_BASE]
 
+    def features(self, obs: dict[str, np.ndarray], delay: np.ndarray | float | None = None,
+                 control_dt: float = CONTROL_DT, edge_feature: bool = False, motion_feature: bool = False,
+                 rows: np.ndarray | None = None) -> np.ndarray:
+        """:func:`policy_features` of the agents ``rows`` (index or bool mask; all when None) from their
+        pending commands and, with ``motion_feature``, their previous features, which these then become.
+        ``obs`` and ``delay`` are those agents' already."""
+        pending = self.commands if rows is None else self.commands[rows]
+        previous = None
+        if motion_feature:
+            previous = self.previous if rows is None else self.previous[rows]
+        out = policy_features(obs, pending, delay, control_dt, edge_feature, previous)
+        if motion_feature:
+            self.remember(out, rows)
+        return out
+
     def push(self, actions: np.ndarray) -> None:
         """Record the commands just sent, (batch, 2), clipped to [-1, 1] as the env applies them."""
         a = np.clip(np.asarray(actions, dtype=float).reshape(self.batch, 2), -1.0, 1.0)
@@ -281,7 +296,4 @@ class DelayFeatureObservation(gym.Wrapper):
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
         delay = self.task.delay if self.delay_feature else None
-        previous = self.history.previous if self.motion_feature else None
-        out = policy_features(batch, self.history.commands, delay, self.task.control_dt, self.edge_feature, previous)
-        self.history.remember(out)
-        return out[0]
+        return self.history.features(batch, delay, self.task.control_dt, self.edge_feature, self.motion_feature)[0]

@@ -244,3 +244,17 @@ def test_command_history_remembers_and_forgets_previous_features():
     np.testing.assert_array_equal(h.previous[1], -1.0)
     h.reset(np.array([True, False, False]))
     assert np.isnan(h.previous[0]).all() and not np.isnan(h.previous[1:]).any()
+
+
+def test_history_features_are_policy_features_and_remember_only_with_motion():
+    from mpc_gym.wrappers import CommandHistory
+
+    obs = TrackFollowEnv("oval").reset(seed=0)[0]
+    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+    h = CommandHistory(1, 2)
+    h.push(np.array([[0.3, -0.2]]))
+    np.testing.assert_array_equal(h.features(batch), policy_features(batch, h.commands))
+    assert np.isnan(h.previous).all()  # without motion features nothing is kept
+    first = h.features(batch, motion_feature=True)
+    np.testing.assert_array_equal(first[:, -3:], 0.0)
+    np.testing.assert_array_equal(h.previous, first[:, :3])
