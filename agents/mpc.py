@@ -80,6 +80,10 @@ MPH = 0.44704
 ELLIPSE_FLOOR = math.sqrt(1.0 - ELLIPSE_CAP)
 """The share of its lateral grip a tyre of the plant keeps however hard the car brakes or drives
 (:data:`mpc_gym.vehicle.ELLIPSE_CAP`)."""
+STEADY_GRIP: dict[str, Any] = {"grip_estimator": "steady", "grip_ellipse": False, "grip_map": False,
+                               "grip_explore": None}
+"""The grip handling the MPC first shipped with (the steady-state understeer estimate, no friction-circle
+throttle, no road map): the Udacity preset's, the contouring MPC's and the robustness ablation's ``adaptive``."""
 YAW_SPAN = 2
 """Control periods over which the friction-circle throttle measures the car's yaw rate from its
 headings (longer: less noise, later)."""
@@ -320,10 +324,7 @@ class MPCConfig:
             weights=MPCWeights(),
             steer_rate_speed=0.0,
             ref_v=35 * MPH,
-            grip_estimator="steady",  # no model-based estimate, friction circle or road map: as first shipped
-            grip_ellipse=False,
-            grip_map=False,
-            grip_explore=None,
+            **STEADY_GRIP,
         )
         return replace(base, **overrides)
 
@@ -564,7 +565,8 @@ class MPCAgent:
         self._clock += self.task.control_dt
         try:
             pose, speed, waypoints = read_observation(obs, self.config.min_waypoints)
-            self._headings.append(pose[2])
+            if self.config.grip_ellipse:  # the yaw rate its drive limit reads
+                self._headings.append(pose[2])
             self._learn(obs, pose, speed)
         except BadObservation as exc:
             self._statuses.append("bad_observation")

@@ -120,8 +120,9 @@ class MPCCConfig(MPCConfig):
     progress_boost: float = 1.0
     """Progress target above the speed cap, m/s (the push: the cap and the grip decide)."""
     grip_estimator: str = "steady"
-    """The tracking MPC's grip handling as it was before its road map: the contouring MPC keeps its
-    own margin (``grip_scale``) and was tuned without the friction-circle throttle or the map."""
+    """The tracking MPC's grip handling as it was before its road map (:data:`agents.mpc.STEADY_GRIP`, these
+    four fields): the contouring MPC keeps its own margin (``grip_scale``) and was tuned without the
+    friction-circle throttle or the map."""
     grip_ellipse: bool = False
     grip_map: bool = False
     grip_explore: float | None = None

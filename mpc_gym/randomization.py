@@ -215,14 +215,11 @@ class Randomization:
         if sc.realtime:
             raise ValueError(f"scenario {sc.name!r} adds each agent's measured compute time to its delay; the "
                              "batched simulation cannot: evaluate it on the single env (run_benchmark --scenarios)")
-        patch = sc.grip_patch
-        return cls(
-            mu=None if sc.mu is None else (sc.mu, sc.mu), mass_scale=(sc.mass_scale, sc.mass_scale),
-            patch_share=0.0 if patch is None else 1.0,
-            patch_start=(0.0, 1.0) if patch is None else (patch.start, patch.start),
-            patch_length=(0.1, 0.1) if patch is None else (patch.length, patch.length),
-            patch_mu=(0.5, 0.5) if patch is None else (patch.mu, patch.mu),
-            delay_offsets=(sc.delay_error,), noise=sc.noise, jitter=(sc.jitter,))
+        p = sc.grip_patch
+        patch = {} if p is None else dict(patch_share=1.0, patch_start=(p.start, p.start),
+                                          patch_length=(p.length, p.length), patch_mu=(p.mu, p.mu))
+        return cls(mu=None if sc.mu is None else (sc.mu, sc.mu), mass_scale=(sc.mass_scale, sc.mass_scale),
+                   delay_offsets=(sc.delay_error,), noise=sc.noise, jitter=(sc.jitter,), **patch)
 
     # What varies (derived once: a simulation asks at every reset) ----------------------------------
     @cached_property

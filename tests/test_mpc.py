@@ -388,3 +388,12 @@ def test_default_laps_lakeside_fast_and_close() -> None:
     assert r["lap_times"][0] > r["lap_times"][1] > r["lap_times"][2]  # faster as the road becomes known
     assert r["mean_abs_cte"] < 0.3
     assert r["best_lap_ratio"] < 1.10
+
+
+def test_the_udacity_preset_and_the_contouring_mpc_keep_the_steady_grip_handling():
+    from agents.mpc import STEADY_GRIP
+    from agents.mpcc import MPCCConfig
+
+    for config in (MPCConfig.udacity(), MPCCConfig()):
+        assert {name: getattr(config, name) for name in STEADY_GRIP} == STEADY_GRIP
+    assert MPCConfig().grip_map and MPCConfig().grip_estimator == "model"  # the default does not

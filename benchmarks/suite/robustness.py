@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
+from agents.mpc import STEADY_GRIP
+
 from .scores import _mean, run_finished
 from .spec import comma_names
 
@@ -255,15 +257,13 @@ def plot_robustness(folder: Path, runs: list[dict[str, Any]]) -> Path | None:
 
 
 # The ablation of the MPC's online estimates ----------------------------------------------------------------
-_STEADY = {"grip_estimator": "steady", "grip_ellipse": False, "grip_map": False, "grip_explore": None}
-
 ABLATION_VARIANTS: dict[str, dict[str, Any]] = {
     "grip_map": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True,
                  "grip_map": True, "grip_prior": 0.6, "grip_explore": 0.2},
     "grip_model": {"adapt_delay": True, "adapt_grip": True, "grip_estimator": "model", "grip_ellipse": True,
                    "grip_map": False},
-    "adaptive": {"adapt_delay": True, "adapt_grip": True, **_STEADY},
-    "fixed": {"adapt_delay": False, "adapt_grip": False, **_STEADY},
+    "adaptive": {"adapt_delay": True, "adapt_grip": True, **STEADY_GRIP},
+    "fixed": {"adapt_delay": False, "adapt_grip": False, **STEADY_GRIP},
 }
 """The default MPC (``grip_map``: the model-based grip estimate, the friction-circle throttle and a
 map of the road driven, road not yet driven planned at 0.6 of the nominal grip and road driven
