@@ -197,7 +197,7 @@ def build_policy(config: Mapping[str, Any]) -> Any:
 
     Observation space: :func:`mpc_gym.wrappers.features_space` of the ``wrapper`` section; action
     space ``Box(-1, 1, (2,), float32)``; class and network from the ``policy`` section
-    (:func:`policy_spec`), as the training builds them. ValueError when the section holds an argument SB3 does not take.
+    (:func:`policy_spec`; with ``ppo.use_sde`` the gSDE noise parameters), as the training builds them. ValueError when the section holds an argument SB3 does not take.
     """
     from gymnasium import spaces
 
@@ -205,6 +205,10 @@ def build_policy(config: Mapping[str, Any]) -> Any:
     obs_space = features_space(*_layout(wrap))
     act_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
     policy_class, kwargs = policy_spec(config.get("policy") or {})
+    if (config.get("ppo") or {}).get("use_sde"):
+        # gSDE's noise parameters are a (latent, action) matrix: the same shape as the training's, or
+        # the state dict does not fit (the deterministic action, the mean, does not use them)
+        kwargs["use_sde"] = True
     try:
         policy = policy_class(obs_space, act_space, lr_schedule=lambda _: 0.0, **kwargs)
     except TypeError as exc:

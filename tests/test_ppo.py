@@ -324,13 +324,17 @@ def test_scratch_smoke_training_saves_reloads_and_acts(tmp_path):
         obs, *_ = env.step(action)
 
 
-def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path):
+@pytest.mark.parametrize("sde", [False, True], ids=["gaussian", "gSDE"])
+def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path, sde):
+    """gSDE's noise parameters are a (hidden, action) matrix: the loader must rebuild that shape too."""
     from agents.ppo import PPOAgent, export_policy
     from agents.train_ppo import load_config, make_model, make_training_env, wrapper_config
 
-    cfg = load_config(task="scratch", sets=TINY_SCRATCH)
+    extra = ["ppo.use_sde=true", "ppo.sde_sample_freq=4", "policy.log_std_init=-2.5"] if sde else []
+    cfg = load_config(task="scratch", sets=[*TINY_SCRATCH, *extra])
     venv = make_training_env(cfg)
     model = make_model(cfg, venv)
+    assert model.use_sde is sde and model.policy.log_std.dim() == (2 if sde else 1)
     model.learn(512)
     cfg["wrapper"] = wrapper_config(cfg["run"])
     before = PPOAgent(model, venv.obs_rms, cfg, clip_obs=venv.clip_obs, epsilon=venv.epsilon)

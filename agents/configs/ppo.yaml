@@ -79,6 +79,10 @@ default:
     ent_coef: 0.0
     vf_coef: 0.5
     max_grad_norm: 0.5
+    use_sde: false              # gSDE: noise a linear function of the policy's last hidden layer, its matrix
+                                # redrawn every sde_sample_freq steps (-1: each rollout), so it is smooth in time;
+                                # the noise std is then about exp(log_std_init) x |hidden features| (64: ~4x)
+    sde_sample_freq: -1
   policy:
     net_arch: {pi: [128, 128], vf: [128, 128]}
     activation_fn: tanh         # tanh | relu | elu
