@@ -41,3 +41,20 @@ def test_a_cache_written_by_another_configuration_of_the_baseline_is_not_read(tm
     assert _cached_mpc(path, ["a", "b"], 0.1, 3, "mpc", config) is None  # a track it does not hold
     path.write_text(json.dumps({"agent": "mpc", "delay": 0.1, "laps": 3, "mpc": records}))  # written before configs
     assert _cached_mpc(path, ["a"], 0.1, 3, "mpc", config) is None
+
+
+def test_learning_curves_read_the_evaluation_cte_and_accept_older_runs(tmp_path):
+    """benchmarks/ppo_curves.py: the fourth panel is the evaluation's mean |cte|, where eval.csv has it."""
+    from benchmarks.ppo_curves import curve_series, plot_runs
+
+    new, old = tmp_path / "new", tmp_path / "old"
+    for run, header, rows in ((new, "timesteps,mean_progress,off_track,mean_cte", ["1000000,0.5,2,0.9", "2000000,1.0,0,0.4"]),
+                              (old, "timesteps,mean_progress,off_track", ["1000000,0.2,3"])):
+        run.mkdir()
+        (run / "eval.csv").write_text("\n".join([header, *rows]) + "\n")
+        (run / "progress.csv").write_text("time/total_timesteps,rollout/ep_rew_mean\n1000,-5.0\n2000000,3.0\n")
+    series = curve_series(new)
+    assert series["cte"] == ([1.0, 2.0], [0.9, 0.4]) and series["off_track"] == ([1.0, 2.0], [2.0, 0.0])
+    assert series["return"] == ([0.001, 2.0], [-5.0, 3.0])
+    assert curve_series(old)["cte"] == ([], []) and curve_series(old)["completion"] == ([1.0], [0.2])
+    assert plot_runs([new, old], ["new", "old"], tmp_path / "curves.png").stat().st_size > 0
