@@ -81,7 +81,7 @@ default:
     max_grad_norm: 0.5
     use_sde: false              # gSDE: noise a linear function of the policy's last hidden layer, its matrix
                                 # redrawn every sde_sample_freq steps (-1: each rollout), so it is smooth in time;
-                                # the noise std is then about exp(log_std_init) x |hidden features| (64: ~4x)
+                                # its std grows with the hidden width: with 64 tanh features, log_std_init -2.5 gives about 0.42
     sde_sample_freq: -1
   policy:
     net_arch: {pi: [128, 128], vf: [128, 128]}
