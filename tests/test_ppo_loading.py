@@ -237,7 +237,7 @@ def test_export_in_place_converts_a_legacy_folder(smoke_run: Path, tmp_path: Pat
     assert (folder / "summary.yaml").is_file()
 
 
-@pytest.mark.parametrize("name", ["ppo", "ppo_bc", "ppo_race", "ppo_robust"])
+@pytest.mark.parametrize("name", ["ppo", "ppo_bc", "ppo_race", "ppo_robust", "ppo_gsde"])
 def test_shipped_policies_are_data_only(name: str) -> None:
     from agents.ppo import POLICY_DIR, PPOAgent
 
