@@ -409,6 +409,11 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     from stable_baselines3.common.utils import set_random_seed
 
     run = cfg["run"]
+    if run.get("log_std_ceiling") is not None and cfg["ppo"].get("use_sde"):
+        # gSDE's log std is a (hidden, action) matrix: an element-wise cap would bound each hidden
+        # feature's weight in the noise, not the action noise the ceiling is written in
+        raise ValueError("run.log_std_ceiling caps the action noise's log std and cannot be used with ppo.use_sde "
+                         "(gSDE's noise is a matrix over the hidden features); drop one of them")
     torch.set_num_threads(int(run.get("torch_threads", 1)))
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
