@@ -358,7 +358,7 @@ def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path, sde):
 def test_a_log_std_ceiling_with_gsde_is_refused_before_anything_is_written(tmp_path):
     from agents.train_ppo import load_config, train
 
-    cfg = load_config(task="scratch", sets=[*TINY_SCRATCH, "ppo.use_sde=true",
+    cfg = load_config(task="scratch", sets=[*TINY_SCRATCH, "run.total_timesteps=512", "ppo.use_sde=true",
                                             "run.log_std_ceiling={start: -1.0, end: -2.0, from_steps: 0, to_steps: 512}"])
     with pytest.raises(ValueError, match="log_std_ceiling .* ppo.use_sde"):
         train(cfg, tmp_path / "run")
