@@ -22,6 +22,7 @@ import pytest
 import torch
 import yaml
 
+from agents.registry import shipped_policies
 from mpc_gym.env import TrackFollowEnv
 
 torch.set_num_threads(1)
@@ -237,7 +238,7 @@ def test_export_in_place_converts_a_legacy_folder(smoke_run: Path, tmp_path: Pat
     assert (folder / "summary.yaml").is_file()
 
 
-@pytest.mark.parametrize("name", ["ppo", "ppo_bc", "ppo_race", "ppo_robust", "ppo_gsde"])
+@pytest.mark.parametrize("name", shipped_policies())  # every folder shipped, as the registry finds them
 def test_shipped_policies_are_data_only(name: str) -> None:
     from agents.ppo import POLICY_DIR, PPOAgent
 
