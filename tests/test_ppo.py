@@ -286,10 +286,25 @@ def test_scratch_config_has_no_teacher_and_no_heldout_circuit():
     assert max(run["delay_choices"]) == 0.3 and run["max_pending"] == 6   # one policy for the 0-0.3 s sweep
 
 
+def test_the_shipped_policy_is_the_scratch_recipe_with_smooth_exploration():
+    # `python -m agents.train_ppo --task scratch --seed 0` is the command of the shipped policy's
+    # card: the task must resolve to the config that policy was trained with
+    import yaml
+
+    from agents.ppo import POLICY_DIR
+    from agents.train_ppo import load_config
+
+    shipped = yaml.safe_load((POLICY_DIR / "ppo" / "config.yaml").read_text())
+    recipe = load_config(task="scratch")
+    for section in ("run", "ppo", "policy"):
+        assert shipped[section] == recipe[section], section
+    assert recipe["ppo"]["use_sde"] is True and load_config(task="scratch_white")["ppo"]["use_sde"] is False
+
+
 def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     from agents.train_ppo import load_config
 
-    fast, base = load_config(task="scratch_fast"), load_config(task="scratch")
+    fast, base = load_config(task="scratch_fast"), load_config(task="scratch_white")
     assert fast["run"]["reward_weights"]["offset"] == 0.04 and fast["run"]["reward_weights"]["off_track"] == 200.0
     assert fast["run"]["reward_weights"]["progress"] == base["run"]["reward_weights"]["progress"]  # merged, not replaced
     assert fast["run"]["train_tracks"] == base["run"]["train_tracks"] and fast["ppo"] == base["ppo"]

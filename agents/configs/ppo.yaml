@@ -101,11 +101,12 @@ dynamic_delays:
     delay_choices: [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
     max_pending: 6
 
-# PPO from scratch: no cloning, no teacher, only the environment's reward (see the policy card
+# PPO from scratch with white action noise (the shipped recipe of sessions 5-11; `scratch` below adds
+# smooth exploration to it): no cloning, no teacher, only the environment's reward (see the policy card
 # agents/policies/ppo/README.md for what mattered). Training tracks: built-ins, the lake track, the
 # 12 training circuits of agents/tracksets.py and a rolling pool of procedural tracks; the 8 held-out
 # circuits never appear here (a test checks).
-scratch:
+scratch_white:
   run:
     total_timesteps: 60_000_000  # a cap: the wall-time budget ends the run first
     max_wall_s: 1740            # 29 min of learning: the 30-minute budget with the final evaluation
@@ -139,12 +140,23 @@ scratch:
     log_std_init: -1.0
     bounded_mean: true          # the throttle mean must not drift past full throttle (agents/ppo_policy.py)
 
+# The shipped `ppo` recipe: `scratch_white` with SB3's state-dependent exploration (gSDE). The action
+# noise is a linear function of the policy's last hidden layer, its matrix redrawn every rollout, so it
+# is smooth in time; the policy learns to track 2-3 times closer (session 11, agents/policies/ppo/README.md).
+scratch:
+  extends: scratch_white
+  run:
+    total_timesteps: 90_000_000  # a cap: the 29-minute budget ends the run first (83M steps on this machine)
+  ppo: {use_sde: true, sde_sample_freq: -1}
+  policy:
+    log_std_init: -2.5          # with 64 tanh features, an action noise std of about 0.42 at the start
+
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
 # the tracking term, and half the crash penalty. Seed 0: best lap 1.03x the MPC's on the built-ins
-# (scratch: 1.43x), but it laps 6 of 12 training circuits and 1 of 8 held-out ones (scratch: 12, 7).
+# (scratch_white: 1.43x), but it laps 6 of 12 training circuits and 1 of 8 held-out ones (scratch_white: 12, 7).
 scratch_fast:
-  extends: scratch
+  extends: scratch_white
   run:
     reward_weights: {tracking: 0.0, offset: 0.04, off_track: 200.0}
 
@@ -152,7 +164,7 @@ scratch_fast:
 # charges each step 1 per metre of the car body over the nearer edge (mpc_gym.rewards), and leaving the
 # track still ends the episode with the crash penalty. Same observation as `ppo` (no edge features).
 race:
-  extends: scratch
+  extends: scratch_white
   run:
     reward_weights: {tracking: 0.0, offset: 0.0, limits: 1.0, off_track: 200.0}
 

@@ -1,5 +1,5 @@
-wall_time_s: 1762.3
-timesteps: 17000448
-steps_per_s: 9646.9
-best_score: 1.3177319091202933
-best_timesteps: 6000640
+wall_time_s: 1744.5
+timesteps: 83133440
+steps_per_s: 47655.0
+best_score: 1.3038840796275046
+best_timesteps: 61000704

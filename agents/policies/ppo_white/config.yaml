@@ -1,5 +1,5 @@
 run:
-  total_timesteps: 90000000
+  total_timesteps: 60000000
   seed: 0
   n_envs: 1024
   vec_env: batched
@@ -39,35 +39,6 @@ run:
   procedural: 32
   refresh_every: 40
   stall_time: 5.0
-  recovery_starts: 0.0
-  profile_starts: false
-  randomization:
-    mu: null
-    mass_scale:
-    - 1.0
-    - 1.0
-    patch_share: 0.0
-    patch_length:
-    - 0.1
-    - 0.1
-    patch_mu:
-    - 0.5
-    - 0.5
-    delay_offsets:
-    - 0.0
-    noise:
-      position: 0.0
-      heading: 0.0
-      speed: 0.0
-      waypoints: 0.0
-    noise_scale:
-    - 1.0
-    - 1.0
-    jitter:
-    - 0.0
-  log_std_ceiling: null
-  edge_features: false
-  motion_features: false
   balance_tracks: true
   reward_weights:
     progress: 0.1
@@ -76,8 +47,6 @@ run:
     off_track: 400.0
     tracking: 0.08
     tracking_scale: 0.5
-    offset: 0.0
-    limits: 0.0
   normalize:
     norm_obs: true
     norm_reward: true
@@ -118,8 +87,6 @@ ppo:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  use_sde: true
-  sde_sample_freq: -1
 policy:
   net_arch:
     pi:
@@ -129,7 +96,7 @@ policy:
     - 64
     - 64
   activation_fn: tanh
-  log_std_init: -2.5
+  log_std_init: -1.0
   ortho_init: true
   bounded_mean: true
 task: scratch
@@ -139,5 +106,3 @@ wrapper:
   control_dt: 0.05
   slots: 6
   delay_feature: true
-  edge_feature: false
-  motion_feature: false
