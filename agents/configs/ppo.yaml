@@ -140,13 +140,17 @@ scratch_white:
     log_std_init: -1.0
     bounded_mean: true          # the throttle mean must not drift past full throttle (agents/ppo_policy.py)
 
-# The shipped `ppo` recipe: `scratch_white` with SB3's state-dependent exploration (gSDE). The action
-# noise is a linear function of the policy's last hidden layer, its matrix redrawn every rollout, so it
-# is smooth in time; the policy learns to track 2-3 times closer (session 11, agents/policies/ppo/README.md).
+# The shipped `ppo` recipe: `scratch_white` with SB3's state-dependent exploration (gSDE) and random
+# starts at the reference lap's speeds. The action noise is a linear function of the policy's last hidden
+# layer, its matrix redrawn every rollout, so it is smooth in time; the policy tracks 2-3 times closer
+# than with white noise (sessions 11-12, agents/policies/ppo/README.md).
 scratch:
   extends: scratch_white
   run:
-    total_timesteps: 90_000_000  # a cap: the 29-minute budget ends the run first (83M steps on this machine)
+    total_timesteps: 90_000_000  # a cap: the 29-minute budget ends the run first (77-86M steps on this machine)
+    profile_starts: true        # random starts at a share of the reference lap's speed there: the learner meets
+                                # every speed the car can hold and the braking it needs (session 12: held-out
+                                # + procedural 16.0 of 18 over three seeds, 14.7 without)
   ppo: {use_sde: true, sde_sample_freq: -1}
   policy:
     log_std_init: -2.5          # with 64 tanh features, an action noise std of about 0.42 at the start

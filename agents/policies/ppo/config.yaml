@@ -40,7 +40,7 @@ run:
   refresh_every: 40
   stall_time: 5.0
   recovery_starts: 0.0
-  profile_starts: false
+  profile_starts: true
   randomization:
     mu: null
     mass_scale:
