@@ -345,7 +345,8 @@ def test_reloaded_policy_gives_the_same_actions_as_before_saving(tmp_path, sde):
     from agents.ppo import PPOAgent, export_policy
     from agents.train_ppo import load_config, make_model, make_training_env, wrapper_config
 
-    extra = ["ppo.use_sde=true", "ppo.sde_sample_freq=4", "policy.log_std_init=-2.5"] if sde else []
+    # the scratch task explores with gSDE; the white-noise case switches it off
+    extra = ["ppo.use_sde=true", "ppo.sde_sample_freq=4", "policy.log_std_init=-2.5"] if sde else ["ppo.use_sde=false"]
     cfg = load_config(task="scratch", sets=[*TINY_SCRATCH, *extra])
     venv = make_training_env(cfg)
     model = make_model(cfg, venv)
