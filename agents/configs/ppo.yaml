@@ -81,7 +81,8 @@ default:
     max_grad_norm: 0.5
     use_sde: false              # gSDE: noise a linear function of the policy's last hidden layer, its matrix
                                 # redrawn every sde_sample_freq steps (-1: each rollout), so it is smooth in time;
-                                # its std grows with the hidden width: with 64 tanh features, log_std_init -2.5 gives about 0.42
+                                # its std grows with the hidden width: with 64 tanh features, log_std_init -2.5 gives about 0.4
+                                # (measured on a fresh 64x64 policy: 0.40 per action)
     sde_sample_freq: -1
   policy:
     net_arch: {pi: [128, 128], vf: [128, 128]}
@@ -147,13 +148,14 @@ scratch_white:
 scratch:
   extends: scratch_white
   run:
-    total_timesteps: 90_000_000  # a cap: the 29-minute budget ends the run first (77-86M steps on this machine)
+    total_timesteps: 90_000_000  # a cap: the 29-minute budget ends the run first (77-89M steps on this machine,
+                                 # session 12: a faster machine would reach the cap before the budget)
     profile_starts: true        # random starts at a share of the reference lap's speed there: the learner meets
                                 # every speed the car can hold and the braking it needs (session 12: held-out
                                 # + procedural 16.0 of 18 over three seeds, 14.7 without)
   ppo: {use_sde: true, sde_sample_freq: -1}
   policy:
-    log_std_init: -2.5          # with 64 tanh features, an action noise std of about 0.42 at the start
+    log_std_init: -2.5          # an action noise std of about 0.4 at the start (see use_sde in default)
 
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
