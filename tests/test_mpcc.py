@@ -109,17 +109,17 @@ def test_registry_builds_mpcc():
 @pytest.mark.slow
 @pytest.mark.parametrize("track", ["lakeside", "lake"])
 def test_three_clean_laps(track):
-    """3 laps without a moment over the track limits, within 10% of the centre-line reference.
+    """3 laps without a moment over the track limits, within 3% of the centre-line reference.
 
-    The issue's target is 0.95x that reference; the measured laps are 1.01-1.07x on these tracks
-    (the defaults trade speed for zero track-limit time, see agents/mpcc.py), so this guards the
-    clean laps and a regression of the lap time, not the target.
+    The issue's target is 0.95x that reference; the measured laps are 0.97-0.99x on these tracks
+    (session 13; 1.01-1.07x before; the defaults keep margins for zero track-limit time, see
+    agents/mpcc.py), so this guards the clean laps and a regression of the lap time, not the target.
     """
     env = _env(track, laps=3)
     record, _ = run_episode(MPCCAgent.for_env(env), env, seed=0)
     env.close()
     assert record["laps_completed"] == 3 and record["track_limit_time"] == 0.0
-    assert record["best_lap_time"] < 1.10 * reference_lap_time(env.unwrapped.track)
+    assert record["best_lap_time"] < 1.03 * reference_lap_time(env.unwrapped.track)
 
 
 def test_overlays_draw_the_racing_line_ahead():
