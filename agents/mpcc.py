@@ -53,19 +53,18 @@ class ContouringWeights:
     contour: float = 2000.0
     """Contouring error (across the racing line), per m^2: the pull to the line. At 20 the car
     drifted 1-2 m wide of the line on corner entry (the plant's yaw response lags the kinematic
-    model's) and over the edge on Spielberg and the oval. Raised with ``progress`` (session 13,
-    from 200 and 1): the pull to the line and the push along it both grew tenfold against the
-    other terms, so the plan rides closer to the speed cap and still holds the line (27 of 27
-    tracks clean, best lap 0.984 of the centre-line reference, median; it was 1.026, 26 of 27)."""
+    model's) and over the edge on Spielberg and the oval. It rises with ``progress`` (see there)."""
     lag: float = 200.0
     """Lag error (along the line), per m^2: keeps the progress at the car."""
     heading: float = 20.0
     """Heading error to the line, per rad^2 (damping)."""
     progress: float = 100.0
-    """Progress speed short of its target, per (m/s)^2: the progress reward. At 1 the plan sat
-    1-2 m/s under the speed cap (0.94-0.95 of it on lakeside and Spielberg, flying laps); at 100, 0.98,
-    and ``contour`` must rise with it or the car runs wide (progress 20 with contour 200: 2.5 s over
-    the edges on Spielberg)."""
+    """Progress speed short of its target, per (m/s)^2: the progress reward. Against ``speed_cap``'s
+    penalty it sets how close to the cap the plan drives: at 1 (with ``contour`` 200) it sat 1-2 m/s
+    under it (0.94-0.95 of the cap on lakeside and Spielberg, flying laps); at 100 (``contour`` 2000),
+    0.98, and 27 of 27 tracks stay clean (best lap 0.984 of the centre-line reference, median; it was
+    1.026, 26 of 27). ``contour`` must rise with it or the car runs wide (progress 20 with contour 200:
+    2.5 s over the edges on Spielberg)."""
     steer: float = 5.0
     """Steering angle, per rad^2."""
     steer_rate: float = 20_000.0
@@ -80,9 +79,8 @@ class ContouringWeights:
     """Slack over the friction ellipse, per (m/s^2)^2 (soft constraint)."""
     speed_cap: float = 2000.0
     """Slack over the speed cap, per (m/s)^2 (soft constraint), rounded over 0.5 m/s
-    (:func:`agents.mpcc_model._soft_excess`). Against ``progress`` 1 it kept the plan 1-2 m/s under
-    the cap (mean speed 0.95 of the cap on Spielberg); against ``progress`` 100 the cap is where the
-    plan's speed settles."""
+    (:func:`agents.mpcc_model._soft_excess`); how close to the cap the plan drives is its balance
+    with ``progress``."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
