@@ -309,6 +309,9 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     assert fast["run"]["reward_weights"]["progress"] == base["run"]["reward_weights"]["progress"]  # merged, not replaced
     assert fast["run"]["train_tracks"] == base["run"]["train_tracks"] and fast["ppo"] == base["ppo"]
     assert "extends" not in fast and fast["task"] == "scratch_fast"
+    pace, scratch = load_config(task="scratch_pace"), load_config(task="scratch")
+    assert pace["ppo"]["ent_coef"] == 0.02 and scratch["ppo"]["ent_coef"] == 0.0
+    assert pace["ppo"]["use_sde"] is True and pace["run"]["reward_weights"] == scratch["run"]["reward_weights"]
     race = load_config(task="race")["run"]["reward_weights"]
     assert race["limits"] == 1.0 and race["tracking"] == 0.0 and race["offset"] == 0.0   # the whole width free
     loop = tmp_path / "loop.yaml"

@@ -157,6 +157,16 @@ scratch:
   policy:
     log_std_init: -2.5          # an action noise std of about 0.4 at the start (see use_sde in default)
 
+# The exploration's pace-for-margin trade (sessions 13-14, the policy card): `scratch` with an entropy bonus
+# that keeps gSDE's noise from collapsing. Over three seeds: best lap 1.13-1.37x the MPC's by group (scratch:
+# 1.29-1.67x), generalisation 15.0 of 18 (scratch: 16.0); its best seed loses 11 of the 24 robustness runs
+# (the shipped seed 2). The bonus 0.01 lands between: the error closer, the pace the same.
+scratch_pace:
+  extends: scratch
+  run:
+    total_timesteps: 120_000_000   # the cap of the card's runs (the budget ends them first: 45-61M steps)
+  ppo: {ent_coef: 0.02}
+
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
 # the tracking term, and half the crash penalty. Seed 0: best lap 1.03x the MPC's on the built-ins
