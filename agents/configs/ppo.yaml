@@ -159,8 +159,8 @@ scratch:
 
 # The exploration's pace-for-margin trade (sessions 13-14, the policy card): `scratch` with an entropy bonus
 # that keeps gSDE's noise from collapsing. Over three seeds: best lap 1.13-1.37x the MPC's by group (scratch:
-# 1.29-1.67x), generalisation 15.0 of 18 (scratch: 16.0); its best seed loses 11 of the 24 robustness runs
-# (the shipped seed 2). The bonus 0.01 lands between: the error closer, the pace the same.
+# 1.29-1.67x), generalisation 15.0 of 18 (scratch: 16.0); the seed the card's rule ranks first loses 11 of
+# the 24 robustness runs (the shipped seed 2). The bonus 0.01 lands between: the error closer, the pace the same.
 scratch_pace:
   extends: scratch
   run:
