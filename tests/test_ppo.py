@@ -312,6 +312,9 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     pace, scratch = load_config(task="scratch_pace"), load_config(task="scratch")
     assert pace["ppo"]["ent_coef"] == 0.02 and scratch["ppo"]["ent_coef"] == 0.0
     assert pace["ppo"]["use_sde"] is True and pace["run"]["reward_weights"] == scratch["run"]["reward_weights"]
+    differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
+               if pace[section][key] != scratch[section][key]}
+    assert differs == {("ppo", "ent_coef"), ("run", "total_timesteps")}   # scratch plus the bonus, nothing else
     race = load_config(task="race")["run"]["reward_weights"]
     assert race["limits"] == 1.0 and race["tracking"] == 0.0 and race["offset"] == 0.0   # the whole width free
     loop = tmp_path / "loop.yaml"
