@@ -52,7 +52,8 @@ import numpy as np
 import yaml
 
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
-from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots
+from mpc_gym.vehicle import VehicleParams
+from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, steering_for_lateral_accel
 
 __all__ = ["PPOAgent", "ObservationStats", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "RACE_POLICY", "export_policy",
            "build_policy", "policy_spec", "FALLBACK_BRAKE", "FALLBACK_HOLD", "main"]
@@ -335,6 +336,10 @@ class PPOAgent:
         self.control_dt = float(wrap.get("control_dt", CONTROL_DT))
         self.plant: str | None = config.get("run", {}).get("plant")
         """The plant the policy was trained on ("dynamic" / "kinematic"; None when the config does not say)."""
+        accel = config.get("run", {}).get("steer_accel")
+        self.steer_accel: float | None = None if accel is None else float(accel)
+        """The policy's steering action is a lateral-acceleration share of this many m/s^2 (``run.steer_accel``,
+        :func:`mpc_gym.wrappers.steering_for_lateral_accel` on the default car); None: it is the steering command."""
         self.history = CommandHistory(batch, self.slots)
         self.delays = np.full(batch, float(config.get("run", {}).get("delay", DEFAULT_DELAY)))
         self.fallback_hold_steps = int(round(FALLBACK_HOLD / self.control_dt))
@@ -543,6 +548,11 @@ class PPOAgent:
                 z[~ok] = 0.0
             out, _ = self.policy.predict(z, deterministic=deterministic)
             action[:] = np.clip(np.asarray(out, dtype=np.float32).reshape(-1, 2), -1.0, 1.0)
+            if self.steer_accel is not None:  # the training VecEnv's map (BatchedSB3VecEnv.commands)
+                car = VehicleParams()
+                speed = np.nan_to_num(arrays["speed"].reshape(-1))
+                action[:, 0] = steering_for_lateral_accel(action[:, 0], speed, self.steer_accel, car.wheelbase,
+                                                          car.max_steer)
             self._blind[ok] = 0
         if not ok.all():
             action[~ok] = self._fallback(~ok)

@@ -164,7 +164,7 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             delay_choices=run.get("delay_choices"), resample_tracks=not run.get("balance_tracks", False),
             stall_time=run.get("stall_time"), recovery_starts=float(run.get("recovery_starts", 0.0)),
             profile_starts=bool(run.get("profile_starts", False)), randomization=randomization,
-            **wrapper_kwargs(run),
+            steer_accel=run.get("steer_accel"), **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
         if run.get("delay_choices") is not None:
@@ -179,6 +179,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             raise ValueError("run.randomization (domain randomisation) needs run.vec_env: batched")
         if run.get("edge_features", False):
             raise ValueError("run.edge_features (the track widths as features) needs run.vec_env: batched")
+        if run.get("steer_accel") is not None:
+            raise ValueError("run.steer_accel (the steering action as a lateral acceleration) needs run.vec_env: batched")
         if run.get("motion_features", False):
             raise ValueError("run.motion_features (how the car moved since its previous observation) needs "
                              "run.vec_env: batched")
@@ -414,6 +416,11 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
         # feature's weight in the noise, not the action noise the ceiling is written in
         raise ValueError("run.log_std_ceiling caps the action noise's log std and cannot be used with ppo.use_sde "
                          "(gSDE's noise is a matrix over the hidden features); drop one of them")
+    if run.get("steer_accel") is not None and (run.get("pretrain") or {}).get("enabled", False) and resume is None:
+        # the pursuit driver's labels are steering commands, not the lateral-acceleration shares the policy outputs
+        raise ValueError("run.steer_accel (the steering action as a lateral acceleration) cannot be used with "
+                         "run.pretrain (behaviour cloning of steering commands); set run.pretrain.enabled=false "
+                         "or drop run.steer_accel")
     torch.set_num_threads(int(run.get("torch_threads", 1)))
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

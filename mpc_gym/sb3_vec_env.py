@@ -11,6 +11,10 @@
   terminated with the off-track penalty (`mpc_gym.stall`), as if it had left the road: standing
   still must not be a refuge from the risk of a crash (its ``info["stalled"]`` is True);
 * the agents' own last commands (`CommandHistory`) are kept per car and cleared on reset;
+* optionally (``steer_accel``, m/s^2) the policy's steering action is a lateral-acceleration demand,
+  ``share * steer_accel``, turned into the steering command at each car's observed speed
+  (:func:`mpc_gym.wrappers.steering_for_lateral_accel`); the pending commands the policy sees are the
+  steering commands sent, as everywhere;
 * optionally a rolling pool of procedural tracks: every ``refresh_every`` steps one procedural
   track of the pool is replaced by a fresh seed and the cars on it are truncated and restarted.
 
@@ -31,7 +35,8 @@ from .stall import StallWatch
 from .track import Track
 from .track_library import make_track
 from .vector import BatchedTrackSim
-from .wrappers import CommandHistory, DelayFeatureObservation, features_space, pending_slots
+from .wrappers import (CommandHistory, DelayFeatureObservation, features_space, pending_slots,
+                       steering_for_lateral_accel)
 
 __all__ = ["BatchedSB3VecEnv", "make_single_vec_env"]
 
@@ -46,7 +51,8 @@ class BatchedSB3VecEnv(VecEnv):
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
     ``slots`` = max_pending. ``edge_feature``: the track widths at the waypoints as features too (the
     simulation then observes them). ``motion_feature``: the motion features too (how speed, cte and epsi changed
-    since each car's previous observation, `mpc_gym.wrappers`). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
+    since each car's previous observation, `mpc_gym.wrappers`). ``steer_accel``: the steering action's
+    lateral acceleration at full deflection, m/s^2 (None: the action is the steering command itself). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
     is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
     pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
     """
@@ -64,6 +70,7 @@ class BatchedSB3VecEnv(VecEnv):
         motion_feature: bool = False,
         seed: int = 0,
         stall_time: float | None = None,
+        steer_accel: float | None = None,
         **sim_kwargs: Any,
     ) -> None:
         self._next_track_seed = 100_000 + 1000 * int(seed)
@@ -96,6 +103,9 @@ class BatchedSB3VecEnv(VecEnv):
         if stall_time is not None:
             stall_time = finite_number(stall_time, "stall_time", "s", positive=True)
             self._stall = StallWatch.for_time(num_envs, stall_time, self.sim.control_dt)
+        self.steer_accel = None if steer_accel is None else finite_number(steer_accel, "steer_accel", "m/s^2",
+                                                                          positive=True)
+        self._speed = np.zeros(num_envs)  # each car's observed speed, m/s (the steering map's)
         self._actions: np.ndarray | None = None
         self._steps = 0
         self.render_mode = None
@@ -135,10 +145,22 @@ class BatchedSB3VecEnv(VecEnv):
         if self._stall is not None:
             self._stall.reset()
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._speed = np.asarray(obs["speed"], dtype=float).reshape(-1).copy()
         return self.features(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 2)
+        self._actions = self.commands(actions)
+
+    def commands(self, actions: np.ndarray) -> np.ndarray:
+        """The commands (num_envs, 2) sent for the policy's ``actions``: the same, or with ``steer_accel`` the
+        steering column turned from a lateral-acceleration share into a steering command at each car's
+        observed speed."""
+        commands = np.asarray(actions, dtype=float).reshape(self.num_envs, 2).copy()
+        if self.steer_accel is not None:
+            veh = self.sim.vehicle
+            commands[:, 0] = steering_for_lateral_accel(np.clip(commands[:, 0], -1.0, 1.0), self._speed,
+                                                        self.steer_accel, veh.wheelbase, veh.max_steer)
+        return commands
 
     def step_wait(self):
         actions = self._actions
@@ -158,6 +180,7 @@ class BatchedSB3VecEnv(VecEnv):
                 reward = reward - self.sim.reward_weights.off_track * stalled
                 terminated = terminated | stalled
         features = self.features(obs)
+        self._speed = np.asarray(obs["speed"], dtype=float).reshape(-1).copy()
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():
@@ -173,6 +196,7 @@ class BatchedSB3VecEnv(VecEnv):
                 self._stall.reset(done)
             fresh = self.features({k: v[done] for k, v in new_obs.items()}, done)
             features[done] = fresh
+            self._speed[done] = np.asarray(new_obs["speed"], dtype=float).reshape(-1)[done]
         return features, reward.astype(np.float32), done, infos
 
     def close(self) -> None:

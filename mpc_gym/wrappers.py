@@ -48,12 +48,14 @@ Stable-Baselines3 VecEnv in :mod:`mpc_gym.sb3_vec_env` calls it for all cars at 
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .checks import finite_number
 from .geometry import segment_turns, to_car_frame, turn_curvature, wrap_angle
 from .task import CONTROL_DT, pending_slots
 
@@ -69,6 +71,7 @@ __all__ = [
     "feature_names",
     "CommandHistory",
     "policy_features",
+    "steering_for_lateral_accel",
     "DelayFeatureObservation",
 ]
 
@@ -241,6 +244,28 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
         rates = (out[:, :MOTION_BASE] - np.asarray(previous, dtype=float).reshape(n, MOTION_BASE)) / control_dt
         out = np.concatenate([out, np.nan_to_num(rates * MOTION_SCALES, nan=0.0)], axis=1)
     return out.astype(np.float32)
+
+
+def steering_for_lateral_accel(share: np.ndarray | float, speed: np.ndarray | float, accel: float,
+                               wheelbase: float, max_steer: float) -> np.ndarray:
+    """The normalised steering command (in [-1, 1]) that asks for ``share * accel`` of lateral
+    acceleration (m/s^2, positive left) at ``speed`` (m/s): a policy's steering action read as a
+    lateral-acceleration demand instead of an angle.
+
+    On the kinematic bicycle a steady turn at speed v with lateral acceleration a has
+    ``tan(delta) = wheelbase * a / v^2``, so a fixed error in an angle command costs lateral
+    acceleration in proportion to v^2: the same action noise that is harmless at 5 m/s spins
+    the car at 40 m/s. Read as an acceleration, the action's resolution and its exploration
+    noise are the same at every speed. Below the speed
+    ``v_lock = sqrt(wheelbase * accel / tan(max_steer))`` the demand is taken at ``v_lock`` (the
+    map becomes ``tan(delta) = share * tan(max_steer)``), so ``|share| = 1`` is full lock at and
+    below it and no speed divides by zero. ``wheelbase`` m, ``max_steer`` rad, ``accel`` m/s^2 > 0.
+    """
+    accel = finite_number(accel, "steer_accel", "m/s^2", positive=True)
+    v_lock2 = wheelbase * accel / math.tan(max_steer)
+    v2 = np.maximum(np.square(np.asarray(speed, dtype=float)), v_lock2)
+    delta = np.arctan(wheelbase * accel * np.asarray(share, dtype=float) / v2)
+    return np.clip(delta / max_steer, -1.0, 1.0)
 
 
 def features_space(waypoint_count: int, slots: int, delay_feature: bool = False,

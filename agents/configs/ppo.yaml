@@ -46,6 +46,10 @@ default:
                                 # (the observation's `widths`, the track map the mpcc agent has; mpc_gym.wrappers)
     motion_features: false      # true: the policy also reads how its speed, cte and epsi changed since its previous
                                 # observation, per second (mpc_gym.wrappers): a car sliding on a wet road shows
+    steer_accel: null           # m/s^2: the steering action is a lateral-acceleration demand, this much at full
+                                # deflection, turned into the steering angle at the observed speed
+                                # (mpc_gym.wrappers.steering_for_lateral_accel; null: the action is the angle;
+                                # batched VecEnv only)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
@@ -166,6 +170,17 @@ scratch_pace:
   run:
     total_timesteps: 120_000_000   # the cap of the card's runs (the budget ends them first: 45-61M steps)
   ppo: {ent_coef: 0.02}
+
+# `scratch` with the steering action read as a lateral acceleration (session 15): an angle command's error
+# costs lateral acceleration in proportion to the speed squared, so gSDE's noise and the network's
+# resolution are fine at 5 m/s and coarse at 40 m/s; as an acceleration they are the same at every speed.
+# 15 m/s^2 at full deflection: 1.5 times the tyres' grip (room for the dynamic plant's understeer);
+# full lock at and below 9.3 m/s.
+scratch_accel:
+  extends: scratch
+  run:
+    total_timesteps: 120_000_000
+    steer_accel: 15.0
 
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
