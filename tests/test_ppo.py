@@ -315,6 +315,10 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
                if pace[section][key] != scratch[section][key]}
     assert differs == {("ppo", "ent_coef"), ("run", "total_timesteps")}   # scratch plus the bonus, nothing else
+    accel = load_config(task="scratch_accel")
+    differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
+               if accel[section][key] != scratch[section][key]}
+    assert differs == {("run", "steer_accel"), ("run", "total_timesteps")} and accel["run"]["steer_accel"] == 15.0
     race = load_config(task="race")["run"]["reward_weights"]
     assert race["limits"] == 1.0 and race["tracking"] == 0.0 and race["offset"] == 0.0   # the whole width free
     loop = tmp_path / "loop.yaml"
@@ -496,3 +500,61 @@ def test_a_policy_with_motion_features_trains_reloads_and_reads_the_motion(tmp_p
     agent.reset()
     np.testing.assert_array_equal(agent.features(batch), first)  # reset forgets the previous observation
     assert np.all(np.isfinite(agent.predict(obs)[0]))
+
+
+def test_batched_vec_env_turns_lateral_accel_shares_into_steering_at_the_observed_speed():
+    from mpc_gym.wrappers import steering_for_lateral_accel
+
+    venv = BatchedSB3VecEnv(4, ["oval"], seed=0, delay=0.0, steer_accel=15.0,
+                            profile_starts=True)   # random starts at speed: the map differs per car
+    venv.reset()
+    speed = venv.sim.state[3].copy()                                     # no sensor noise: observed = true
+    assert np.ptp(speed) > 1.0
+    share = np.array([[0.3, 0.0], [-0.5, 0.0], [1.0, 0.0], [0.05, 0.0]], np.float32)
+    expected = steering_for_lateral_accel(share[:, 0], speed, 15.0, 2.67, 0.436332)
+    np.testing.assert_allclose(venv.commands(share)[:, 0], expected)
+    venv.step_async(share)
+    obs, *_ = venv.step_wait()
+    steer_now = 3 + 2 * 20 + 18                                          # the "actuators" entry: acting now
+    np.testing.assert_allclose(obs[:, steer_now], expected, atol=1e-6)   # no delay: it acts at once
+    fast = speed > 20.0
+    assert fast.any() and np.all(np.abs(expected[fast]) < np.abs(share[fast, 0]))   # smaller angles at speed
+    delayed = BatchedSB3VecEnv(4, ["oval"], seed=0, delay=0.1, steer_accel=15.0, profile_starts=True)
+    delayed.reset()
+    sent = delayed.commands(share)
+    delayed.step_async(share)
+    delayed.step_wait()
+    np.testing.assert_allclose(delayed.history.last, sent)             # the pending commands: what was sent
+    plain = BatchedSB3VecEnv(4, ["oval"], seed=0, delay=0.0, profile_starts=True)
+    plain.reset()
+    np.testing.assert_allclose(plain.commands(share), share)             # without it: the action is the command
+
+
+def test_a_lateral_accel_policy_reloads_and_acts_through_the_same_map(tmp_path):
+    from agents.ppo import PPOAgent, export_policy
+    from agents.train_ppo import load_config, main, train
+    from mpc_gym.wrappers import steering_for_lateral_accel
+
+    run = tmp_path / "accel"
+    main(["--task", "scratch_accel", "--out", str(run), "--timesteps", "512",
+          *sum((["--set", s] for s in TINY_SCRATCH), [])])
+    env = TrackFollowEnv("oval", delay=0.1)
+    agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=env)
+    assert agent.steer_accel == 15.0
+    obs, _ = env.reset(seed=1, options={"randomize": True, "speed": 30.0})
+    agent.reset()
+    z = agent.features({k: np.asarray(v)[None] for k, v in obs.items()})   # before predict adds its command
+    action, _ = agent.predict(obs)
+    raw, _ = agent.policy.predict(z, deterministic=True)
+    share = np.clip(raw.reshape(-1), -1, 1)
+    assert action[0] == pytest.approx(float(steering_for_lateral_accel(share[0], obs["speed"][0], 15.0, 2.67,
+                                                                       0.436332)), abs=1e-6)
+    assert action[1] == pytest.approx(float(share[1]), abs=1e-6)
+    # cloning steering commands into a lateral-acceleration policy is refused before anything is written
+    cfg = load_config(task="smoke", sets=["run.steer_accel=15.0"])
+    with pytest.raises(ValueError, match="steer_accel .* run.pretrain"):
+        train(cfg, tmp_path / "cloned")
+    assert not (tmp_path / "cloned").exists()
+    with pytest.raises(ValueError, match="steer_accel .* needs run.vec_env: batched"):
+        from agents.train_ppo import make_training_env
+        make_training_env(load_config(task="smoke", sets=["run.steer_accel=15.0", "run.vec_env=dummy"]))

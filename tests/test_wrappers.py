@@ -16,6 +16,7 @@ from mpc_gym.wrappers import (
     feature_names,
     feature_size,
     pending_slots,
+    steering_for_lateral_accel,
 )
 
 M = 20
@@ -258,3 +259,30 @@ def test_history_features_are_policy_features_and_remember_only_with_motion():
     first = h.features(batch, motion_feature=True)
     np.testing.assert_array_equal(first[:, -3:], 0.0)
     np.testing.assert_array_equal(h.previous, first[:, :3])
+
+
+def test_steering_for_lateral_accel_is_the_kinematic_turn_with_full_lock_below_the_lock_speed():
+    from mpc_gym.vehicle import VehicleParams
+
+    car = VehicleParams()
+    L, lock, accel = car.wheelbase, car.max_steer, 15.0
+    share = np.array([-1.0, -0.3, 0.0, 0.2, 1.0])
+    # above the lock speed: tan(delta) = L a / v^2 with a = share * accel (at 30 m/s, share 0.2: 3 m/s^2)
+    cmd = steering_for_lateral_accel(share, 30.0, accel, L, lock)
+    np.testing.assert_allclose(np.tan(cmd * lock), L * share * accel / 30.0 ** 2, rtol=1e-12)
+    assert cmd[3] == pytest.approx(np.arctan(2.67 * 3.0 / 900.0) / 0.436332, rel=1e-6)
+    # the lock speed sqrt(L accel / tan(max_steer)) = 9.27 m/s: at and below it, share 1 is full lock
+    v_lock = np.sqrt(L * accel / np.tan(lock))
+    assert v_lock == pytest.approx(9.27, abs=0.01)
+    for v in (0.0, 3.0, v_lock, -2.0):
+        np.testing.assert_allclose(steering_for_lateral_accel(share, v, accel, L, lock),
+                                   np.arctan(share * np.tan(lock)) / lock, atol=1e-12)
+    # odd, monotone in the share, smaller with speed, never outside [-1, 1]
+    grid = np.linspace(-1, 1, 41)
+    for v in (5.0, 15.0, 40.0):
+        out = steering_for_lateral_accel(grid, v, accel, L, lock)
+        assert np.all(np.diff(out) > 0) and np.all(np.abs(out) <= 1) and np.allclose(out, -out[::-1])
+    assert np.all(np.abs(steering_for_lateral_accel(grid, 40.0, accel, L, lock))
+                  < np.abs(steering_for_lateral_accel(grid, 15.0, accel, L, lock)) + 1e-15)
+    with pytest.raises(ValueError, match="steer_accel must be a positive number"):
+        steering_for_lateral_accel(0.5, 10.0, 0.0, L, lock)

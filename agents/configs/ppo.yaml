@@ -175,7 +175,7 @@ scratch_pace:
 # costs lateral acceleration in proportion to the speed squared, so gSDE's noise and the network's
 # resolution are fine at 5 m/s and coarse at 40 m/s; as an acceleration they are the same at every speed.
 # 15 m/s^2 at full deflection: 1.5 times the tyres' grip (room for the dynamic plant's understeer);
-# full lock at and below 9.3 m/s.
+# full lock at and below 9.27 m/s.
 scratch_accel:
   extends: scratch
   run:
