@@ -41,6 +41,12 @@ pending ones and the older slots read zero (already applied: the "actuators" ent
 acting now), and the delay itself is a feature, so the state stays Markov for every delay up to
 ``max_pending`` control periods.
 
+Actions stay the environment's (normalised steering and throttle); a policy may instead read its
+steering action as a lateral-acceleration demand (:func:`steering_for_lateral_accel`, the
+``steer_accel`` option of :class:`mpc_gym.sb3_vec_env.BatchedSB3VecEnv` and of
+``agents.ppo.PPOAgent``): the commands sent, and so the pending ones above, are steering commands
+either way.
+
 One definition serves both worlds: :func:`policy_features` takes a batch (leading axis), the
 single-env :class:`DelayFeatureObservation` wrapper calls it with a batch of one, and the
 Stable-Baselines3 VecEnv in :mod:`mpc_gym.sb3_vec_env` calls it for all cars at once.
