@@ -318,7 +318,8 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     accel = load_config(task="scratch_accel")
     differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
                if accel[section][key] != scratch[section][key]}
-    assert differs == {("run", "steer_accel"), ("run", "total_timesteps")} and accel["run"]["steer_accel"] == 15.0
+    assert differs == {("run", "steer_accel"), ("run", "total_timesteps"), ("ppo", "ent_coef")}
+    assert accel["run"]["steer_accel"] == 15.0 and accel["ppo"]["ent_coef"] == 0.01
     race = load_config(task="race")["run"]["reward_weights"]
     assert race["limits"] == 1.0 and race["tracking"] == 0.0 and race["offset"] == 0.0   # the whole width free
     loop = tmp_path / "loop.yaml"

@@ -175,12 +175,14 @@ scratch_pace:
 # costs lateral acceleration in proportion to the speed squared, so gSDE's noise and the network's
 # resolution are fine at 5 m/s and coarse at 40 m/s; as an acceleration they are the same at every speed.
 # 15 m/s^2 at full deflection: 1.5 times the tyres' grip (room for the dynamic plant's understeer);
-# full lock at and below 9.27 m/s.
+# full lock at and below 9.27 m/s. With the entropy bonus of `scratch_pace`'s family at 0.01: without it
+# the noise collapses as in `scratch` (seed 0 then lapped 16 of 19 training tracks at best, 8.0M steps).
 scratch_accel:
   extends: scratch
   run:
     total_timesteps: 120_000_000
     steer_accel: 15.0
+  ppo: {ent_coef: 0.01}
 
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
