@@ -286,19 +286,26 @@ def test_scratch_config_has_no_teacher_and_no_heldout_circuit():
     assert max(run["delay_choices"]) == 0.3 and run["max_pending"] == 6   # one policy for the 0-0.3 s sweep
 
 
-def test_the_shipped_policy_is_the_scratch_recipe_with_smooth_exploration():
-    # `python -m agents.train_ppo --task scratch --seed 0` is the command of the shipped policy's
-    # card: the task must resolve to the config that policy was trained with
+def test_the_shipped_policies_are_the_scratch_recipes():
+    # `python -m agents.train_ppo --task scratch --seed S` is the command of the shipped policy's card
+    # (`scratch_gsde` of `ppo_gsde`'s): the task must resolve to the config that policy was trained with,
+    # the seed aside (the card's rule chose it)
     import yaml
 
     from agents.ppo import POLICY_DIR
     from agents.train_ppo import load_config
 
-    shipped = yaml.safe_load((POLICY_DIR / "ppo" / "config.yaml").read_text())
+    for folder, task in (("ppo", "scratch"), ("ppo_gsde", "scratch_gsde")):
+        shipped = yaml.safe_load((POLICY_DIR / folder / "config.yaml").read_text())
+        recipe = load_config(task=task)
+        for section in ("run", "ppo", "policy"):
+            # a key added since (run.steer_accel) reads as its default, None, where an older config lacks it
+            mine = {k: shipped[section].get(k) for k in recipe[section] if k != "seed"}
+            assert set(shipped[section]) <= set(recipe[section])
+            assert mine == {k: v for k, v in recipe[section].items() if k != "seed"}, (folder, section)
     recipe = load_config(task="scratch")
-    for section in ("run", "ppo", "policy"):
-        assert shipped[section] == recipe[section], section
-    assert recipe["ppo"]["use_sde"] is True and load_config(task="scratch_white")["ppo"]["use_sde"] is False
+    assert recipe["ppo"]["use_sde"] is True and recipe["run"]["steer_accel"] == 15.0
+    assert load_config(task="scratch_white")["ppo"]["use_sde"] is False
 
 
 def test_a_task_extends_another_and_loops_are_refused(tmp_path):
@@ -309,13 +316,13 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     assert fast["run"]["reward_weights"]["progress"] == base["run"]["reward_weights"]["progress"]  # merged, not replaced
     assert fast["run"]["train_tracks"] == base["run"]["train_tracks"] and fast["ppo"] == base["ppo"]
     assert "extends" not in fast and fast["task"] == "scratch_fast"
-    pace, scratch = load_config(task="scratch_pace"), load_config(task="scratch")
+    pace, scratch = load_config(task="scratch_pace"), load_config(task="scratch_gsde")
     assert pace["ppo"]["ent_coef"] == 0.02 and scratch["ppo"]["ent_coef"] == 0.0
     assert pace["ppo"]["use_sde"] is True and pace["run"]["reward_weights"] == scratch["run"]["reward_weights"]
     differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
                if pace[section][key] != scratch[section][key]}
     assert differs == {("ppo", "ent_coef"), ("run", "total_timesteps")}   # scratch plus the bonus, nothing else
-    accel = load_config(task="scratch_accel")
+    accel = load_config(task="scratch")   # the shipped recipe: scratch_gsde with the steering map and a bonus
     differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
                if accel[section][key] != scratch[section][key]}
     assert differs == {("run", "steer_accel"), ("run", "total_timesteps"), ("ppo", "ent_coef")}
@@ -537,7 +544,7 @@ def test_a_lateral_accel_policy_reloads_and_acts_through_the_same_map(tmp_path):
     from mpc_gym.wrappers import steering_for_lateral_accel
 
     run = tmp_path / "accel"
-    main(["--task", "scratch_accel", "--out", str(run), "--timesteps", "512",
+    main(["--task", "scratch", "--out", str(run), "--timesteps", "512",
           *sum((["--set", s] for s in TINY_SCRATCH), [])])
     env = TrackFollowEnv("oval", delay=0.1)
     agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=env)

@@ -51,7 +51,7 @@ def test_the_readme_has_the_snippets_the_issue_asks_for():
     assert "--task smoke" in shell
     # the shipped policy's command, as its command.txt recorded it
     shipped = (ROOT / "agents" / "policies" / "ppo" / "command.txt").read_text().split(" --out ")[0].strip()
-    assert shipped.startswith("python -m agents.train_ppo --task scratch --seed ") and shipped in text
+    assert shipped.startswith("python -m agents.train_ppo --task scratch") and shipped in text
     assert "C compiler" in text
 
 

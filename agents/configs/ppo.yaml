@@ -145,11 +145,12 @@ scratch_white:
     log_std_init: -1.0
     bounded_mean: true          # the throttle mean must not drift past full throttle (agents/ppo_policy.py)
 
-# The shipped `ppo` recipe: `scratch_white` with SB3's state-dependent exploration (gSDE) and random
+# The shipped `ppo` recipe of sessions 12-14 (`agents/policies/ppo_gsde`): `scratch_white` with SB3's
+# state-dependent exploration (gSDE) and random
 # starts at the reference lap's speeds. The action noise is a linear function of the policy's last hidden
 # layer, its matrix redrawn every rollout, so it is smooth in time; the policy tracks 2-3 times closer
 # than with white noise (sessions 11-12, agents/policies/ppo/README.md).
-scratch:
+scratch_gsde:
   extends: scratch_white
   run:
     total_timesteps: 90_000_000  # a cap: the 29-minute budget ends the run first (77-89M steps on this machine,
@@ -161,26 +162,28 @@ scratch:
   policy:
     log_std_init: -2.5          # an action noise std of about 0.4 at the start (see use_sde in default)
 
-# The exploration's pace-for-margin trade (sessions 13-14, the policy card): `scratch` with an entropy bonus
-# that keeps gSDE's noise from collapsing. Over three seeds: best lap 1.13-1.37x the MPC's by group (scratch:
-# 1.29-1.67x), generalisation 15.0 of 18 (scratch: 16.0); the seed the card's rule ranks first loses 11 of
-# the 24 robustness runs (the shipped seed 2). The bonus 0.01 lands between: the error closer, the pace the same.
+# The exploration's pace-for-margin trade (sessions 13-14, the policy card): `scratch_gsde` with an entropy bonus
+# that keeps gSDE's noise from collapsing. Over three seeds: best lap 1.13-1.37x the MPC's by group (scratch_gsde:
+# 1.29-1.67x), generalisation 15.0 of 18 (scratch_gsde: 16.0); the seed the card's rule ranks first loses 11 of
+# the 24 robustness runs (scratch_gsde's shipped seed 2). The bonus 0.01 lands between: the error closer, the pace the same.
 scratch_pace:
-  extends: scratch
+  extends: scratch_gsde
   run:
     total_timesteps: 120_000_000   # the cap of the card's runs (the budget ends them first: 45-61M steps)
   ppo: {ent_coef: 0.02}
 
-# `scratch` with the steering action read as a lateral acceleration (session 15): an angle command's error
-# costs lateral acceleration in proportion to the speed squared, so gSDE's noise and the network's
-# resolution are fine at 5 m/s and coarse at 40 m/s; as an acceleration they are the same at every speed.
-# 15 m/s^2 at full deflection: 1.5 times the tyres' grip (room for the dynamic plant's understeer);
-# full lock at and below 9.27 m/s. With the entropy bonus of `scratch_pace`'s family at 0.01: without it
-# the noise collapses as in `scratch` (seed 0 then lapped 16 of 19 training tracks at best, 8.0M steps).
-scratch_accel:
-  extends: scratch
+# The shipped `ppo` recipe (session 15): `scratch_gsde` with the steering action read as a lateral
+# acceleration. An angle command's error costs lateral acceleration in proportion to the speed squared,
+# so gSDE's noise and the network's resolution are fine at 5 m/s and coarse at 40 m/s; as an acceleration
+# they are the same at every speed. 15 m/s^2 at full deflection: 1.5 times the tyres' grip (room for the
+# dynamic plant's understeer); full lock at and below 9.27 m/s. With the entropy bonus 0.01 (without it
+# the noise collapsed as in `scratch_gsde`: seed 0 lapped 16 of 19 training tracks at best, at 8.0M steps).
+# Over three seeds: best lap 1.12-1.22x the MPC's by group (scratch_gsde: 1.37-1.50x), generalisation
+# 17.0 of 18 (16.0); the policy card has the figures.
+scratch:
+  extends: scratch_gsde
   run:
-    total_timesteps: 120_000_000
+    total_timesteps: 120_000_000   # a cap: the 29-minute budget ends the run first (35-73M steps, session 15)
     steer_accel: 15.0
   ppo: {ent_coef: 0.01}
 

@@ -1,6 +1,6 @@
 run:
-  total_timesteps: 90000000
-  seed: 0
+  total_timesteps: 120000000
+  seed: 2
   n_envs: 1024
   vec_env: batched
   plant: dynamic
@@ -68,6 +68,7 @@ run:
   log_std_ceiling: null
   edge_features: false
   motion_features: false
+  steer_accel: 15.0
   balance_tracks: true
   reward_weights:
     progress: 0.1
@@ -115,7 +116,7 @@ ppo:
   gamma: 0.998
   gae_lambda: 0.95
   clip_range: 0.2
-  ent_coef: 0.0
+  ent_coef: 0.01
   vf_coef: 0.5
   max_grad_norm: 0.5
   use_sde: true
@@ -132,7 +133,7 @@ policy:
   log_std_init: -2.5
   ortho_init: true
   bounded_mean: true
-task: scratch
+task: scratch_accel
 wrapper:
   waypoint_count: 20
   waypoint_spacing: 5.0

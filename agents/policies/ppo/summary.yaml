@@ -1,5 +1,5 @@
-wall_time_s: 1743.9
-timesteps: 79104000
-steps_per_s: 45359.1
-best_score: 1.3236822203847274
-best_timesteps: 42000384
+wall_time_s: 1744.8
+timesteps: 37176320
+steps_per_s: 21307.2
+best_score: 1.406124263745496
+best_timesteps: 37176320
