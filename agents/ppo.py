@@ -51,6 +51,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from mpc_gym.checks import finite_number
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
 from mpc_gym.vehicle import VehicleParams
 from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, steering_for_lateral_accel
@@ -337,9 +338,12 @@ class PPOAgent:
         self.plant: str | None = config.get("run", {}).get("plant")
         """The plant the policy was trained on ("dynamic" / "kinematic"; None when the config does not say)."""
         accel = config.get("run", {}).get("steer_accel")
-        self.steer_accel: float | None = None if accel is None else float(accel)
+        self.steer_accel: float | None = (None if accel is None
+                                          else finite_number(accel, "config run.steer_accel", "m/s^2", positive=True))
         """The policy's steering action is a lateral-acceleration share of this many m/s^2 (``run.steer_accel``,
-        :func:`mpc_gym.wrappers.steering_for_lateral_accel` on the default car); None: it is the steering command."""
+        :func:`mpc_gym.wrappers.steering_for_lateral_accel` on the default car, as the training VecEnv's nominal
+        car: run configs have no vehicle key); None: it is the steering command."""
+        self._car = VehicleParams()
         self.history = CommandHistory(batch, self.slots)
         self.delays = np.full(batch, float(config.get("run", {}).get("delay", DEFAULT_DELAY)))
         self.fallback_hold_steps = int(round(FALLBACK_HOLD / self.control_dt))
@@ -548,11 +552,10 @@ class PPOAgent:
                 z[~ok] = 0.0
             out, _ = self.policy.predict(z, deterministic=deterministic)
             action[:] = np.clip(np.asarray(out, dtype=np.float32).reshape(-1, 2), -1.0, 1.0)
-            if self.steer_accel is not None:  # the training VecEnv's map (BatchedSB3VecEnv.commands)
-                car = VehicleParams()
-                speed = np.nan_to_num(arrays["speed"].reshape(-1))
-                action[:, 0] = steering_for_lateral_accel(action[:, 0], speed, self.steer_accel, car.wheelbase,
-                                                          car.max_steer)
+            if self.steer_accel is not None:  # the training VecEnv's map (BatchedSB3VecEnv.commands); every
+                # row's speed is finite here (unusable rows carry a usable row's data, and get the fallback below)
+                action[:, 0] = steering_for_lateral_accel(action[:, 0], arrays["speed"].reshape(-1), self.steer_accel,
+                                                          self._car.wheelbase, self._car.max_steer)
             self._blind[ok] = 0
         if not ok.all():
             action[~ok] = self._fallback(~ok)

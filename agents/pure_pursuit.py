@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mpc_gym.task import TaskSpec
-from mpc_gym.vehicle import VehicleParams
+from mpc_gym.vehicle import VehicleParams, kinematic_steering
 from mpc_gym.wrappers import CommandHistory
 
 from .geometry import (along_heading, braking_speed_profile, polyline_curvature, rear_axle_offset, to_car_frame,
@@ -118,7 +118,7 @@ def _steer(pts: np.ndarray, v: np.ndarray, cfg: PurePursuitConfig, veh: VehicleP
     ld_actual = np.maximum(np.hypot(target[:, 0], target[:, 1]), 1e-3)
     alpha = np.arctan2(target[:, 1], target[:, 0])
     kappa = 2.0 * np.sin(alpha) / ld_actual
-    delta = np.arctan(veh.wheelbase * kappa)
+    delta = kinematic_steering(kappa, veh.wheelbase)
     if cfg.slip_compensation:
         # Steady state at lateral acceleration a_y = v^2 kappa: the rear axle drifts outwards by
         # its slip angle m lf a_y / (L C_r), and the front needs the understeer angle K a_y.
@@ -127,7 +127,7 @@ def _steer(pts: np.ndarray, v: np.ndarray, cfg: PurePursuitConfig, veh: VehicleP
         kappa = 2.0 * np.sin(alpha + beta_r) / ld_actual
         understeer = veh.mass / veh.wheelbase * (veh.lr / veh.cornering_stiffness_front
                                                  - veh.lf / veh.cornering_stiffness_rear)
-        delta = np.arctan(veh.wheelbase * kappa) + understeer * v * v * kappa
+        delta = kinematic_steering(kappa, veh.wheelbase) + understeer * v * v * kappa
     return np.clip(delta, -veh.max_steer, veh.max_steer), target
 
 

@@ -45,6 +45,7 @@ __all__ = [
     "ELLIPSE_CAP",
     "longitudinal_accel",
     "kinematic_rhs",
+    "kinematic_steering",
     "dynamic_rhs",
     "rk2_step",
     "kinematic_step",
@@ -220,6 +221,13 @@ def kinematic_rhs(state: Sequence[Any], delta: Any, throttle: Any, p: VehiclePar
         v * ops.tan(delta) / p.wheelbase,
         longitudinal_accel(v, throttle, p, ops),
     )
+
+
+def kinematic_steering(curvature: Any, wheelbase: float) -> Any:
+    """Steering angle, rad, of the kinematic bicycle's steady turn of ``curvature`` (1/m, of the rear
+    axle's path, positive left): ``atan(wheelbase * curvature)``, the inverse of `kinematic_rhs`'s yaw
+    rate ``v tan(delta) / L`` (floats or NumPy arrays)."""
+    return np.arctan(wheelbase * np.asarray(curvature, dtype=float))
 
 
 def _magic_formula(alpha: Any, stiffness: float, peak: Any, p: VehicleParams, ops: Any) -> Any:

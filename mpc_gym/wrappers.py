@@ -64,6 +64,7 @@ from gymnasium import spaces
 from .checks import finite_number
 from .geometry import segment_turns, to_car_frame, turn_curvature, wrap_angle
 from .task import CONTROL_DT, pending_slots
+from .vehicle import kinematic_steering
 
 __all__ = [
     "SPEED_SCALE",
@@ -270,7 +271,7 @@ def steering_for_lateral_accel(share: np.ndarray | float, speed: np.ndarray | fl
     accel = finite_number(accel, "steer_accel", "m/s^2", positive=True)
     v_lock2 = wheelbase * accel / math.tan(max_steer)
     v2 = np.maximum(np.square(np.asarray(speed, dtype=float)), v_lock2)
-    delta = np.arctan(wheelbase * accel * np.asarray(share, dtype=float) / v2)
+    delta = kinematic_steering(accel * np.asarray(share, dtype=float) / v2, wheelbase)  # curvature a / v^2
     return np.clip(delta / max_steer, -1.0, 1.0)
 
 

@@ -316,16 +316,16 @@ def test_a_task_extends_another_and_loops_are_refused(tmp_path):
     assert fast["run"]["reward_weights"]["progress"] == base["run"]["reward_weights"]["progress"]  # merged, not replaced
     assert fast["run"]["train_tracks"] == base["run"]["train_tracks"] and fast["ppo"] == base["ppo"]
     assert "extends" not in fast and fast["task"] == "scratch_fast"
+    def differs(task: dict, base: dict) -> set[tuple[str, str]]:
+        return {(section, key) for section in ("run", "ppo", "policy") for key in base[section]
+                if task[section][key] != base[section][key]}
+
     pace, scratch = load_config(task="scratch_pace"), load_config(task="scratch_gsde")
     assert pace["ppo"]["ent_coef"] == 0.02 and scratch["ppo"]["ent_coef"] == 0.0
     assert pace["ppo"]["use_sde"] is True and pace["run"]["reward_weights"] == scratch["run"]["reward_weights"]
-    differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
-               if pace[section][key] != scratch[section][key]}
-    assert differs == {("ppo", "ent_coef"), ("run", "total_timesteps")}   # scratch plus the bonus, nothing else
+    assert differs(pace, scratch) == {("ppo", "ent_coef"), ("run", "total_timesteps")}   # the bonus, nothing else
     accel = load_config(task="scratch")   # the shipped recipe: scratch_gsde with the steering map and a bonus
-    differs = {(section, key) for section in ("run", "ppo", "policy") for key in scratch[section]
-               if accel[section][key] != scratch[section][key]}
-    assert differs == {("run", "steer_accel"), ("run", "total_timesteps"), ("ppo", "ent_coef")}
+    assert differs(accel, scratch) == {("run", "steer_accel"), ("run", "total_timesteps"), ("ppo", "ent_coef")}
     assert accel["run"]["steer_accel"] == 15.0 and accel["ppo"]["ent_coef"] == 0.01
     race = load_config(task="race")["run"]["reward_weights"]
     assert race["limits"] == 1.0 and race["tracking"] == 0.0 and race["offset"] == 0.0   # the whole width free
@@ -558,6 +558,15 @@ def test_a_lateral_accel_policy_reloads_and_acts_through_the_same_map(tmp_path):
     assert action[0] == pytest.approx(float(steering_for_lateral_accel(share[0], obs["speed"][0], 15.0, 2.67,
                                                                        0.436332)), abs=1e-6)
     assert action[1] == pytest.approx(float(share[1]), abs=1e-6)
+    assert abs(share[0]) > 1e-3 and abs(action[0] - share[0]) > 1e-4   # at 30 m/s the map shows: this can fail
+    # a bad value in a policy's config is refused where it enters, at load, not at the first step
+    bad = tmp_path / "bad"
+    shutil.copytree(tmp_path / "policy", bad)
+    cfg_bad = yaml.safe_load((bad / "config.yaml").read_text())
+    cfg_bad["run"]["steer_accel"] = -3.0
+    (bad / "config.yaml").write_text(yaml.safe_dump(cfg_bad))
+    with pytest.raises(ValueError, match="run.steer_accel must be a positive number"):
+        PPOAgent.load(bad)
     # cloning steering commands into a lateral-acceleration policy is refused before anything is written
     cfg = load_config(task="smoke", sets=["run.steer_accel=15.0"])
     with pytest.raises(ValueError, match="steer_accel .* run.pretrain"):

@@ -52,6 +52,9 @@ def test_the_readme_has_the_snippets_the_issue_asks_for():
     # the shipped policy's command, as its command.txt recorded it
     shipped = (ROOT / "agents" / "policies" / "ppo" / "command.txt").read_text().split(" --out ")[0].strip()
     assert shipped.startswith("python -m agents.train_ppo --task scratch") and shipped in text
+    # and the command that reproduces it today, with the task's present name (the config test checks they agree)
+    seed = shipped.split(" --seed ")[1].split()[0]
+    assert f"python -m agents.train_ppo --task scratch --seed {seed}\n" in text
     assert "C compiler" in text
 
 

@@ -130,3 +130,15 @@ def test_longitudinal_map_signs():
 def test_bad_params_rejected(field, value):
     with pytest.raises(ValueError, match=field if field != "lf" else "lf"):
         dataclasses.replace(P, **{field: value})
+
+
+def test_kinematic_steering_inverts_the_kinematic_yaw_rate():
+    from mpc_gym.vehicle import NUMPY_OPS, kinematic_rhs, kinematic_steering
+
+    p = VehicleParams()
+    kappa = np.array([-0.05, 0.0, 0.01, 0.1])           # 1/m: radii 20 m right, straight, 100 m and 10 m left
+    delta = kinematic_steering(kappa, p.wheelbase)
+    v = 12.0
+    yaw_rate = kinematic_rhs((0.0, 0.0, 0.0, v), delta, 0.0, p, NUMPY_OPS)[2]
+    np.testing.assert_allclose(yaw_rate, v * kappa, rtol=1e-12)  # a steady turn of that curvature
+    assert float(kinematic_steering(0.1, 2.67)) == pytest.approx(np.arctan(0.267), rel=1e-12)
