@@ -180,6 +180,10 @@ class MPCConfig:
     travels at the slip angle, the heading error is measured on the direction of travel, and the
     steering command adds the understeer angle for the planned lateral acceleration
     (:class:`agents.mpc_model.SlipModel`)."""
+    slip_ellipse: bool = False
+    """With ``tyre_slip``: the understeer feedforward on the grip the planned throttle leaves for
+    cornering (the plant's friction ellipse, :meth:`MPCAgent._lateral_share`): braking into a corner
+    the tyres slip more for the same lateral acceleration than in steady cornering."""
     poly_fit_distance: float = 40.0
     """With ``target="poly3"``: fit the cubic to the waypoints within this arc length, m (the
     lake-track simulator sent six waypoints, a few tens of metres)."""
@@ -332,7 +336,7 @@ class MPCConfig:
 _RUNTIME_FIELDS = dict(ref_v=1.0, latency_compensation=True, speed_profile=True, a_lat_ref=1.0, a_brake_ref=1.0, brake_fallback=0.0,
                       poly_fit_distance=1.0, min_waypoints=2, adapt_delay=True, adapt_grip=True,
                       grip_estimator="steady", grip_ellipse=False, grip_ellipse_fraction=0.9, grip_map=False,
-                      grip_prior=0.6, grip_explore=None)
+                      grip_prior=0.6, grip_explore=None, slip_ellipse=False)
 """Configuration fields that only change parameter values, not the compiled problem."""
 
 
@@ -586,8 +590,9 @@ class MPCAgent:
             # grip estimated online (more understeer on less grip) when there is an estimate.
             slip = self._slip if self.grip_estimate is None else self.grip_estimate.slip
             a_y = self._v_apply ** 2 * self._kappa_apply
-            a_y = max(-slip.a_max, min(slip.a_max, a_y))
-            action[0] = model_u[0] + slip.understeer(a_y) / self.vehicle.max_steer
+            share = self._lateral_share(float(model_u[1])) if self.config.slip_ellipse else 1.0
+            a_y = max(-slip.a_max, min(slip.a_max, a_y / share))
+            action[0] = model_u[0] + share * slip.understeer(a_y) / self.vehicle.max_steer
         action = np.clip(np.nan_to_num(action, nan=0.0), -1.0, 1.0)
         self.history.push(model_u[None, :])
         out = action.astype(np.float32)
@@ -659,6 +664,17 @@ class MPCAgent:
         lo = (-1.0 if a_road <= ELLIPSE_FLOOR * brake_radius
               else (drag - max(_circle_room(brake_radius, a_road), 0.3 * brake_radius)) / veh.max_brake_accel)
         return float(min(max(throttle, min(lo, 0.0)), max(hi, 0.0)))
+
+    def _lateral_share(self, throttle: float) -> float:
+        """The share of the tyres' lateral grip that ``throttle`` leaves at the speed the command
+        acts at: the plant's friction ellipse, ``sqrt(1 - min((a_x / mu g)^2, ELLIPSE_CAP))``
+        (:func:`mpc_gym.vehicle.dynamic_body_accel`). The plant's tyres keep their cornering
+        stiffness and scale their peak by it, so their slip angles at a lateral acceleration
+        ``a_y`` are ``share`` times the full-grip ones at ``a_y / share``: the understeer
+        feedforward of ``slip_ellipse``."""
+        veh = self.vehicle
+        ratio = longitudinal_accel(max(self._v_apply, 0.0), throttle, veh, SCALAR_OPS) / veh.max_lateral_accel
+        return math.sqrt(1.0 - min(ratio * ratio, ELLIPSE_CAP))
 
     def _yaw_rate(self) -> float:
         """The yaw rate measured over the last ``YAW_SPAN`` control periods, rad/s (0 before that)."""

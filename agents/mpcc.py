@@ -104,10 +104,14 @@ class MPCCConfig(MPCConfig):
     ``tol`` (counted as "not_converged"); only a non-finite solve falls back."""
     contouring_weights: ContouringWeights = field(default_factory=ContouringWeights)
     """Weights of the contouring objective."""
-    grip_scale: float = 0.85
+    grip_scale: float = 0.88
     """Fraction of the tyres' grip ``mu g`` the agent plans with: the friction ellipse of the model
     and the speed cap (the racing line's quasi-steady-state speed for ``mu * grip_scale``) both use
-    it; the rest is the margin for the delay and the model's errors."""
+    it; the rest is the margin for the delay and the model's errors. 0.85 before ``slip_ellipse``
+    (at 0.9 without it: Spielberg 0.80 s over the edges); with it, 0.88 (and ``brake_scale`` 1):
+    27 of 27 tracks clean with no time over the limits at 0.1 s and at 0.2 s, best lap 0.971 of the
+    centre-line and 1.067 of the racing-line reference at 0.1 s (medians; 0.984 and 1.081 with 0.85
+    and 0.6), 0.975 and 1.069 at 0.2 s (``benchmarks/mpcc_quality.py``)."""
     v_theta_max: float = 60.0
     """Upper bound of the progress speed, m/s."""
     line_margin: float = 1.0
@@ -117,11 +121,14 @@ class MPCCConfig(MPCConfig):
     cap_scale: float = 1.0
     """Speed cap: this times the racing line's quasi-steady-state speed, dimensionless (below 1 it
     lowers the straights' top speed too; ``grip_scale`` lowers only what grip limits)."""
-    brake_scale: float = 0.6
+    brake_scale: float = 1.0
     """Braking deceleration of the speed cap's profile: this times the car's ``max_brake_accel``,
     dimensionless in (0, 1]. Below 1 the cap asks the car to brake earlier and less hard, so that
     less of the tyres' grip is spent braking when the corner starts (the plant's lateral grip
-    shrinks as it brakes; the kinematic model does not know)."""
+    shrinks as it brakes). It was 0.6; the cap's own profile already trades braking for cornering
+    on the friction ellipse, and 1 was as clean and faster (Spielberg 1.063 -> 1.059, Budapest
+    1.087 -> 1.085 of the racing-line reference, six tracks clean); with ``slip_ellipse`` the
+    feedforward knows what braking takes from the tyres' lateral grip."""
     progress_boost: float = 1.0
     """Progress target above the speed cap, m/s (the push: the cap and the grip decide)."""
     grip_estimator: str = "steady"
@@ -131,6 +138,13 @@ class MPCCConfig(MPCConfig):
     grip_ellipse: bool = False
     grip_map: bool = False
     grip_explore: float | None = None
+    slip_ellipse: bool = True
+    """The understeer feedforward on the grip the planned throttle leaves for cornering
+    (:attr:`agents.mpc.MPCConfig.slip_ellipse`): braking into a corner with the steady-state
+    feedforward, the car ran 1-1.5 m wide of the line at the limit (Spielberg, Brands Hatch at
+    ``grip_scale`` 0.9: 0.80 s over the edges on Spielberg, 0.03 m the least margin on Brands Hatch);
+    with it, at the shipped grip, the least margin rose from 0.44/0.46/0.33 m to 0.63/0.61/0.48 m
+    (Spielberg, lakeside, Brands Hatch), and at ``grip_scale`` 0.9 the three stay clean (0.26/0.60/0.30 m)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

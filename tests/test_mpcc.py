@@ -11,6 +11,7 @@ import pytest
 import mpc_gym  # noqa: F401  (registers the environment)
 from agents.evaluation import run_episode
 from agents.mpcc import ContouringWeights, MPCCAgent, MPCCConfig
+from agents.mpc_model import slip_model
 from agents.mpcc_model import STAGE_FIELDS, ContouringLayout, _soft_excess
 from agents.registry import make_agent
 from mpc_gym.reference import reference_lap_time
@@ -96,6 +97,35 @@ def test_bad_observation_falls_back_and_is_counted():
     action, _ = agent.predict(bad)
     assert np.all(np.isfinite(action))
     assert agent.last_status.startswith("fallback") and agent.solve_stats()["bad_observations"] == 1
+    env.close()
+
+
+def test_braking_feedforward_steers_for_the_grip_the_brakes_leave():
+    """``slip_ellipse``: braking into a corner the understeer feedforward is that of the car on the
+    grip the plant's friction ellipse leaves (the steady-state fit for ``mu * share``), more than
+    the full-grip one; without it the feedforward ignores the throttle."""
+    env = _env()
+    obs, _ = env.reset(seed=0)
+    model_u = np.array([0.05, -0.6])
+    offsets = {}
+    for on in (True, False):
+        agent = MPCCAgent.for_env(env, replace(FAST, slip_ellipse=on))
+
+        def act(pose, v, wps, agent=agent):
+            agent._v_apply, agent._kappa_apply = 25.0, 0.008  # a_y 5 m/s^2, braking at 0.6
+            return model_u.copy()
+
+        agent._act = act
+        action, _ = agent.predict(obs)
+        offsets[on] = float(action[0]) - model_u[0]
+    vehicle = env.unwrapped.task.vehicle
+    share = agent._lateral_share(-0.6)
+    assert 0.7 < share < 0.9
+    a_y = 25.0**2 * 0.008
+    full = float(slip_model(vehicle).understeer(a_y)) / vehicle.max_steer
+    braking = float(slip_model(replace(vehicle, mu=vehicle.mu * share)).understeer(a_y)) / vehicle.max_steer
+    assert offsets[False] == pytest.approx(full, rel=1e-6)
+    assert offsets[True] == pytest.approx(braking, rel=0.05) and offsets[True] > 1.03 * full
     env.close()
 
 
