@@ -60,7 +60,7 @@ import numpy as np
 from mpc_gym.geometry import wrap_angle
 from mpc_gym.render import PREDICTION_COLOUR, TARGET_COLOUR
 from mpc_gym.task import TaskSpec
-from mpc_gym.vehicle import ELLIPSE_CAP, SCALAR_OPS, VehicleParams, longitudinal_accel
+from mpc_gym.vehicle import ELLIPSE_CAP, SCALAR_OPS, VehicleParams, lateral_grip_share, longitudinal_accel
 from mpc_gym.wrappers import CommandHistory
 
 from .adaptation import DelayEstimator, GripEstimator, ModelGripEstimator
@@ -667,14 +667,13 @@ class MPCAgent:
 
     def _lateral_share(self, throttle: float) -> float:
         """The share of the tyres' lateral grip that ``throttle`` leaves at the speed the command
-        acts at: the plant's friction ellipse, ``sqrt(1 - min((a_x / mu g)^2, ELLIPSE_CAP))``
-        (:func:`mpc_gym.vehicle.dynamic_body_accel`). The plant's tyres keep their cornering
+        acts at: the plant's friction ellipse (:func:`mpc_gym.vehicle.lateral_grip_share`). The plant's tyres keep their cornering
         stiffness and scale their peak by it, so their slip angles at a lateral acceleration
         ``a_y`` are ``share`` times the full-grip ones at ``a_y / share``: the understeer
         feedforward of ``slip_ellipse``."""
         veh = self.vehicle
-        ratio = longitudinal_accel(max(self._v_apply, 0.0), throttle, veh, SCALAR_OPS) / veh.max_lateral_accel
-        return math.sqrt(1.0 - min(ratio * ratio, ELLIPSE_CAP))
+        return float(lateral_grip_share(longitudinal_accel(max(self._v_apply, 0.0), throttle, veh, SCALAR_OPS),
+                                        veh, SCALAR_OPS))
 
     def _yaw_rate(self) -> float:
         """The yaw rate measured over the last ``YAW_SPAN`` control periods, rad/s (0 before that)."""

@@ -43,6 +43,7 @@ __all__ = [
     "NUMPY_OPS",
     "CASADI_OPS",
     "ELLIPSE_CAP",
+    "lateral_grip_share",
     "longitudinal_accel",
     "kinematic_rhs",
     "kinematic_steering",
@@ -243,6 +244,13 @@ in :func:`dynamic_body_accel`): the tyre keeps ``sqrt(1 - ELLIPSE_CAP)`` of its 
 brakes or drives."""
 
 
+def lateral_grip_share(ax: Any, p: VehicleParams, ops: Any) -> Any:
+    """The share of the tyres' lateral grip left while the car accelerates at ``ax`` (m/s^2, along
+    the body): the friction ellipse ``sqrt(1 - min((ax / mu g)^2, ELLIPSE_CAP))``, dimensionless."""
+    ratio = ax * (1.0 / p.max_lateral_accel)
+    return ops.sqrt(1.0 - ops.fmin(ratio * ratio, ELLIPSE_CAP))
+
+
 def dynamic_body_accel(vx: Any, vy: Any, r: Any, delta: Any, cos_delta: Any, sin_delta: Any,
                        throttle: Any, p: VehicleParams, ops: Any) -> tuple:
     """Body-frame accelerations ``(vx', vy', r')`` of the single-track model, m/s^2 and rad/s^2.
@@ -256,8 +264,7 @@ def dynamic_body_accel(vx: Any, vy: Any, r: Any, delta: Any, cos_delta: Any, sin
     vx_safe = ops.fmax(vx, 1.0)
     alpha_f = delta - ops.atan((vy + p.lf * r) / vx_safe)
     alpha_r = ops.atan((p.lr * r - vy) / vx_safe)
-    ratio = ax * (1.0 / p.max_lateral_accel)
-    grip = ops.sqrt(1.0 - ops.fmin(ratio * ratio, ELLIPSE_CAP))
+    grip = lateral_grip_share(ax, p, ops)
     fyf = _magic_formula(alpha_f, p.cornering_stiffness_front, (p.mu * p.normal_load_front) * grip, p, ops)
     fyr = _magic_formula(alpha_r, p.cornering_stiffness_rear, (p.mu * p.normal_load_rear) * grip, p, ops)
     fyf_cos = fyf * cos_delta

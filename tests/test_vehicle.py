@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from mpc_gym.vehicle import (
-    CASADI_OPS, NUMPY_OPS, SCALAR_OPS, VehicleParams, dynamic_step, kinematic_step, longitudinal_accel,
+    CASADI_OPS, ELLIPSE_CAP, NUMPY_OPS, SCALAR_OPS, VehicleParams, dynamic_step, kinematic_step,
+    lateral_grip_share, longitudinal_accel,
 )
 
 P = VehicleParams()
@@ -142,3 +143,16 @@ def test_kinematic_steering_inverts_the_kinematic_yaw_rate():
     yaw_rate = kinematic_rhs((0.0, 0.0, 0.0, v), delta, 0.0, p, NUMPY_OPS)[2]
     np.testing.assert_allclose(yaw_rate, v * kappa, rtol=1e-12)  # a steady turn of that curvature
     assert float(kinematic_steering(0.1, 2.67)) == pytest.approx(np.arctan(0.267), rel=1e-12)
+
+
+def test_lateral_grip_share_is_the_friction_ellipse_in_every_backend():
+    g = P.max_lateral_accel   # mu g, m/s^2
+    assert lateral_grip_share(0.0, P, SCALAR_OPS) == 1.0
+    assert lateral_grip_share(-0.6 * g, P, SCALAR_OPS) == pytest.approx(0.8)   # 3-4-5: braking at 0.6 mu g
+    assert lateral_grip_share(2.0 * g, P, SCALAR_OPS) == pytest.approx(math.sqrt(1.0 - ELLIPSE_CAP))
+    ax = np.array([-1.5, -0.6, 0.0, 0.3]) * g
+    expected = [lateral_grip_share(float(a), P, SCALAR_OPS) for a in ax]
+    np.testing.assert_allclose(lateral_grip_share(ax, P, NUMPY_OPS), expected, rtol=1e-12)
+    sym = ca.SX.sym("ax")
+    f = ca.Function("share", [sym], [lateral_grip_share(sym, P, CASADI_OPS)])
+    np.testing.assert_allclose([float(f(a)) for a in ax], expected, rtol=1e-12)
