@@ -667,10 +667,10 @@ class MPCAgent:
 
     def _lateral_share(self, throttle: float) -> float:
         """The share of the tyres' lateral grip that ``throttle`` leaves at the speed the command
-        acts at: the plant's friction ellipse (:func:`mpc_gym.vehicle.lateral_grip_share`). The plant's tyres keep their cornering
-        stiffness and scale their peak by it, so their slip angles at a lateral acceleration
-        ``a_y`` are ``share`` times the full-grip ones at ``a_y / share``: the understeer
-        feedforward of ``slip_ellipse``."""
+        acts at: the plant's friction ellipse (:func:`mpc_gym.vehicle.lateral_grip_share`). The
+        plant's tyres keep their cornering stiffness and scale their peak by it, so their slip angles
+        at a lateral acceleration ``a_y`` are ``share`` times the full-grip ones at ``a_y / share``:
+        the understeer feedforward of ``slip_ellipse``."""
         veh = self.vehicle
         return float(lateral_grip_share(longitudinal_accel(max(self._v_apply, 0.0), throttle, veh, SCALAR_OPS),
                                         veh, SCALAR_OPS))

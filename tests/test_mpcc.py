@@ -15,6 +15,7 @@ from agents.mpc_model import slip_model
 from agents.mpcc_model import STAGE_FIELDS, ContouringLayout, _soft_excess
 from agents.registry import make_agent
 from mpc_gym.reference import reference_lap_time
+from mpc_gym.vehicle import SCALAR_OPS, lateral_grip_share, longitudinal_accel
 from mpc_gym.task import TaskSpec
 
 FAST = MPCCConfig(solver="sqp")  # no C build: the fast tests stay fast on a machine without a cache
@@ -119,13 +120,14 @@ def test_braking_feedforward_steers_for_the_grip_the_brakes_leave():
         action, _ = agent.predict(obs)
         offsets[on] = float(action[0]) - model_u[0]
     vehicle = env.unwrapped.task.vehicle
-    share = agent._lateral_share(-0.6)
+    # the plant's own ellipse at 25 m/s braking at -0.6, not the agent's helper
+    share = float(lateral_grip_share(longitudinal_accel(25.0, -0.6, vehicle, SCALAR_OPS), vehicle, SCALAR_OPS))
     assert 0.7 < share < 0.9
     a_y = 25.0**2 * 0.008
     full = float(slip_model(vehicle).understeer(a_y)) / vehicle.max_steer
     braking = float(slip_model(replace(vehicle, mu=vehicle.mu * share)).understeer(a_y)) / vehicle.max_steer
     assert offsets[False] == pytest.approx(full, rel=1e-6)
-    assert offsets[True] == pytest.approx(braking, rel=0.05) and offsets[True] > 1.03 * full
+    assert offsets[True] == pytest.approx(braking, rel=0.01) and offsets[True] > 1.03 * full
     env.close()
 
 

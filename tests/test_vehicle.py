@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from mpc_gym.vehicle import (
-    CASADI_OPS, ELLIPSE_CAP, NUMPY_OPS, SCALAR_OPS, VehicleParams, dynamic_step, kinematic_step,
-    lateral_grip_share, longitudinal_accel,
+    CASADI_OPS, ELLIPSE_CAP, NUMPY_OPS, SCALAR_OPS, VehicleParams, dynamic_step, kinematic_rhs, kinematic_step,
+    kinematic_steering, lateral_grip_share, longitudinal_accel,
 )
 
 P = VehicleParams()
@@ -134,8 +134,6 @@ def test_bad_params_rejected(field, value):
 
 
 def test_kinematic_steering_inverts_the_kinematic_yaw_rate():
-    from mpc_gym.vehicle import NUMPY_OPS, kinematic_rhs, kinematic_steering
-
     p = VehicleParams()
     kappa = np.array([-0.05, 0.0, 0.01, 0.1])           # 1/m: radii 20 m right, straight, 100 m and 10 m left
     delta = kinematic_steering(kappa, p.wheelbase)
