@@ -33,7 +33,7 @@ adds, each behind its own switch:
 The agent is built from the task contract (:class:`mpc_gym.task.TaskSpec`: vehicle, plant,
 control and physics periods, steering and throttle delays): ``MPCAgent.from_task(task)``, or
 ``MPCAgent.for_env(env)`` for ``env.unwrapped.task``. Latency compensation predicts the car
-through the delay with :func:`agents.pipeline.predict_through_delay`.
+through the delay with :func:`mpc_gym.pipeline.predict_through_delay`.
 
 The solver (``solver="sqp_c"``) is a condensed Gauss-Newton SQP generated as C and compiled once
 (see :mod:`agents.mpc_solvers`); IPOPT is the accuracy baseline and fallback.
@@ -70,7 +70,7 @@ from .grip_map import GripMap
 from .mpc_model import NU, build_problem, make_rhs, slip_model
 from .mpc_plan import shift_plan, stages_elapsed
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
-from .pipeline import predict_through_delay
+from mpc_gym.pipeline import predict_through_delay
 
 __all__ = ["MPCWeights", "MPCConfig", "MPCAgent", "BadObservation", "read_observation"]
 
@@ -778,7 +778,7 @@ class MPCAgent:
 
         The MPC's own model (:func:`agents.mpc_model.make_rhs`, on the target's curvature
         ``kappa`` 1/m for the tyre slip) rolled through the task's steering and throttle delays
-        with the commands still in the pipeline (:func:`agents.pipeline.predict_through_delay`).
+        with the commands still in the pipeline (:func:`mpc_gym.pipeline.predict_through_delay`).
         """
         cfg = self.config
         state = np.array([[0.0, 0.0, 0.0, v]])

@@ -5,7 +5,7 @@ maximises progress along the track's racing line (:func:`mpc_gym.racing_line`) w
 track edges and the tyres' grip: Liniger's contouring formulation (:mod:`agents.mpcc_model`),
 condensed and solved by the same code-generated Gauss-Newton SQP as the MPC
 (:mod:`agents.mpc_solvers`), with the latency compensated through the same pipeline
-(:func:`agents.pipeline.predict_through_delay`), the same fallbacks (the previous plan shifted,
+(:func:`mpc_gym.pipeline.predict_through_delay`), the same fallbacks (the previous plan shifted,
 then braking in lane; counted, never NaN) and the same tyre-slip feedforward. It *is* an
 :class:`~agents.mpc.MPCAgent` with another problem and another target: everything else is
 inherited.

@@ -52,7 +52,7 @@ import numpy as np
 import yaml
 
 from mpc_gym.checks import finite_number
-from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING
+from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING, TaskSpec
 from mpc_gym.vehicle import VehicleParams
 from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, steering_for_lateral_accel
 
@@ -182,11 +182,12 @@ def policy_spec(policy: Mapping[str, Any]) -> tuple[type, dict[str, Any]]:
     return policy_class, kwargs
 
 
-def _layout(wrap: Mapping[str, Any]) -> tuple[int, int, bool, bool, bool]:
+def _layout(wrap: Mapping[str, Any]) -> tuple[int, int, bool, bool, bool, bool]:
     """The feature layout of a ``wrapper`` section: waypoints, pending slots, delay feature, edge feature,
-    motion feature (the last three absent in older policies: off)."""
+    motion feature, after-delay (predicted) feature (the last four absent in older policies: off)."""
     return (int(wrap["waypoint_count"]), int(wrap["slots"]), bool(wrap.get("delay_feature", False)),
-            bool(wrap.get("edge_feature", False)), bool(wrap.get("motion_feature", False)))
+            bool(wrap.get("edge_feature", False)), bool(wrap.get("motion_feature", False)),
+            bool(wrap.get("predicted_feature", False)))
 
 
 def _features_of(config: Mapping[str, Any]) -> int:
@@ -261,13 +262,14 @@ def _load_state_dict(policy: Any, path: Path, config_path: Path) -> None:
 
 def _check_layout(policy: Any, stats: ObservationStats, config: Mapping[str, Any], where: Path) -> None:
     """ValueError unless policy, statistics and config agree on the feature vector and the action."""
-    count, slots, delay_feature, edge_feature, motion_feature = _layout(config["wrapper"])
-    expected = feature_size(count, slots, delay_feature, edge_feature, motion_feature)
+    count, slots, delay_feature, edge_feature, motion_feature, predicted_feature = _layout(config["wrapper"])
+    expected = feature_size(count, slots, delay_feature, edge_feature, motion_feature, predicted_feature)
     shape = tuple(policy.observation_space.shape or ())
     if shape != (expected,):
         raise ValueError(f"{where}: policy observation space {shape} does not match the wrapper config "
                          f"({expected} features for {count} waypoints, {slots} slots, "
-                         f"delay feature {delay_feature}, edge feature {edge_feature}, motion feature {motion_feature})")
+                         f"delay feature {delay_feature}, edge feature {edge_feature}, motion feature {motion_feature}, "
+                         f"after-delay feature {predicted_feature})")
     act = policy.action_space
     if tuple(act.shape or ()) != (2,) or not (np.all(act.low == -1) and np.all(act.high == 1)):
         raise ValueError(f"{where}: policy action space {act} is not Box(-1, 1, (2,))")
@@ -330,10 +332,12 @@ class PPOAgent:
         self.clip_obs = float(clip_obs)
         self.epsilon = float(epsilon)
         wrap = config["wrapper"]
-        self.waypoint_count, self.slots, self.delay_feature, self.edge_feature, self.motion_feature = _layout(wrap)
+        (self.waypoint_count, self.slots, self.delay_feature, self.edge_feature, self.motion_feature,
+         self.predicted_feature) = _layout(wrap)
         """The feature layout (`_layout`): waypoints, pending slots, whether the delay is a feature, whether
         the policy reads the track widths at the waypoints (the observation's ``widths``), whether it reads how
-        the car moved since its previous observation (the history keeps that observation's features)."""
+        the car moved since its previous observation (the history keeps that observation's features), whether
+        it reads the car predicted to the end of its delay (on the default car, as the training VecEnv's)."""
         self.control_dt = float(wrap.get("control_dt", CONTROL_DT))
         self.plant: str | None = config.get("run", {}).get("plant")
         """The plant the policy was trained on ("dynamic" / "kinematic"; None when the config does not say)."""
@@ -345,7 +349,7 @@ class PPOAgent:
         car: run configs have no vehicle key); None: it is the steering command."""
         self._car = VehicleParams()
         self.history = CommandHistory(batch, self.slots)
-        self.delays = np.full(batch, float(config.get("run", {}).get("delay", DEFAULT_DELAY)))
+        self.set_delay(float(config.get("run", {}).get("delay", DEFAULT_DELAY)))
         self.fallback_hold_steps = int(round(FALLBACK_HOLD / self.control_dt))
         """Consecutive fallbacks that keep the previous steering (then straight)."""
         self._blind = np.zeros(batch, dtype=np.int64)  # consecutive fallbacks per car
@@ -361,6 +365,8 @@ class PPOAgent:
         if need > self.slots:
             raise ValueError(f"env delay {float(np.max(d))} s needs {need} pending commands; the policy holds {self.slots}")
         self.delays = d
+        self._prediction_task = TaskSpec.from_delay(float(np.max(d)), vehicle=self._car, control_dt=self.control_dt)
+        """The after-delay features' car and timing (per car: `delays`, when the delay is a feature)."""
 
     # Loading ----------------------------------------------------------------------------------
     @classmethod
@@ -479,7 +485,9 @@ class PPOAgent:
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Normalised policy input for a batched observation dict, (batch, features) float32."""
         delays = self.delays if self.delay_feature else None
-        f = self.history.features(obs, delays, self.control_dt, self.edge_feature, self.motion_feature)
+        predict_on = self._prediction_task if self.predicted_feature else None
+        f = self.history.features(obs, delays, self.control_dt, self.edge_feature, self.motion_feature,
+                                  predict_on=predict_on)
         z = (f - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 

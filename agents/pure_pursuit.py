@@ -7,7 +7,7 @@ The benchmark's context agent: no optimisation, no learning, just geometry. One 
 
 1. **Latency.** The car is predicted forward through the task's steering and throttle delays
    with the kinematic bicycle of :mod:`mpc_gym.vehicle` and the commands still in the pipeline
-   (:func:`agents.pipeline.predict_through_delay`, the MPC's latency compensation too), so the
+   (:func:`mpc_gym.pipeline.predict_through_delay`, the MPC's latency compensation too), so the
    command is computed for the pose at which it will take effect.
 2. **Steering (pure pursuit).** From the rear axle, the target is the point of the waypoint
    polyline at distance ``Ld = clip(lookahead_gain * v + lookahead_min, lookahead_min,
@@ -36,7 +36,7 @@ from mpc_gym.wrappers import CommandHistory
 
 from .geometry import (along_heading, braking_speed_profile, polyline_curvature, rear_axle_offset, to_car_frame,
                        to_world_frame)
-from .pipeline import predict_through_delay
+from mpc_gym.pipeline import predict_through_delay
 
 __all__ = ["PurePursuitConfig", "PurePursuitAgent", "pursuit_actions", "BRAKE_COMMAND"]
 

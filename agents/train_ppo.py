@@ -104,14 +104,16 @@ def load_config(path: str | Path = CONFIG_PATH, task: str = "dynamic",
 # Building blocks ----------------------------------------------------------------------------------
 def wrapper_kwargs(run: dict[str, Any]) -> dict[str, Any]:
     """Observation layout of a run: pending slots, the delay feature (randomised delay only), the
-    edge feature (``run.edge_features``: the track widths at the waypoints) and the motion feature
-    (``run.motion_features``: how speed, cte and epsi changed since the previous observation).
+    edge feature (``run.edge_features``: the track widths at the waypoints), the motion feature
+    (``run.motion_features``: how speed, cte and epsi changed since the previous observation) and the
+    after-delay feature (``run.predicted_features``: speed, cte and epsi of the car predicted through its delay).
 
     With ``run.delay_choices`` the delay is a feature and the slots are ``run.max_pending``
     (default: enough for the largest choice); otherwise ceil(delay / control_dt) slots, no delay feature.
     """
     return {**_pending_layout(run), "edge_feature": bool(run.get("edge_features", False)),
-            "motion_feature": bool(run.get("motion_features", False))}
+            "motion_feature": bool(run.get("motion_features", False)),
+            "predicted_feature": bool(run.get("predicted_features", False))}
 
 
 def _pending_layout(run: dict[str, Any]) -> dict[str, Any]:
@@ -184,6 +186,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
         if run.get("motion_features", False):
             raise ValueError("run.motion_features (how the car moved since its previous observation) needs "
                              "run.vec_env: batched")
+        if run.get("predicted_features", False):
+            raise ValueError("run.predicted_features (the car predicted through its delay) needs run.vec_env: batched")
         from mpc_gym.sb3_vec_env import make_single_vec_env
 
         tracks = list(run["train_tracks"]) + [f"random:{100_000 + i}" for i in range(int(run["procedural"]))]

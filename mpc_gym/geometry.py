@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-__all__ = ["wrap_angle", "to_car_frame", "to_world_frame", "segment_turns", "turn_curvature", "polyline_curvature"]
+__all__ = ["wrap_angle", "to_car_frame", "to_world_frame", "segment_turns", "polyline_errors", "turn_curvature",
+           "polyline_curvature"]
 
 
 def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
@@ -60,6 +61,35 @@ def segment_turns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     length = np.maximum(np.hypot(seg[..., 0], seg[..., 1]), 1e-6)
     turn = wrap_angle(np.diff(heading, axis=-1))
     return heading, turn, length
+
+
+def polyline_errors(points: np.ndarray, x: np.ndarray, y: np.ndarray,
+                    psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed cross-track and heading errors of poses against polylines read as chains of arcs.
+
+    ``points`` (n, M, 2) m, M >= 3, the polylines (e.g. an observation's waypoints); ``x``, ``y``,
+    ``psi`` (n,) m, m, rad, one pose per polyline. The pose is projected on the nearest chord;
+    each chord is read as the circular arc through its ends that turns by the turn to the next
+    chord (the last chord takes its predecessor's), so on a sampled circle both errors are exact
+    to the sampling's rounding. Returns ``cte`` (n,) m, positive left of the line, and ``epsi``
+    (n,) rad, ``psi`` less the arc's tangent there, wrapped to [-pi, pi). At the first point this
+    is the tangent :func:`mpc_gym.wrappers.policy_features` uses (first chord less half the turn).
+    """
+    p = np.asarray(points, dtype=float)
+    heading, turn, length = segment_turns(p)
+    turn = np.concatenate([turn, turn[:, -1:]], axis=1)  # (n, M-1): each chord's arc turn
+    a, d = p[:, :-1], np.diff(p, axis=1)  # chord starts and vectors, (n, M-1, 2)
+    rx = np.asarray(x, dtype=float)[:, None] - a[..., 0]
+    ry = np.asarray(y, dtype=float)[:, None] - a[..., 1]
+    u = np.clip((rx * d[..., 0] + ry * d[..., 1]) / length**2, 0.0, 1.0)  # fraction along each chord
+    gap = (rx - u * d[..., 0]) ** 2 + (ry - u * d[..., 1]) ** 2
+    i = np.argmin(gap, axis=1)[:, None]
+    u, th, ln = (np.take_along_axis(q, i, axis=1)[:, 0] for q in (u, turn, length))
+    rx, ry, dx, dy = (np.take_along_axis(q, i, axis=1)[:, 0] for q in (rx, ry, d[..., 0], d[..., 1]))
+    left_of_chord = (dx * ry - dy * rx) / ln
+    bulge = 0.5 * th * ln * u * (1.0 - u)  # how far the arc lies right of its chord (a left turn's bows out right), m
+    tangent = np.take_along_axis(heading, i, axis=1)[:, 0] + (u - 0.5) * th
+    return left_of_chord + bulge, wrap_angle(np.asarray(psi, dtype=float) - tangent)
 
 
 def turn_curvature(turn: np.ndarray, length: np.ndarray) -> np.ndarray:

@@ -51,7 +51,8 @@ class BatchedSB3VecEnv(VecEnv):
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
     ``slots`` = max_pending. ``edge_feature``: the track widths at the waypoints as features too (the
     simulation then observes them). ``motion_feature``: the motion features too (how speed, cte and epsi changed
-    since each car's previous observation, `mpc_gym.wrappers`). ``steer_accel``: the steering action's
+    since each car's previous observation, `mpc_gym.wrappers`). ``predicted_feature``: the after-delay features too
+(each car's speed, cte and epsi predicted to the end of its told delay, `mpc_gym.wrappers`). ``steer_accel``: the steering action's
     lateral acceleration at full deflection, m/s^2 (None: the action is the steering command itself). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
     is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
     pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
@@ -68,6 +69,7 @@ class BatchedSB3VecEnv(VecEnv):
         delay_feature: bool = False,
         edge_feature: bool = False,
         motion_feature: bool = False,
+        predicted_feature: bool = False,
         seed: int = 0,
         stall_time: float | None = None,
         steer_accel: float | None = None,
@@ -95,8 +97,9 @@ class BatchedSB3VecEnv(VecEnv):
         self.history = CommandHistory(num_envs, self.slots)
         self.delay_feature = bool(delay_feature)
         self.motion_feature = bool(motion_feature)
+        self.predicted_feature = bool(predicted_feature)
         obs_space = features_space(self.sim.waypoint_count, self.slots, self.delay_feature, self.edge_feature,
-                                   self.motion_feature)
+                                   self.motion_feature, self.predicted_feature)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         super().__init__(num_envs, obs_space, act_space)
         self._stall = None
@@ -125,7 +128,8 @@ class BatchedSB3VecEnv(VecEnv):
         delays = None
         if self.delay_feature:
             delays = self.sim.delays if rows is None else self.sim.delays[rows]
-        return self.history.features(obs, delays, self.sim.control_dt, self.edge_feature, self.motion_feature, rows)
+        return self.history.features(obs, delays, self.sim.control_dt, self.edge_feature, self.motion_feature, rows,
+                                     predict_on=self.sim.task if self.predicted_feature else None)
 
     # VecEnv API -------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:

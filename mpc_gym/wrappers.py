@@ -6,8 +6,8 @@ not Markov. :func:`policy_features` turns the observation *and the agent's own l
 into one flat ``float32`` vector, so the policy sees nothing the MPC agent could not see (the MPC
 keeps the same history to predict through the latency).
 
-Feature vector (``feature_size(M, K, delay_feature, edge_feature, motion_feature)`` = 5 + 2 M + (M - 2)
-+ 2 K (+ 1) (+ 2 M) (+ 3) entries, in this order):
+Feature vector (``feature_size(M, K, delay_feature, edge_feature, motion_feature, predicted_feature)``
+= 5 + 2 M + (M - 2) + 2 K (+ 1) (+ 2 M) (+ 3) (+ 3) entries, in this order):
 
 ==============  =========  ==================================================================
 name            entries    meaning (scaled so values are of order one)
@@ -33,6 +33,13 @@ motion          0 or 3     only with ``motion_feature``: how the speed, cte and 
                            it was told (the MPC's grip estimate reads the same headings): a
                            car sliding on a wet road shows as a heading error that grows
                            while the steering asks it to shrink
+after_delay     0 or 3     only with ``predicted_feature``: the speed, cte and epsi entries
+                           (same scales) of the car predicted to the end of its delay with
+                           the pending commands, on the nominal kinematic bicycle
+                           (:func:`mpc_gym.pipeline.observed_after_delay`, the MPC's latency
+                           compensation), the errors against the waypoints read as arcs
+                           (:func:`mpc_gym.geometry.polyline_errors`): where the car will be
+                           when the command now computed starts to act
 ==============  =========  ==================================================================
 
 One policy for many delays (``delay_feature``): K is then a fixed number of slots ``max_pending``
@@ -62,8 +69,9 @@ import numpy as np
 from gymnasium import spaces
 
 from .checks import finite_number
-from .geometry import segment_turns, to_car_frame, turn_curvature, wrap_angle
-from .task import CONTROL_DT, pending_slots
+from .geometry import polyline_errors, segment_turns, to_car_frame, turn_curvature, wrap_angle
+from .pipeline import observed_after_delay
+from .task import CONTROL_DT, TaskSpec, pending_slots
 from .vehicle import kinematic_steering
 
 __all__ = [
@@ -100,14 +108,16 @@ MOTION_BASE = 3
 
 
 def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False, edge_feature: bool = False,
-                 motion_feature: bool = False) -> int:
+                 motion_feature: bool = False, predicted_feature: bool = False) -> int:
     """Length of the feature vector for ``waypoint_count`` waypoints and ``slots`` pending commands."""
     return (5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots + int(bool(delay_feature))
-            + 2 * waypoint_count * int(bool(edge_feature)) + MOTION_BASE * int(bool(motion_feature)))
+            + 2 * waypoint_count * int(bool(edge_feature)) + MOTION_BASE * int(bool(motion_feature))
+            + MOTION_BASE * int(bool(predicted_feature)))
 
 
 def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False,
-                  edge_feature: bool = False, motion_feature: bool = False) -> list[str]:
+                  edge_feature: bool = False, motion_feature: bool = False,
+                  predicted_feature: bool = False) -> list[str]:
     """Names of the feature vector's entries, in order (for logs and docs)."""
     names = ["speed", "cte", "epsi"]
     names += [f"point{i}_{ax}" for i in range(waypoint_count) for ax in ("x", "y")]
@@ -120,6 +130,8 @@ def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False,
         names += [f"width{i}_{side}" for i in range(waypoint_count) for side in ("left", "right")]
     if motion_feature:
         names += ["speed_rate", "cte_rate", "epsi_rate"]
+    if predicted_feature:
+        names += ["speed_after_delay", "cte_after_delay", "epsi_after_delay"]
     return names
 
 
@@ -169,15 +181,18 @@ class CommandHistory:
 
     def features(self, obs: dict[str, np.ndarray], delay: np.ndarray | float | None = None,
                  control_dt: float = CONTROL_DT, edge_feature: bool = False, motion_feature: bool = False,
-                 rows: np.ndarray | None = None) -> np.ndarray:
+                 rows: np.ndarray | None = None, *, predict_on: TaskSpec | None = None) -> np.ndarray:
         """:func:`policy_features` of the agents ``rows`` (index or bool mask; all when None) from their
         pending commands and, with ``motion_feature``, their previous features, which these then become.
-        ``obs`` and ``delay`` are those agents' already."""
+        ``obs`` and ``delay`` are those agents' already. ``predict_on``, the agents' task, appends the
+        after-delay features: each car predicted through its delay (``delay`` when given, else the
+        task's) with its pending commands on that task's nominal car."""
         pending = self.commands if rows is None else self.commands[rows]
         previous = None
         if motion_feature:
             previous = self.previous if rows is None else self.previous[rows]
-        out = policy_features(obs, pending, delay, control_dt, edge_feature, previous)
+        predicted = None if predict_on is None else observed_after_delay(obs, pending, predict_on, delay)
+        out = policy_features(obs, pending, delay, control_dt, edge_feature, previous, predicted)
         if motion_feature:
             self.remember(out, rows)
         return out
@@ -196,7 +211,7 @@ class CommandHistory:
 
 def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.ndarray | float | None = None,
                    control_dt: float = CONTROL_DT, edge_feature: bool = False,
-                   previous: np.ndarray | None = None) -> np.ndarray:
+                   previous: np.ndarray | None = None, predicted: np.ndarray | None = None) -> np.ndarray:
     """Flat car-frame features of a batch of observations, (n, feature_size) float32.
 
     ``obs`` is the environment's observation dictionary with a leading batch axis n (waypoints
@@ -207,7 +222,10 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
     appends the observation's ``widths`` (n, M, 2) / ``CTE_SCALE`` (a clear error when it has none).
     ``previous`` (n, 3), the (speed, cte, epsi) features of each car's previous observation
     (``CommandHistory.previous``, NaN rows: none, the episode's first) appends the motion
-    features, their change per second times :data:`MOTION_SCALES` (zero where NaN). See the module docstring.
+    features, their change per second times :data:`MOTION_SCALES` (zero where NaN). ``predicted`` (n, 4), each
+    car's kinematic state ``(x, y, psi, v)`` at the end of its delay (:func:`mpc_gym.pipeline.observed_after_delay`),
+    appends the after-delay features: its speed, cte and epsi against the waypoints, scaled like the first three.
+    See the module docstring.
     """
     wp = np.asarray(obs["waypoints"], dtype=float)
     pose = np.asarray(obs["pose"], dtype=float)
@@ -250,6 +268,11 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
     if previous is not None:
         rates = (out[:, :MOTION_BASE] - np.asarray(previous, dtype=float).reshape(n, MOTION_BASE)) / control_dt
         out = np.concatenate([out, np.nan_to_num(rates * MOTION_SCALES, nan=0.0)], axis=1)
+    if predicted is not None:
+        ahead = np.asarray(predicted, dtype=float).reshape(n, -1)
+        cte_ahead, epsi_ahead = polyline_errors(wp, ahead[:, 0], ahead[:, 1], ahead[:, 2])
+        out = np.concatenate([out, np.stack([ahead[:, 3] / SPEED_SCALE, cte_ahead / CTE_SCALE, epsi_ahead], axis=1)],
+                             axis=1)
     return out.astype(np.float32)
 
 
@@ -276,9 +299,10 @@ def steering_for_lateral_accel(share: np.ndarray | float, speed: np.ndarray | fl
 
 
 def features_space(waypoint_count: int, slots: int, delay_feature: bool = False,
-                   edge_feature: bool = False, motion_feature: bool = False) -> spaces.Box:
+                   edge_feature: bool = False, motion_feature: bool = False,
+                   predicted_feature: bool = False) -> spaces.Box:
     """The Box of the feature vector, float32 (the scaled features stay far inside +-100)."""
-    size = feature_size(waypoint_count, slots, delay_feature, edge_feature, motion_feature)
+    size = feature_size(waypoint_count, slots, delay_feature, edge_feature, motion_feature, predicted_feature)
     return spaces.Box(-100.0, 100.0, shape=(size,), dtype=np.float32)
 
 
@@ -288,13 +312,13 @@ class DelayFeatureObservation(gym.Wrapper):
     ``slots`` defaults to ``ceil(delay / control_dt)`` of the wrapped env. ``delay_feature``
     selects the layout for one policy across delays (see the module docstring; ``slots`` is then
     ``max_pending``, e.g. 6). ``edge_feature`` appends the track widths at the waypoints, ``motion_feature``
-    the motion features (see the module docstring). ``reset_options``
+    the motion features, ``predicted_feature`` the after-delay ones (see the module docstring). ``reset_options``
     are used when ``reset`` gets none (e.g. ``{"randomize": True}`` for training).
     """
 
     def __init__(self, env: gym.Env, slots: int | None = None,
                  reset_options: dict[str, Any] | None = None, delay_feature: bool = False,
-                 edge_feature: bool = False, motion_feature: bool = False) -> None:
+                 edge_feature: bool = False, motion_feature: bool = False, predicted_feature: bool = False) -> None:
         super().__init__(env)
         task = env.unwrapped.task
         self.task = task
@@ -312,8 +336,9 @@ class DelayFeatureObservation(gym.Wrapper):
             raise ValueError("delay_feature needs equal steering and throttle delays")
         self.edge_feature = bool(edge_feature)
         self.motion_feature = bool(motion_feature)
+        self.predicted_feature = bool(predicted_feature)
         self.observation_space = features_space(self.waypoint_count, self.slots, self.delay_feature,
-                                                self.edge_feature, self.motion_feature)
+                                                self.edge_feature, self.motion_feature, self.predicted_feature)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options if options is not None else self.reset_options)
@@ -328,4 +353,5 @@ class DelayFeatureObservation(gym.Wrapper):
     def _features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         batch = {k: np.asarray(v)[None] for k, v in obs.items()}
         delay = self.task.delay if self.delay_feature else None
-        return self.history.features(batch, delay, self.task.control_dt, self.edge_feature, self.motion_feature)[0]
+        return self.history.features(batch, delay, self.task.control_dt, self.edge_feature, self.motion_feature,
+                                     predict_on=self.task if self.predicted_feature else None)[0]

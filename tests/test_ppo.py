@@ -299,8 +299,11 @@ def test_the_shipped_policies_are_the_scratch_recipes():
         shipped = yaml.safe_load((POLICY_DIR / folder / "config.yaml").read_text())
         recipe = load_config(task=task)
         for section in ("run", "ppo", "policy"):
-            # a key added since (run.steer_accel) reads as its default, None, where an older config lacks it
-            mine = {k: shipped[section].get(k) for k in recipe[section] if k != "seed"}
+            # a key added since (run.steer_accel, run.predicted_features) must be off in the recipe, None or
+            # False, where an older config lacks it
+            added = set(recipe[section]) - set(shipped[section])
+            assert all(recipe[section][k] in (None, False) for k in added), (folder, section, added)
+            mine = {k: shipped[section].get(k, recipe[section][k]) for k in recipe[section] if k != "seed"}
             assert set(shipped[section]) <= set(recipe[section])
             assert mine == {k: v for k, v in recipe[section].items() if k != "seed"}, (folder, section)
     recipe = load_config(task="scratch")

@@ -114,7 +114,7 @@ def test_split_delays_prediction_matches_the_env_after_the_delay():
     for _ in range(120):
         action, _ = agent.predict(obs)
         obs, *_ = env.step(action)
-    from agents.pipeline import predict_through_delay
+    from mpc_gym.pipeline import predict_through_delay
 
     x, y, psi = obs["pose"]
     now = np.array([[0.0, 0.0, 0.0, float(obs["speed"][0])]])

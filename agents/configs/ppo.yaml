@@ -46,6 +46,9 @@ default:
                                 # (the observation's `widths`, the track map the mpcc agent has; mpc_gym.wrappers)
     motion_features: false      # true: the policy also reads how its speed, cte and epsi changed since its previous
                                 # observation, per second (mpc_gym.wrappers): a car sliding on a wet road shows
+    predicted_features: false   # true: the policy also reads its speed, cte and epsi predicted to the end of its delay
+                                # with the commands still pending (the MPC's latency compensation, as features;
+                                # mpc_gym.wrappers, mpc_gym.pipeline.observed_after_delay; batched VecEnv only)
     steer_accel: null           # m/s^2: the steering action is a lateral-acceleration demand, this much at full
                                 # deflection, turned into the steering angle at the observed speed
                                 # (mpc_gym.wrappers.steering_for_lateral_accel; null: the action is the angle;
@@ -186,6 +189,14 @@ scratch:
     total_timesteps: 120_000_000   # a cap: the 29-minute budget ends the run first (35-73M steps, session 15)
     steer_accel: 15.0
   ppo: {ent_coef: 0.01}
+
+# `scratch` with the car predicted through its delay as features (session 17): speed, cte and epsi where the
+# command now computed starts to act, the MPC's latency compensation given to the policy instead of learned
+# from the pending commands.
+scratch_predicted:
+  extends: scratch
+  run:
+    predicted_features: true
 
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of

@@ -24,11 +24,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mpc_gym.delay import delay_steps
-from mpc_gym.task import TaskSpec
-from mpc_gym.vehicle import NUMPY_OPS, SCALAR_OPS, kinematic_rhs, rk2_step
+from .delay import delay_steps
+from .task import TaskSpec
+from .vehicle import NUMPY_OPS, SCALAR_OPS, kinematic_rhs, rk2_step
 
-__all__ = ["channel_delays", "acting_commands", "predict_through_delay"]
+__all__ = ["channel_delays", "acting_commands", "predict_through_delay", "observed_after_delay"]
 
 
 def channel_delays(task: TaskSpec, delays: np.ndarray | float | None, batch: int) -> tuple[np.ndarray, np.ndarray]:
@@ -40,7 +40,8 @@ def channel_delays(task: TaskSpec, delays: np.ndarray | float | None, batch: int
     if delays is None:
         return np.full(batch, task.steer_steps), np.full(batch, task.throttle_steps)
     d = np.broadcast_to(np.asarray(delays, dtype=float), (batch,))
-    steps = np.array([delay_steps(v, task.physics_dt) for v in d], dtype=np.int64)
+    values, index = np.unique(d, return_inverse=True)  # a few distinct delays among many cars
+    steps = np.array([delay_steps(float(v), task.physics_dt) for v in values], dtype=np.int64)[index.reshape(-1)]
     return steps, steps.copy()
 
 
@@ -114,3 +115,17 @@ def predict_through_delay(state: np.ndarray, pending: np.ndarray, task: TaskSpec
         nxt = nxt[:3] + (np.maximum(nxt[3], 0.0),) + nxt[4:]
         s = tuple(np.where(live[:, k], a, b) for a, b in zip(nxt, s))
     return np.stack(s, axis=1)
+
+
+def observed_after_delay(obs: dict[str, np.ndarray], pending: np.ndarray, task: TaskSpec,
+                         delays: np.ndarray | float | None = None) -> np.ndarray:
+    """The kinematic state ``(x, y, psi, v)`` (n, 4) of n observed cars when the delay has run out.
+
+    ``obs`` is a batch of the environment's observations (``pose`` (n, 3), ``speed`` (n, 1));
+    ``pending`` (n, K, 2) their last commands sent, oldest first; ``delays`` as in
+    :func:`channel_delays`. The prediction every delay-compensating agent makes, on the task's
+    nominal car (:func:`predict_through_delay` with the kinematic bicycle).
+    """
+    pose = np.asarray(obs["pose"], dtype=float)
+    speed = np.asarray(obs["speed"], dtype=float).reshape(-1, 1)
+    return predict_through_delay(np.concatenate([pose, speed], axis=1), pending, task, delays=delays)
