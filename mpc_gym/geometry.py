@@ -68,28 +68,36 @@ def polyline_errors(points: np.ndarray, x: np.ndarray, y: np.ndarray,
     """Signed cross-track and heading errors of poses against polylines read as chains of arcs.
 
     ``points`` (n, M, 2) m, M >= 3, the polylines (e.g. an observation's waypoints); ``x``, ``y``,
-    ``psi`` (n,) m, m, rad, one pose per polyline. The pose is projected on the nearest chord;
-    each chord is read as the circular arc through its ends that turns by the turn to the next
-    chord (the last chord takes its predecessor's), so on a sampled circle both errors are exact
-    to the sampling's rounding. Returns ``cte`` (n,) m, positive left of the line, and ``epsi``
-    (n,) rad, ``psi`` less the arc's tangent there, wrapped to [-pi, pi). At the first point this
-    is the tangent :func:`mpc_gym.wrappers.policy_features` uses (first chord less half the turn).
+    ``psi`` (n,) m, m, rad, one pose per polyline. Each chord is read as the circular arc through
+    its ends that turns by the turn to the next chord (the last chord takes its predecessor's);
+    the pose is projected on the nearest chord, then along that arc's tangent once more, so on a
+    sampled circle both errors are exact to a millimetre and a milliradian for offsets of metres.
+    Returns ``cte`` (n,) m, positive left of the line, and ``epsi`` (n,) rad, ``psi`` less the
+    arc's tangent there, wrapped to [-pi, pi). At the first point the tangent is the one
+    :func:`mpc_gym.wrappers.policy_features` uses (first chord less half the turn to the next).
     """
     p = np.asarray(points, dtype=float)
     heading, turn, length = segment_turns(p)
     turn = np.concatenate([turn, turn[:, -1:]], axis=1)  # (n, M-1): each chord's arc turn
     a, d = p[:, :-1], np.diff(p, axis=1)  # chord starts and vectors, (n, M-1, 2)
-    rx = np.asarray(x, dtype=float)[:, None] - a[..., 0]
-    ry = np.asarray(y, dtype=float)[:, None] - a[..., 1]
+    px, py = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    rx, ry = px[:, None] - a[..., 0], py[:, None] - a[..., 1]
     u = np.clip((rx * d[..., 0] + ry * d[..., 1]) / length**2, 0.0, 1.0)  # fraction along each chord
-    gap = (rx - u * d[..., 0]) ** 2 + (ry - u * d[..., 1]) ** 2
-    i = np.argmin(gap, axis=1)[:, None]
-    u, th, ln = (np.take_along_axis(q, i, axis=1)[:, 0] for q in (u, turn, length))
-    rx, ry, dx, dy = (np.take_along_axis(q, i, axis=1)[:, 0] for q in (rx, ry, d[..., 0], d[..., 1]))
-    left_of_chord = (dx * ry - dy * rx) / ln
-    bulge = 0.5 * th * ln * u * (1.0 - u)  # how far the arc lies right of its chord (a left turn's bows out right), m
-    tangent = np.take_along_axis(heading, i, axis=1)[:, 0] + (u - 0.5) * th
-    return left_of_chord + bulge, wrap_angle(np.asarray(psi, dtype=float) - tangent)
+    i = np.argmin((rx - u * d[..., 0]) ** 2 + (ry - u * d[..., 1]) ** 2, axis=1)[:, None]
+    u, th, ln, h0 = (np.take_along_axis(q, i, axis=1)[:, 0] for q in (u, turn, length, heading))
+    ax, ay, dx, dy = (np.take_along_axis(q, i, axis=1)[:, 0] for q in (a[..., 0], a[..., 1], d[..., 0], d[..., 1]))
+
+    def arc(frac: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The arc's point (x, y) and tangent heading at ``frac`` of the chord: a left turn's arc
+        bows out to the right of its chord by half the turn times the length times frac (1 - frac)."""
+        bow = 0.5 * th * ln * frac * (1.0 - frac)
+        return (ax + frac * dx + bow * dy / ln, ay + frac * dy - bow * dx / ln, h0 + (frac - 0.5) * th)
+
+    qx, qy, tangent = arc(u)
+    u = np.clip(u + ((px - qx) * np.cos(tangent) + (py - qy) * np.sin(tangent)) / ln, 0.0, 1.0)
+    qx, qy, tangent = arc(u)
+    cte = -(px - qx) * np.sin(tangent) + (py - qy) * np.cos(tangent)
+    return cte, wrap_angle(np.asarray(psi, dtype=float) - tangent)
 
 
 def turn_curvature(turn: np.ndarray, length: np.ndarray) -> np.ndarray:
