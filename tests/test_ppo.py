@@ -459,13 +459,17 @@ def test_a_policy_with_edge_features_trains_reloads_and_reads_the_widths(tmp_pat
     assert np.all(np.isfinite(agent.predict(no_widths)[0]))  # an unusable observation: the fallback, no crash
 
 
-@pytest.mark.parametrize("motion", [False, True])
-def test_batched_vec_env_with_motion_features_matches_the_wrapper(motion):
-    """The VecEnv and the single-env wrapper keep the same previous features, across an auto-reset too."""
+@pytest.mark.parametrize("extra", ["none", "motion", "predicted"])
+def test_batched_vec_env_with_motion_or_after_delay_features_matches_the_wrapper(extra):
+    """The VecEnv and the single-env wrapper keep the same previous features, across an auto-reset too, and
+    predict the car through the delay alike."""
+    motion, predicted = extra == "motion", extra == "predicted"
     start = {"s": 50.0, "n": 0.5, "heading": 0.02, "speed": 8.0}
-    venv = BatchedSB3VecEnv(1, ["circle"], seed=0, randomize_start=False, motion_feature=motion, max_time=3.0)
-    single = DelayFeatureObservation(TrackFollowEnv("circle", max_time=3.0), motion_feature=motion)
-    assert venv.observation_space.shape == single.observation_space.shape == (D + 3 * motion,)
+    venv = BatchedSB3VecEnv(1, ["circle"], seed=0, randomize_start=False, motion_feature=motion,
+                            predicted_feature=predicted, max_time=3.0)
+    single = DelayFeatureObservation(TrackFollowEnv("circle", max_time=3.0), motion_feature=motion,
+                                     predicted_feature=predicted)
+    assert venv.observation_space.shape == single.observation_space.shape == (D + 3 * (motion or predicted),)
     venv.reset()
     obs_b = venv.sim.reset(options={k: np.array([v]) for k, v in start.items()})
     venv.history.reset()
@@ -485,7 +489,8 @@ def test_batched_vec_env_with_motion_features_matches_the_wrapper(motion):
             break
         np.testing.assert_allclose(f_b[0], f_s, atol=1e-5)
         moved |= motion and bool(np.abs(f_s[-3:]).max() > 0.05)
-    assert moved or not motion
+        moved |= predicted and bool(np.abs(f_s[-3:] - f_s[:3]).max() > 0.01)   # the prediction is not the now
+    assert moved or extra == "none"
 
 
 def test_a_policy_with_motion_features_trains_reloads_and_reads_the_motion(tmp_path):
@@ -510,6 +515,29 @@ def test_a_policy_with_motion_features_trains_reloads_and_reads_the_motion(tmp_p
                            agent.policy.predict(first, deterministic=True)[0])  # it reaches the network
     agent.reset()
     np.testing.assert_array_equal(agent.features(batch), first)  # reset forgets the previous observation
+    assert np.all(np.isfinite(agent.predict(obs)[0]))
+
+
+def test_a_policy_with_after_delay_features_trains_reloads_and_predicts_through_the_env_delay(tmp_path):
+    from agents.ppo import PPOAgent, export_policy
+    from agents.train_ppo import main
+    from mpc_gym.pipeline import observed_after_delay
+    from mpc_gym.wrappers import policy_features
+
+    run = tmp_path / "predicted"
+    main(["--task", "smoke", "--out", str(run), "--timesteps", "256", "--set", "run.predicted_features=true"])
+    env = TrackFollowEnv("oval", delay=0.1)
+    agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=env)
+    assert agent.predicted_feature and agent.obs_rms.mean.shape == (D + 3,)
+    obs, _ = env.reset(seed=0)
+    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+    agent.reset()
+    agent.history.push(np.array([[0.4, 0.5]]))
+    agent.history.push(np.array([[0.4, 0.5]]))
+    expected = policy_features(batch, agent.history.commands,
+                               predicted=observed_after_delay(batch, agent.history.commands, env.unwrapped.task))
+    z = (expected - agent.obs_rms.mean) / np.sqrt(agent.obs_rms.var + agent.epsilon)
+    np.testing.assert_allclose(agent.features(batch), np.clip(z, -agent.clip_obs, agent.clip_obs), atol=1e-5)
     assert np.all(np.isfinite(agent.predict(obs)[0]))
 
 

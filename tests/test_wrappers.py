@@ -286,3 +286,50 @@ def test_steering_for_lateral_accel_is_the_kinematic_turn_with_full_lock_below_t
                   < np.abs(steering_for_lateral_accel(grid, 15.0, accel, L, lock)) + 1e-15)
     with pytest.raises(ValueError, match="steer_accel must be a positive number"):
         steering_for_lateral_accel(0.5, 10.0, 0.0, L, lock)
+
+
+def _straight_observation(speed: float, offset: float) -> dict[str, np.ndarray]:
+    """One car on a straight road along +x (waypoints 5 m apart from x = 0), ``offset`` m left of it,
+    heading along it at ``speed`` m/s, actuators neutral."""
+    wp = np.stack([np.arange(M) * 5.0, np.zeros(M)], axis=1)
+    return {"waypoints": wp[None], "pose": np.array([[0.0, offset, 0.0]]), "speed": np.array([[speed]]),
+            "steering": np.zeros((1, 1)), "throttle": np.zeros((1, 1))}
+
+
+def test_after_delay_features_turn_with_the_pending_steering_by_the_kinematic_bicycle():
+    """20 m/s, 0.1 s delay, both pending commands steer 0.1 (2.5 deg): the yaw rate v tan(delta) / L =
+    0.327 rad/s acts for the whole delay, so epsi 0.0327 rad and the car 0.0327 m further left
+    (v^2 tan(delta) / L t^2 / 2); with no command pending the features are the observed ones."""
+    from mpc_gym.pipeline import observed_after_delay
+    from mpc_gym.task import TaskSpec
+    from mpc_gym.vehicle import VehicleParams
+    from mpc_gym.wrappers import SPEED_SCALE
+
+    car, task = VehicleParams(), TaskSpec.from_delay(0.1)
+    obs = _straight_observation(20.0, 0.5)
+    pending = np.array([[[0.1, 0.0], [0.1, 0.0]]])
+    ahead = observed_after_delay(obs, pending, task)
+    f = policy_features(obs, pending, predicted=ahead)
+    assert feature_size(M, 2, predicted_feature=True) == f.shape[1] == feature_size(M, 2) + 3
+    assert feature_names(M, 2, predicted_feature=True)[-3:] == ["speed_after_delay", "cte_after_delay",
+                                                                "epsi_after_delay"]
+    np.testing.assert_array_equal(f[:, :-3], policy_features(obs, pending))
+    rate = 20.0 * np.tan(0.1 * car.max_steer) / car.wheelbase
+    assert f[0, -1] == pytest.approx(rate * 0.1, rel=0.02)
+    assert f[0, -2] * CTE_SCALE == pytest.approx(0.5 + 20.0 * rate * 0.1**2 / 2, rel=0.02)
+    assert 19.5 / SPEED_SCALE < f[0, -3] < 20.0 / SPEED_SCALE   # coasting at zero throttle: drag
+    still = policy_features(obs, pending, predicted=observed_after_delay(obs, pending, TaskSpec.from_delay(0.0)))
+    np.testing.assert_allclose(still[0, -3:], f[0, :3], atol=1e-6)
+
+
+def test_history_predicts_each_car_through_its_own_delay():
+    from mpc_gym.task import TaskSpec
+
+    obs = {k: np.repeat(v, 3, axis=0) for k, v in _straight_observation(15.0, 0.0).items()}
+    h = CommandHistory(3, 6)
+    for _ in range(6):
+        h.push(np.array([[0.2, 0.0]] * 3))
+    f = h.features(obs, np.array([0.0, 0.1, 0.3]), predict_on=TaskSpec.from_delay(0.3))
+    epsi = f[:, -1]
+    assert epsi[0] == pytest.approx(0.0, abs=1e-9) and 0 < epsi[1] < epsi[2]
+    assert epsi[2] == pytest.approx(3 * epsi[1], rel=0.05)    # the same yaw rate for three times as long
