@@ -54,7 +54,8 @@ import yaml
 from mpc_gym.checks import finite_number
 from mpc_gym.task import CONTROL_DT, DEFAULT_DELAY, WAYPOINT_SPACING, TaskSpec
 from mpc_gym.vehicle import VehicleParams
-from mpc_gym.wrappers import CommandHistory, feature_size, features_space, pending_slots, steering_for_lateral_accel
+from mpc_gym.wrappers import (CommandHistory, feature_size, features_space, path_feedforward_curvature, pending_slots,
+                              steering_for_lateral_accel)
 
 __all__ = ["PPOAgent", "ObservationStats", "POLICY_DIR", "DEFAULT_POLICY", "BC_POLICY", "RACE_POLICY", "export_policy",
            "build_policy", "policy_spec", "FALLBACK_BRAKE", "FALLBACK_HOLD", "main"]
@@ -347,6 +348,12 @@ class PPOAgent:
         """The policy's steering action is a lateral-acceleration share of this many m/s^2 (``run.steer_accel``,
         :func:`mpc_gym.wrappers.steering_for_lateral_accel` on the default car, as the training VecEnv's nominal
         car: run configs have no vehicle key); None: it is the steering command."""
+        self.steer_feedforward = bool(config.get("run", {}).get("steer_feedforward", False))
+        """The path's curvature where the command acts is added to the steering demand (``run.steer_feedforward``,
+        :func:`mpc_gym.wrappers.path_feedforward_curvature`, as the training VecEnv does)."""
+        if self.steer_feedforward and self.steer_accel is None:
+            raise ValueError("config run.steer_feedforward is set but run.steer_accel is not: the feedforward adds to "
+                             "a lateral-acceleration steering action; the config is not one train_ppo writes")
         self._car = VehicleParams()
         self.history = CommandHistory(batch, self.slots)
         self.set_delay(float(config.get("run", {}).get("delay", DEFAULT_DELAY)))
@@ -562,8 +569,11 @@ class PPOAgent:
             action[:] = np.clip(np.asarray(out, dtype=np.float32).reshape(-1, 2), -1.0, 1.0)
             if self.steer_accel is not None:  # the training VecEnv's map (BatchedSB3VecEnv.commands); every
                 # row's speed is finite here (unusable rows carry a usable row's data, and get the fallback below)
-                action[:, 0] = steering_for_lateral_accel(action[:, 0], arrays["speed"].reshape(-1), self.steer_accel,
-                                                          self._car.wheelbase, self._car.max_steer)
+                speed = arrays["speed"].reshape(-1)
+                bend = (path_feedforward_curvature(arrays["waypoints"], speed, self.delays, self.control_dt)
+                        if self.steer_feedforward else 0.0)
+                action[:, 0] = steering_for_lateral_accel(action[:, 0], speed, self.steer_accel,
+                                                          self._car.wheelbase, self._car.max_steer, bend)
             self._blind[ok] = 0
         if not ok.all():
             action[~ok] = self._fallback(~ok)

@@ -166,7 +166,8 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             delay_choices=run.get("delay_choices"), resample_tracks=not run.get("balance_tracks", False),
             stall_time=run.get("stall_time"), recovery_starts=float(run.get("recovery_starts", 0.0)),
             profile_starts=bool(run.get("profile_starts", False)), randomization=randomization,
-            steer_accel=run.get("steer_accel"), **wrapper_kwargs(run),
+            steer_accel=run.get("steer_accel"), steer_feedforward=bool(run.get("steer_feedforward", False)),
+            **wrapper_kwargs(run),
         )
     elif run["vec_env"] in ("dummy", "subproc"):
         if run.get("delay_choices") is not None:
@@ -183,6 +184,9 @@ def make_training_env(cfg: dict[str, Any], stats: str | Path | None = None):
             raise ValueError("run.edge_features (the track widths as features) needs run.vec_env: batched")
         if run.get("steer_accel") is not None:
             raise ValueError("run.steer_accel (the steering action as a lateral acceleration) needs run.vec_env: batched")
+        if run.get("steer_feedforward", False):
+            raise ValueError("run.steer_feedforward (the path's curvature added to the steering) needs run.vec_env: "
+                             "batched and run.steer_accel")
         if run.get("motion_features", False):
             raise ValueError("run.motion_features (how the car moved since its previous observation) needs "
                              "run.vec_env: batched")

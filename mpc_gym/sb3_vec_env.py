@@ -36,7 +36,7 @@ from .track import Track
 from .track_library import make_track
 from .vector import BatchedTrackSim
 from .wrappers import (CommandHistory, DelayFeatureObservation, features_space, pending_slots,
-                       steering_for_lateral_accel)
+                       path_feedforward_curvature, steering_for_lateral_accel)
 
 __all__ = ["BatchedSB3VecEnv", "make_single_vec_env"]
 
@@ -53,7 +53,9 @@ class BatchedSB3VecEnv(VecEnv):
     simulation then observes them). ``motion_feature``: the motion features too (how speed, cte and epsi changed
     since each car's previous observation, `mpc_gym.wrappers`). ``predicted_feature``: the after-delay features too
 (each car's speed, cte and epsi predicted to the end of its told delay, `mpc_gym.wrappers`). ``steer_accel``: the steering action's
-    lateral acceleration at full deflection, m/s^2 (None: the action is the steering command itself). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
+    lateral acceleration at full deflection, m/s^2 (None: the action is the steering command itself);
+    ``steer_feedforward`` adds the path's curvature where the command acts to that demand
+    (`mpc_gym.wrappers.path_feedforward_curvature`: the action 0 follows the path). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
     is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
     pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
     """
@@ -73,6 +75,7 @@ class BatchedSB3VecEnv(VecEnv):
         seed: int = 0,
         stall_time: float | None = None,
         steer_accel: float | None = None,
+        steer_feedforward: bool = False,
         **sim_kwargs: Any,
     ) -> None:
         self._next_track_seed = 100_000 + 1000 * int(seed)
@@ -108,7 +111,12 @@ class BatchedSB3VecEnv(VecEnv):
             self._stall = StallWatch.for_time(num_envs, stall_time, self.sim.control_dt)
         self.steer_accel = None if steer_accel is None else finite_number(steer_accel, "steer_accel", "m/s^2",
                                                                           positive=True)
+        self.steer_feedforward = bool(steer_feedforward)
+        if self.steer_feedforward and self.steer_accel is None:
+            raise ValueError("steer_feedforward adds the path's curvature to a lateral-acceleration steering action; "
+                             "it needs steer_accel (e.g. 15.0)")
         self._speed = np.zeros(num_envs)  # each car's observed speed, m/s (the steering map's)
+        self._curvature = np.zeros(num_envs)  # each car's feedforward curvature, 1/m (0 without steer_feedforward)
         self._actions: np.ndarray | None = None
         self._steps = 0
         self.render_mode = None
@@ -149,7 +157,7 @@ class BatchedSB3VecEnv(VecEnv):
         if self._stall is not None:
             self._stall.reset()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        self._speed = np.asarray(obs["speed"], dtype=float).reshape(-1).copy()
+        self._observe(obs)
         return self.features(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -163,8 +171,20 @@ class BatchedSB3VecEnv(VecEnv):
         if self.steer_accel is not None:
             veh = self.sim.vehicle
             commands[:, 0] = steering_for_lateral_accel(np.clip(commands[:, 0], -1.0, 1.0), self._speed,
-                                                        self.steer_accel, veh.wheelbase, veh.max_steer)
+                                                        self.steer_accel, veh.wheelbase, veh.max_steer, self._curvature)
         return commands
+
+    def _observe(self, obs: dict[str, np.ndarray], rows: np.ndarray | None = None) -> None:
+        """Keep what the steering map of the next commands reads from the observation of the cars ``rows`` (all
+        when None; ``obs`` is theirs): the speed and, with ``steer_feedforward``, the path's curvature where
+        their next command acts (each car's told delay)."""
+        at = slice(None) if rows is None else rows
+        self._speed[at] = np.asarray(obs["speed"], dtype=float).reshape(-1)
+        if self.steer_feedforward:
+            told = self.sim.delays[at]
+            told = np.where(np.isfinite(told), told, self.sim.steer_delay)  # NaN: channels differ, steering's
+            self._curvature[at] = path_feedforward_curvature(obs["waypoints"], self._speed[at], told,
+                                                             self.sim.control_dt)
 
     def step_wait(self):
         actions = self._actions
@@ -184,7 +204,7 @@ class BatchedSB3VecEnv(VecEnv):
                 reward = reward - self.sim.reward_weights.off_track * stalled
                 terminated = terminated | stalled
         features = self.features(obs)
-        self._speed = np.asarray(obs["speed"], dtype=float).reshape(-1).copy()
+        self._observe(obs)
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():
@@ -200,7 +220,7 @@ class BatchedSB3VecEnv(VecEnv):
                 self._stall.reset(done)
             fresh = self.features({k: v[done] for k, v in new_obs.items()}, done)
             features[done] = fresh
-            self._speed[done] = np.asarray(new_obs["speed"], dtype=float).reshape(-1)[done]
+            self._observe({k: v[done] for k, v in new_obs.items()}, done)
         return features, reward.astype(np.float32), done, infos
 
     def close(self) -> None:

@@ -87,6 +87,8 @@ __all__ = [
     "CommandHistory",
     "policy_features",
     "steering_for_lateral_accel",
+    "path_curvature_ahead",
+    "path_feedforward_curvature",
     "DelayFeatureObservation",
 ]
 
@@ -276,8 +278,25 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
     return out.astype(np.float32)
 
 
+def path_curvature_ahead(waypoints: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
+    """Curvature of each car's waypoint polyline (n, M, 2) at ``distance`` m along it from its first point,
+    (n,) 1/m, positive left: the discrete curvature of :func:`mpc_gym.geometry.turn_curvature` at the
+    interior points, interpolated linearly in arc length (held at the first and last interior point)."""
+    wp = np.asarray(waypoints, dtype=float)
+    _, turn, length = segment_turns(wp)
+    kappa = turn_curvature(turn, length)  # (n, M-2) at the interior points
+    station = np.cumsum(length, axis=1)[:, :-1]  # (n, M-2) m along the polyline to each interior point
+    d = np.broadcast_to(np.asarray(distance, dtype=float), (wp.shape[0],))
+    j = np.clip(np.sum(station <= d[:, None], axis=1), 1, kappa.shape[1] - 1)[:, None]  # station[j-1] <= d < station[j]
+    s0, s1 = np.take_along_axis(station, j - 1, axis=1)[:, 0], np.take_along_axis(station, j, axis=1)[:, 0]
+    k0, k1 = np.take_along_axis(kappa, j - 1, axis=1)[:, 0], np.take_along_axis(kappa, j, axis=1)[:, 0]
+    t = np.clip((d - s0) / (s1 - s0), 0.0, 1.0)
+    return k0 + t * (k1 - k0)
+
+
 def steering_for_lateral_accel(share: np.ndarray | float, speed: np.ndarray | float, accel: float,
-                               wheelbase: float, max_steer: float) -> np.ndarray:
+                               wheelbase: float, max_steer: float,
+                               curvature: np.ndarray | float = 0.0) -> np.ndarray:
     """The normalised steering command (in [-1, 1]) that asks for ``share * accel`` of lateral
     acceleration (m/s^2, positive left) at ``speed`` (m/s): a policy's steering action read as a
     lateral-acceleration demand instead of an angle.
@@ -290,12 +309,24 @@ def steering_for_lateral_accel(share: np.ndarray | float, speed: np.ndarray | fl
     ``v_lock = sqrt(wheelbase * accel / tan(max_steer))`` the demand is taken at ``v_lock`` (the
     map becomes ``tan(delta) = share * tan(max_steer)``), so ``|share| = 1`` is full lock at and
     below it and no speed divides by zero. ``wheelbase`` m, ``max_steer`` rad, ``accel`` m/s^2 > 0.
+    ``curvature`` (1/m, scalar or per car) is added to the demanded curvature ``share * accel / v^2``: a
+    feedforward (:func:`path_feedforward_curvature`, the path's own bend where the command will act), so
+    that the action 0 follows the path and the policy's share is the correction.
     """
     accel = finite_number(accel, "steer_accel", "m/s^2", positive=True)
     v_lock2 = wheelbase * accel / math.tan(max_steer)
     v2 = np.maximum(np.square(np.asarray(speed, dtype=float)), v_lock2)
-    delta = kinematic_steering(accel * np.asarray(share, dtype=float) / v2, wheelbase)  # curvature a / v^2
-    return np.clip(delta / max_steer, -1.0, 1.0)
+    demand = accel * np.asarray(share, dtype=float) / v2 + np.asarray(curvature, dtype=float)  # a / v^2 (+ path's)
+    return np.clip(kinematic_steering(demand, wheelbase) / max_steer, -1.0, 1.0)
+
+
+def path_feedforward_curvature(waypoints: np.ndarray, speed: np.ndarray | float, delay: np.ndarray | float,
+                               control_dt: float = CONTROL_DT) -> np.ndarray:
+    """The path's curvature (n,) 1/m where a command sent now acts: ``speed`` (m/s) times the middle of its
+    acting period, ``delay + control_dt / 2`` (s), along each car's waypoints (n, M, 2)
+    (:func:`path_curvature_ahead`). The steering feedforward of ``steer_feedforward`` policies."""
+    v = np.asarray(speed, dtype=float).reshape(-1)
+    return path_curvature_ahead(waypoints, v * (np.asarray(delay, dtype=float) + 0.5 * control_dt))
 
 
 def features_space(waypoint_count: int, slots: int, delay_feature: bool = False,

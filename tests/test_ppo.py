@@ -606,3 +606,43 @@ def test_a_lateral_accel_policy_reloads_and_acts_through_the_same_map(tmp_path):
     with pytest.raises(ValueError, match="steer_accel .* needs run.vec_env: batched"):
         from agents.train_ppo import make_training_env
         make_training_env(load_config(task="smoke", sets=["run.steer_accel=15.0", "run.vec_env=dummy"]))
+
+
+def test_steering_feedforward_makes_the_zero_action_follow_the_circle():
+    """On the 50 m circle (counter-clockwise) the zero share asks for the path's curvature 1/50 m: the steering
+    of the kinematic turn atan(L / 50 m) at any speed, and without the feedforward straight ahead."""
+    from mpc_gym.vehicle import VehicleParams
+
+    car = VehicleParams()
+    with pytest.raises(ValueError, match="needs steer_accel"):
+        BatchedSB3VecEnv(2, ["circle"], seed=0, steer_feedforward=True)
+    for ff in (False, True):
+        venv = BatchedSB3VecEnv(3, ["circle"], seed=0, delay=0.1, steer_accel=15.0, steer_feedforward=ff,
+                                profile_starts=True)
+        venv.reset()
+        cmd = venv.commands(np.zeros((3, 2), np.float32))[:, 0]
+        expected = np.arctan(car.wheelbase / 50.0) / car.max_steer if ff else 0.0
+        np.testing.assert_allclose(cmd, expected, atol=2e-4)   # the waypoints' discrete curvature: 1/50 to 1e-3
+
+
+def test_a_feedforward_policy_reloads_and_acts_through_the_same_map(tmp_path):
+    from agents.ppo import PPOAgent, export_policy
+    from agents.train_ppo import main
+    from mpc_gym.wrappers import path_feedforward_curvature, steering_for_lateral_accel
+
+    run = tmp_path / "ff"
+    main(["--task", "scratch", "--out", str(run), "--timesteps", "512",
+          *sum((["--set", s] for s in TINY_SCRATCH), []), "--set", "run.steer_feedforward=true"])
+    env = TrackFollowEnv("circle", delay=0.1)
+    agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=env)
+    assert agent.steer_feedforward
+    obs, _ = env.reset(seed=2, options={"randomize": True, "speed": 20.0})
+    batch = {k: np.asarray(v)[None] for k, v in obs.items()}
+    agent.reset()
+    z = agent.features(batch)
+    action, _ = agent.predict(obs)
+    share = np.clip(agent.policy.predict(z, deterministic=True)[0].reshape(-1), -1, 1)
+    bend = path_feedforward_curvature(batch["waypoints"], obs["speed"], agent.delays, 0.05)
+    assert bend[0] == pytest.approx(1 / 50.0, rel=1e-3)   # the circle's curvature reaches the map
+    assert action[0] == pytest.approx(float(steering_for_lateral_accel(share[0], obs["speed"][0], 15.0, 2.67,
+                                                                       0.436332, bend[0])), abs=1e-6)

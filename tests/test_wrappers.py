@@ -333,3 +333,20 @@ def test_history_predicts_each_car_through_its_own_delay():
     epsi = f[:, -1]
     assert epsi[0] == pytest.approx(0.0, abs=1e-9) and 0 < epsi[1] < epsi[2]
     assert epsi[2] == pytest.approx(3 * epsi[1], rel=0.05)    # the same yaw rate for three times as long
+
+
+def test_path_curvature_ahead_interpolates_from_a_straight_into_a_circle():
+    """40 m straight, then a 50 m radius left turn: 0 before the join, 1/50 past it, half-way at the join
+    (the discrete curvature's point at 40 m sits between a straight and a bent chord); the feedforward looks
+    speed x (delay + half a control period) ahead: 20 m/s x 0.125 s = 2.5 m."""
+    from mpc_gym.wrappers import path_curvature_ahead, path_feedforward_curvature
+
+    bend = np.arange(1, 12) * 5.0 / 50.0
+    points = np.concatenate([np.stack([np.arange(9) * 5.0, np.zeros(9)], axis=1),
+                             np.stack([40.0 + 50.0 * np.sin(bend), 50.0 * (1 - np.cos(bend))], axis=1)])[None]
+    got = [float(path_curvature_ahead(points, d)[0]) for d in (0.0, 20.0, 37.5, 40.0, 45.0, 80.0, 500.0)]
+    np.testing.assert_allclose(got, [0.0, 0.0, 0.005, 0.01, 0.02, 0.02, 0.02], atol=2e-5)
+    ahead = path_feedforward_curvature(points, np.array([[20.0]]), 0.1, 0.05)
+    np.testing.assert_allclose(ahead, path_curvature_ahead(points, 2.5), atol=1e-12)
+    late = path_feedforward_curvature(points, np.array([[20.0]]), 1.9, 0.05)   # 39 m ahead: 0.8 of the way to 40 m
+    np.testing.assert_allclose(late, 0.008, atol=2e-5)

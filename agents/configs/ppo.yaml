@@ -53,6 +53,10 @@ default:
                                 # deflection, turned into the steering angle at the observed speed
                                 # (mpc_gym.wrappers.steering_for_lateral_accel; null: the action is the angle;
                                 # batched VecEnv only)
+    steer_feedforward: false    # true (with steer_accel): the path's curvature where the command acts (at the car's
+                                # speed times its delay plus half a control period along the waypoints) is added to
+                                # the steering demand, so the action 0 follows the centre line and the policy learns
+                                # the correction (mpc_gym.wrappers.path_feedforward_curvature; batched VecEnv only)
     balance_tracks: false       # true: car i always drives track i % tracks (the same share of samples per
                                 # track); false: a car draws a new track at each reset, so the tracks where
                                 # episodes end early (crashes) get fewer samples
@@ -197,6 +201,13 @@ scratch_predicted:
   extends: scratch
   run:
     predicted_features: true
+
+# `scratch_predicted` with the path's curvature as a steering feedforward (session 17): the action 0 follows the
+# centre line's bend where the command acts; the policy learns the feedback and the corrections.
+scratch_feedforward:
+  extends: scratch_predicted
+  run:
+    steer_feedforward: true
 
 # The reward's speed-for-reliability trade, one weighting further towards speed (see the policy card):
 # the offset term (charged per step, so slowing down no longer lowers the tracking cost) instead of
