@@ -348,5 +348,5 @@ def test_path_curvature_ahead_interpolates_from_a_straight_into_a_circle():
     np.testing.assert_allclose(got, [0.0, 0.0, 0.005, 0.01, 0.02, 0.02, 0.02], atol=2e-5)
     ahead = path_feedforward_curvature(points, np.array([[20.0]]), 0.1, 0.05)
     np.testing.assert_allclose(ahead, path_curvature_ahead(points, 2.5), atol=1e-12)
-    late = path_feedforward_curvature(points, np.array([[20.0]]), 1.9, 0.05)   # 39 m ahead: 0.8 of the way to 40 m
-    np.testing.assert_allclose(late, 0.008, atol=2e-5)
+    late = path_feedforward_curvature(points, np.array([[20.0]]), 1.9, 0.05)   # 38.5 m ahead: 0.7 of 35-40 m
+    np.testing.assert_allclose(late, 0.007, atol=2e-5)
