@@ -412,7 +412,9 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
     """Train with a resolved config into ``run_dir``; returns the folder.
 
     ``resume``: a finished run folder to continue (its final model and statistics) up to
-    ``run.total_timesteps`` steps in all, for another ``run.max_wall_s``; no pretraining then.
+    ``run.total_timesteps`` steps in all, for another ``run.max_wall_s``; no pretraining then. The
+    config's learning-rate schedule and PPO coefficients (``ent_coef``, ``vf_coef``, ``gamma``,
+    ``gae_lambda``, ``n_epochs``) replace the saved model's.
     """
     import torch
     from stable_baselines3.common.logger import configure
@@ -445,6 +447,12 @@ def train(cfg: dict[str, Any], run_dir: str | Path, command: str | None = None,
         model = PPO.load(model_file, env=venv, device="cpu",
                          custom_objects={"learning_rate": lr, "lr_schedule": FloatSchedule(lr) if callable(lr)
                                                                        else ConstantSchedule(lr)})
+        # the config's PPO coefficients hold for the continued run (the saved ones are the old run's): a resumed
+        # run may change its entropy bonus or discount, e.g. to polish a policy
+        for key in ("ent_coef", "vf_coef", "gamma", "gae_lambda", "n_epochs"):
+            if key in cfg["ppo"]:
+                setattr(model, key, type(getattr(model, key))(cfg["ppo"][key]))
+        model.rollout_buffer.gamma, model.rollout_buffer.gae_lambda = model.gamma, model.gae_lambda
         total = max(total - int(model.num_timesteps), 1)
         run["pretrain"] = {**(run.get("pretrain") or {}), "enabled": False}
         cfg["resumed_from"] = {"run": str(resume), "model": str(model_file), "timesteps": int(model.num_timesteps)}
@@ -529,7 +537,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vec-env", choices=["batched", "dummy", "subproc"], help="run.vec_env")
     p.add_argument("--out", help="run folder (default runs/ppo-<task>-s<seed>-<time>)")
     p.add_argument("--resume", help="continue a run: its folder (final model), RUN/model.zip (best) or a "
-                   "checkpoint RUN/checkpoints/model_<steps>.zip; its config unless --config is given")
+                   "checkpoint RUN/checkpoints/model_<steps>.zip; its config unless --config is given (with --set: "
+                   "the learning rate and ppo.ent_coef, vf_coef, gamma, gae_lambda, n_epochs take the new values)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config key, e.g. ppo.n_epochs=5 (value parsed as YAML); repeatable")
     p.add_argument("--seeds", help="train these seeds at once, e.g. 0,1,2, each in OUT/seed<N>, and print a "

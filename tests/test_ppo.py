@@ -424,9 +424,11 @@ def test_resume_continues_a_finished_run(tmp_path):
 
     third = tmp_path / "third"
     main(["--resume", str(first / "model.zip"), "--out", str(third), "--timesteps", str(done + 512),
-          "--set", "ppo.learning_rate=1.0e-5", "--set", "ppo.lr_schedule=constant"])
+          "--set", "ppo.learning_rate=1.0e-5", "--set", "ppo.lr_schedule=constant",
+          "--set", "ppo.ent_coef=0.003", "--set", "ppo.gamma=0.97"])
     model = PPO.load(third / "final_model.zip", device="cpu")
     assert model.lr_schedule(1.0) == pytest.approx(1e-5)
+    assert (model.ent_coef, model.gamma) == (pytest.approx(0.003), pytest.approx(0.97))   # the new coefficients
     assert all(g["lr"] == pytest.approx(1e-5) for g in model.policy.optimizer.param_groups)
 
 
