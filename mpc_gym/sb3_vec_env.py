@@ -50,14 +50,15 @@ class BatchedSB3VecEnv(VecEnv):
     layout for one policy across delays (each car's own delay as a feature, its older slots
     zeroed; see `mpc_gym.wrappers`), e.g. with ``delay_choices`` (per-car random delay) and
     ``slots`` = max_pending. ``edge_feature``: the track widths at the waypoints as features too (the
-    simulation then observes them). ``motion_feature``: the motion features too (how speed, cte and epsi changed
-    since each car's previous observation, `mpc_gym.wrappers`). ``predicted_feature``: the after-delay features too
-(each car's speed, cte and epsi predicted to the end of its told delay, `mpc_gym.wrappers`). ``steer_accel``: the steering action's
-    lateral acceleration at full deflection, m/s^2 (None: the action is the steering command itself);
-    ``steer_feedforward`` adds the path's curvature where the command acts to that demand
-    (`mpc_gym.wrappers.path_feedforward_curvature`: the action 0 follows the path). ``stall_time``: the stall window, s (None: no stall rule). Domain randomisation
-    is the simulation's (``randomization=``, `mpc_gym.randomization.Randomization`): the delay feature and the
-    pending slots keep each car's told delay (``sim.delays``), as a policy is told it on a real car.
+    simulation then observes them). ``motion_feature``: the motion features too (how speed, cte and epsi
+    changed since each car's previous observation, `mpc_gym.wrappers`). ``predicted_feature``: the after-delay
+    features too (each car's speed, cte and epsi predicted to the end of its told delay, `mpc_gym.wrappers`).
+    ``steer_accel``: the steering action's lateral acceleration at full deflection, m/s^2 (None: the action is
+    the steering command itself); ``steer_feedforward`` adds the path's curvature where the command acts to that
+    demand (`mpc_gym.wrappers.path_feedforward_curvature`: the action 0 follows the path). ``stall_time``: the
+    stall window, s (None: no stall rule). Domain randomisation is the simulation's (``randomization=``,
+    `mpc_gym.randomization.Randomization`): the delay feature and the pending slots keep each car's told delay
+    (``sim.delays``), as a policy is told it on a real car.
     """
 
     def __init__(

@@ -51,8 +51,9 @@ acting now), and the delay itself is a feature, so the state stays Markov for ev
 Actions stay the environment's (normalised steering and throttle); a policy may instead read its
 steering action as a lateral-acceleration demand (:func:`steering_for_lateral_accel`, the
 ``steer_accel`` option of :class:`mpc_gym.sb3_vec_env.BatchedSB3VecEnv` and of
-``agents.ppo.PPOAgent``): the commands sent, and so the pending ones above, are steering commands
-either way.
+``agents.ppo.PPOAgent``), with or without the centre line's curvature where the command acts as a
+feedforward (:func:`path_feedforward_curvature`, ``steer_feedforward``): the commands sent, and so the
+pending ones above, are steering commands either way.
 
 One definition serves both worlds: :func:`policy_features` takes a batch (leading axis), the
 single-env :class:`DelayFeatureObservation` wrapper calls it with a batch of one, and the
@@ -114,7 +115,7 @@ def feature_size(waypoint_count: int, slots: int, delay_feature: bool = False, e
     """Length of the feature vector for ``waypoint_count`` waypoints and ``slots`` pending commands."""
     return (5 + 2 * waypoint_count + (waypoint_count - 2) + 2 * slots + int(bool(delay_feature))
             + 2 * waypoint_count * int(bool(edge_feature)) + MOTION_BASE * int(bool(motion_feature))
-            + MOTION_BASE * int(bool(predicted_feature)))
+            + MOTION_BASE * int(bool(predicted_feature)))  # after-delay: the same three (speed, cte, epsi)
 
 
 def feature_names(waypoint_count: int, slots: int, delay_feature: bool = False,
