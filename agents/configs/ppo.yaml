@@ -196,8 +196,8 @@ scratch:
 
 # `scratch` with the car predicted through its delay as features (session 17): speed, cte and epsi where the
 # command now computed starts to act, the MPC's latency compensation given to the policy instead of learned
-# from the pending commands. Seeds 2, 0: generalisation 14, 18 of 18; cte 5.05-7.81x the MPC's by group (the
-# shipped recipe pooled 4.36-6.68x); not shipped (the policy card, "Session 17").
+# from the pending commands. Seeds 2, 0, 1: generalisation 14, 18, 16 of 18 (the shipped recipe 17.0 on average);
+# cte 5.26-7.97x the MPC's, pooled by group (shipped 4.36-6.68x); not shipped (the policy card, "Session 17").
 scratch_predicted:
   extends: scratch
   run:
@@ -205,7 +205,7 @@ scratch_predicted:
 
 # `scratch_predicted` with the path's curvature as a steering feedforward (session 17): the action 0 follows the
 # centre line's bend where the command acts; the policy learns the feedback and the corrections. Seeds 2, 0:
-# generalisation 17, 16 of 18; cte 4.17-5.67x and 5.35-9.69x the MPC's by group; not shipped.
+# generalisation 17, 16, 17 of 18; cte 4.17-6.93x the MPC's, pooled by group; not shipped.
 scratch_feedforward:
   extends: scratch_predicted
   run:
