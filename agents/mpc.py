@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from mpc_gym.geometry import wrap_angle
+from mpc_gym.pipeline import predict_through_delay
 from mpc_gym.render import PREDICTION_COLOUR, TARGET_COLOUR
 from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import ELLIPSE_CAP, SCALAR_OPS, VehicleParams, lateral_grip_share, longitudinal_accel
@@ -70,7 +71,6 @@ from .grip_map import GripMap
 from .mpc_model import NU, build_problem, make_rhs, slip_model
 from .mpc_plan import shift_plan, stages_elapsed
 from .mpc_solvers import IpoptSolver, SQPSolver, SolveResult, make_solver
-from mpc_gym.pipeline import predict_through_delay
 
 __all__ = ["MPCWeights", "MPCConfig", "MPCAgent", "BadObservation", "read_observation"]
 

@@ -30,13 +30,13 @@ from typing import Any
 
 import numpy as np
 
+from mpc_gym.pipeline import predict_through_delay
 from mpc_gym.task import TaskSpec
 from mpc_gym.vehicle import VehicleParams, kinematic_steering
 from mpc_gym.wrappers import CommandHistory
 
 from .geometry import (along_heading, braking_speed_profile, polyline_curvature, rear_axle_offset, to_car_frame,
                        to_world_frame)
-from mpc_gym.pipeline import predict_through_delay
 
 __all__ = ["PurePursuitConfig", "PurePursuitAgent", "pursuit_actions", "BRAKE_COMMAND"]
 

@@ -63,8 +63,8 @@ def segment_turns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return heading, turn, length
 
 
-def polyline_errors(points: np.ndarray, x: np.ndarray, y: np.ndarray,
-                    psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def polyline_errors(points: np.ndarray, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
+                    turns: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Signed cross-track and heading errors of poses against polylines read as chains of arcs.
 
     ``points`` (n, M, 2) m, M >= 3, the polylines (e.g. an observation's waypoints); ``x``, ``y``,
@@ -75,9 +75,10 @@ def polyline_errors(points: np.ndarray, x: np.ndarray, y: np.ndarray,
     Returns ``cte`` (n,) m, positive left of the line, and ``epsi`` (n,) rad, ``psi`` less the
     arc's tangent there, wrapped to [-pi, pi). At the first point the tangent is the one
     :func:`mpc_gym.wrappers.policy_features` uses (first chord less half the turn to the next).
+    ``turns``: :func:`segment_turns` of ``points`` when the caller has it already (a feature step does).
     """
     p = np.asarray(points, dtype=float)
-    heading, turn, length = segment_turns(p)
+    heading, turn, length = segment_turns(p) if turns is None else turns
     turn = np.concatenate([turn, turn[:, -1:]], axis=1)  # (n, M-1): each chord's arc turn
     a, d = p[:, :-1], np.diff(p, axis=1)  # chord starts and vectors, (n, M-1, 2)
     px, py = np.asarray(x, dtype=float), np.asarray(y, dtype=float)

@@ -273,7 +273,7 @@ def policy_features(obs: dict[str, np.ndarray], pending: np.ndarray, delay: np.n
         out = np.concatenate([out, np.nan_to_num(rates * MOTION_SCALES, nan=0.0)], axis=1)
     if predicted is not None:
         ahead = np.asarray(predicted, dtype=float).reshape(n, -1)
-        cte_ahead, epsi_ahead = polyline_errors(wp, ahead[:, 0], ahead[:, 1], ahead[:, 2])
+        cte_ahead, epsi_ahead = polyline_errors(wp, ahead[:, 0], ahead[:, 1], ahead[:, 2], (seg_heading, turn, seg_len))
         out = np.concatenate([out, np.stack([ahead[:, 3] / SPEED_SCALE, cte_ahead / CTE_SCALE, epsi_ahead], axis=1)],
                              axis=1)
     return out.astype(np.float32)

@@ -531,7 +531,7 @@ def test_a_policy_with_after_delay_features_trains_reloads_and_predicts_through_
     env = TrackFollowEnv("oval", delay=0.1)
     agent = PPOAgent.load(export_policy(run, tmp_path / "policy"), env=env)
     assert agent.predicted_feature and agent.obs_rms.mean.shape == (D + 3,)
-    obs, _ = env.reset(seed=0)
+    obs, _ = env.reset(seed=0, options={"speed": 20.0})   # moving: the prediction turns with the pending steering
     batch = {k: np.asarray(v)[None] for k, v in obs.items()}
     agent.reset()
     agent.history.push(np.array([[0.4, 0.5]]))
@@ -540,6 +540,7 @@ def test_a_policy_with_after_delay_features_trains_reloads_and_predicts_through_
                                predicted=observed_after_delay(batch, agent.history.commands, env.unwrapped.task))
     z = (expected - agent.obs_rms.mean) / np.sqrt(agent.obs_rms.var + agent.epsilon)
     np.testing.assert_allclose(agent.features(batch), np.clip(z, -agent.clip_obs, agent.clip_obs), atol=1e-5)
+    assert abs(expected[0, -1] - expected[0, 2]) > 0.01   # steering 0.4 pending: the predicted heading has turned
     assert np.all(np.isfinite(agent.predict(obs)[0]))
 
 
